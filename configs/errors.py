@@ -1,0 +1,34 @@
+"""Errors a user can cause, each naming the bad value and what is accepted."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class UsageError(ValueError):
+    """A bad name, flag or value given by the user. The front doors print it and exit with code 2."""
+
+
+class ConfigError(UsageError):
+    """A malformed config: an unknown key, a wrong type, an unreadable file. The message names the key."""
+
+
+def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
+    """Return ``value`` if it is one of ``accepted``, else raise :class:`UsageError` listing the accepted names.
+
+    Args:
+        value: the name the user gave.
+        accepted: the names that are valid here.
+        what: what kind of name it is ("strategy", "benchmark", ...), used in the message.
+
+    Returns:
+        ``value`` unchanged.
+
+    Examples:
+        >>> check_choice("cw10", ["cw10", "cw20"], what="benchmark")
+        'cw10'
+    """
+    accepted = list(accepted)
+    if value not in accepted:
+        raise UsageError(f"unknown {what} {value!r}; accepted: {', '.join(accepted)}")
+    return value
