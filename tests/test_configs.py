@@ -1,0 +1,86 @@
+"""Preset composition, config validation and the run folder."""
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import pytest
+
+from configs import ConfigError, RunFolder, UsageError, check_choice, compose, parse_overrides, write_json_atomic
+
+
+@dataclass
+class Train:
+    lr: float = 1e-4
+    epochs: int = 250
+    mode: Literal["a", "b"] = "a"
+    sizes: tuple[int, ...] = (512, 512)
+
+
+@dataclass
+class Config:
+    seed: int = 1
+    name: str | None = None
+    train: Train = field(default_factory=Train)
+
+
+def test_layers_compose_in_order(tmp_path):
+    base = tmp_path / "base.yaml"
+    base.write_text("train:\n  lr: 0.01\n  epochs: 5\n")
+    small = tmp_path / "small.yaml"
+    small.write_text("train:\n  epochs: 3\n")
+    cfg = compose(Config, [base, small, {"seed": 7}], overrides=["train.mode=b", "train.sizes=[4, 4, 4]"])
+    assert cfg.train.lr == 0.01 and cfg.train.epochs == 3 and cfg.seed == 7
+    assert cfg.train.mode == "b" and cfg.train.sizes == (4, 4, 4)
+    assert cfg.name is None
+
+
+@pytest.mark.parametrize(
+    "override, named",
+    [("train.lrr=1", "train.lrr"), ("train.epochs=many", "train.epochs"), ("train.mode=c", "train.mode"),
+     ("seed=1.5", "seed"), ("train=3", "train")],
+)
+def test_bad_keys_and_values_are_named(override, named):
+    with pytest.raises(ConfigError, match=named.replace(".", r"\.")):
+        compose(Config, [], overrides=[override])
+
+
+def test_malformed_yaml_names_the_file(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("train: [unclosed\n")
+    with pytest.raises(ConfigError, match="bad.yaml"):
+        compose(Config, [bad])
+    listy = tmp_path / "list.yaml"
+    listy.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="mapping"):
+        compose(Config, [listy])
+
+
+def test_override_syntax_is_checked():
+    assert parse_overrides(["a.b=1", "a.c=x"]) == {"a": {"b": 1, "c": "x"}}
+    with pytest.raises(ConfigError, match="key.sub=value"):
+        parse_overrides(["novalue"])
+
+
+def test_check_choice_lists_accepted_names():
+    with pytest.raises(UsageError, match="unknown strategy 'tdgrr'; accepted: finetune, tdgr"):
+        check_choice("tdgrr", ["finetune", "tdgr"], what="strategy")
+
+
+def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 3})
+    assert RunFolder.open(run.path).load_config() == {"seed": 3}
+    assert run.last_checkpoint() is None
+    with pytest.raises(UsageError, match="--resume"):
+        RunFolder.create(run.path, prefix="x")
+    with pytest.raises(UsageError, match="no config.yaml"):
+        RunFolder.open(tmp_path / "nothing")
+    auto = RunFolder.create(None, prefix="tdgr", root=tmp_path / "runs")
+    assert auto.path.name.startswith("tdgr-") and auto.checkpoints.is_dir() and auto.logs.is_dir()
+
+
+def test_atomic_json_leaves_no_temporary_files(tmp_path):
+    write_json_atomic(tmp_path / "m.json", {"a": 1.0})
+    write_json_atomic(tmp_path / "m.json", {"a": 2.0})
+    assert (tmp_path / "m.json").read_text().strip().startswith("{")
+    assert [p.name for p in tmp_path.iterdir()] == ["m.json"]
