@@ -1,0 +1,120 @@
+"""Token embedders of the memory Transformer (thesis appendix, "Neural Network Architectures").
+
+Each observation embedder maps a flat batch of observations ``[N, ...]`` to ``[N, d_model]``; the Transformer calls
+it on the real (unpadded) steps only. The layer names (``cnn``, ``fc``, ``mlp``) follow the thesis' listings.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+__all__ = ["MinigridEmbedder", "NatureCNN", "ActionEmbedder"]
+
+# Minigrid's 7x7x3 encoding is (object index, colour index, state) per cell.
+MINIGRID_OBJECTS, MINIGRID_COLOURS, MINIGRID_STATES = 11, 6, 3
+
+
+class MinigridEmbedder(nn.Module):
+    """Minigrid partial view -> ``d_model`` (the LTMB embedder).
+
+    The 7x7x3 encoding is one-hot encoded to 20 channels (11 objects, 6 colours, 3 states), then
+    ``Conv3x3(20->40, pad 1) ReLU Conv3x3(40->80, pad 1) ReLU``, flattened (3,920) and ``Linear(3920 -> d_model) Tanh``.
+
+    Args:
+        d_model: output width.
+
+    Examples:
+        >>> emb = MinigridEmbedder(d_model=32)
+        >>> emb(torch.zeros(5, 7, 7, 3, dtype=torch.uint8)).shape
+        torch.Size([5, 32])
+    """
+
+    def __init__(self, d_model: int = 512) -> None:
+        super().__init__()
+        channels = MINIGRID_OBJECTS + MINIGRID_COLOURS + MINIGRID_STATES
+        self.cnn = nn.Sequential(
+            nn.Conv2d(channels, 40, kernel_size=3, padding=1),
+            nn.ReLU(),
+            nn.Conv2d(40, 80, kernel_size=3, padding=1),
+            nn.ReLU(),
+        )
+        self.fc = nn.Sequential(nn.Linear(80 * 7 * 7, d_model), nn.Tanh())
+
+    @staticmethod
+    def one_hot(obs: Tensor) -> Tensor:
+        """``[N, 7, 7, 3]`` integer encoding -> ``[N, 20, 7, 7]`` float one-hot (objects, colours, states)."""
+        obs = obs.long()
+        planes = torch.cat(
+            [
+                F.one_hot(obs[..., 0], MINIGRID_OBJECTS),
+                F.one_hot(obs[..., 1], MINIGRID_COLOURS),
+                F.one_hot(obs[..., 2], MINIGRID_STATES),
+            ],
+            dim=-1,
+        )
+        return planes.permute(0, 3, 1, 2).float()
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """Args: obs ``[N, 7, 7, 3]`` integer Minigrid encoding. Returns ``[N, d_model]``."""
+        if obs.shape[-3:] != (7, 7, 3):
+            raise ValueError(f"MinigridEmbedder expects [N, 7, 7, 3] observations, got {tuple(obs.shape)}")
+        return self.fc(self.cnn(self.one_hot(obs)).flatten(1))
+
+
+class NatureCNN(nn.Module):
+    """84x84 RGB frame -> ``d_model`` (the Memory Gym embedder; Mnih et al. 2015, "Human-level control").
+
+    ``Conv8x8/4(3->32) ReLU Conv4x4/2(32->64) ReLU Conv3x3/1(64->64) ReLU``, flattened (3,136) and
+    ``Linear(3136 -> d_model) Tanh``. Input is ``uint8`` HWC as the environments return it; pixels are scaled to
+    ``[0, 1]``.
+
+    Args:
+        d_model: output width.
+
+    Examples:
+        >>> NatureCNN(d_model=16)(torch.zeros(2, 84, 84, 3, dtype=torch.uint8)).shape
+        torch.Size([2, 16])
+    """
+
+    def __init__(self, d_model: int = 512) -> None:
+        super().__init__()
+        self.cnn = nn.Sequential(
+            nn.Conv2d(3, 32, kernel_size=8, stride=4),
+            nn.ReLU(),
+            nn.Conv2d(32, 64, kernel_size=4, stride=2),
+            nn.ReLU(),
+            nn.Conv2d(64, 64, kernel_size=3, stride=1),
+            nn.ReLU(),
+        )
+        self.fc = nn.Sequential(nn.Linear(64 * 7 * 7, d_model), nn.Tanh())
+
+    def forward(self, obs: Tensor) -> Tensor:
+        """Args: obs ``[N, 84, 84, 3]`` (uint8 0..255, or float already in [0, 1]). Returns ``[N, d_model]``."""
+        if obs.shape[-3:] != (84, 84, 3):
+            raise ValueError(f"NatureCNN expects [N, 84, 84, 3] HWC frames, got {tuple(obs.shape)}")
+        x = obs.permute(0, 3, 1, 2)
+        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+        return self.fc(self.cnn(x).flatten(1))
+
+
+class ActionEmbedder(nn.Module):
+    """Discrete action -> ``d_model``: one-hot through ``Linear(num_actions -> d_model) Tanh``.
+
+    The one-hot product is computed as a row lookup of the weight (the same numbers, without building the one-hot).
+
+    Args:
+        num_actions: size of the discrete action set.
+        d_model: output width.
+    """
+
+    def __init__(self, num_actions: int, d_model: int = 512) -> None:
+        super().__init__()
+        self.num_actions = num_actions
+        self.mlp = nn.Sequential(nn.Linear(num_actions, d_model), nn.Tanh())
+
+    def forward(self, actions: Tensor) -> Tensor:
+        """Args: actions int64 of any shape ``S``. Returns ``[*S, d_model]``."""
+        linear = self.mlp[0]
+        return torch.tanh(F.embedding(actions, linear.weight.t()) + linear.bias)

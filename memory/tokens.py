@@ -1,0 +1,160 @@
+"""Timesteps to token positions, and the expert attention matrix E built from memory dependency pairs.
+
+This is the one place that knows how a trajectory becomes a token sequence. Tokens interleave observations and
+actions, ``o_0, a_0, o_1, a_1, ...``, so timestep ``t`` owns tokens ``2t`` (its observation) and ``2t + 1`` (its
+action). A trajectory of ``T`` steps is ``2T`` tokens.
+
+A memory dependency pair ``(p, q)``, ``p <= q``, in timestep indices, says that observation ``o_p`` is recalled to
+choose the action at ``q`` (Yue, "Learning to Use Memory", thesis chapter 3). The action ``a_q`` is predicted from the
+``o_q`` token, so the pair becomes one entry of the token-level expert matrix::
+
+    E[obs_position(q), obs_position(p)] = 1        # query row o_q, key column o_p
+
+Design decisions (documented here because the data pipeline, the loss and the plots all depend on them):
+
+- **Self-pairs.** With ``self_pairs=True`` every real step ``t`` also gets ``E[o_t, o_t] = 1``. The reference
+  experts added ``(t, t)`` to their annotations; it gives every observation row a target (an observation that
+  recalls nothing attends to itself) instead of asking a softmax row to put zero everywhere, which it cannot do.
+  :class:`memory.loss.AttentionTunerConfig` turns them on by default; the functions here take the flag explicitly.
+- **Valid entries.** The BCE runs over every *causal, unpadded* token pair: query ``i`` and key ``j`` with
+  ``j <= i < 2 * length``. Entries above the diagonal are exactly zero in a causal softmax and carry no gradient, so
+  they are left out rather than diluting the mean; padded rows and columns are left out because they are not part of
+  the trajectory. Query rows of action tokens are included, as in the reference implementation (their target is
+  all zeros, which pulls the captured head towards spreading the action tokens' attention instead of letting them
+  copy the observation rows); ``rows="obs"`` keeps only observation query rows.
+"""
+
+from __future__ import annotations
+
+from typing import Literal, Sequence
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "obs_position",
+    "action_position",
+    "timestep_of",
+    "step_mask",
+    "expert_matrix",
+    "batch_expert_matrix",
+    "valid_attention_mask",
+]
+
+
+def obs_position(t):
+    """Token position of observation ``o_t`` (int or integer tensor)."""
+    return 2 * t
+
+
+def action_position(t):
+    """Token position of action ``a_t`` (int or integer tensor)."""
+    return 2 * t + 1
+
+
+def timestep_of(position):
+    """Timestep that owns token ``position`` (inverse of :func:`obs_position` and :func:`action_position`)."""
+    return position // 2
+
+
+def step_mask(lengths: Tensor, max_len: int) -> Tensor:
+    """Bool ``[B, max_len]``: True on the real (unpadded) steps of each trajectory."""
+    return torch.arange(max_len, device=lengths.device) < lengths[:, None]
+
+
+def _check_pairs(pairs: Tensor, length: int, where: str = "") -> Tensor:
+    pairs = torch.as_tensor(pairs, dtype=torch.long)
+    if pairs.numel() == 0:
+        return pairs.reshape(0, 2)
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise ValueError(f"pairs{where} must have shape [K, 2] (p, q), got {tuple(pairs.shape)}")
+    p, q = pairs[:, 0], pairs[:, 1]
+    bad = (p < 0) | (q >= length) | (p > q)
+    if bad.any():
+        k = int(bad.nonzero()[0, 0])
+        raise ValueError(
+            f"pair {k}{where} (p={int(p[k])}, q={int(q[k])}) is invalid for a trajectory of {length} steps: "
+            "need 0 <= p <= q < length"
+        )
+    return pairs
+
+
+def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
+    """Token-level expert attention matrix of one trajectory.
+
+    Args:
+        pairs: ``[K, 2]`` int64 memory dependency pairs ``(p, q)`` in timesteps, ``0 <= p <= q < length``.
+        length: number of steps ``T`` of the trajectory.
+        self_pairs: also set ``E[o_t, o_t] = 1`` for every step (see the module docstring).
+
+    Returns:
+        ``[2T, 2T]`` float tensor with ``E[obs_position(q), obs_position(p)] = 1`` for every pair, zeros elsewhere.
+
+    Examples:
+        >>> E = expert_matrix(torch.tensor([[0, 2]]), 3, self_pairs=False)
+        >>> E.nonzero().tolist()
+        [[4, 0]]
+    """
+    return batch_expert_matrix([pairs], torch.tensor([length]), length, self_pairs=self_pairs)[0]
+
+
+def batch_expert_matrix(
+    pairs_list: Sequence[Tensor], lengths: Tensor, max_len: int, *, self_pairs: bool
+) -> Tensor:
+    """Expert matrices of a padded batch.
+
+    Args:
+        pairs_list: one ``[K_b, 2]`` tensor of pairs per trajectory (``K_b`` may be 0).
+        lengths: ``[B]`` int64 steps per trajectory.
+        max_len: padded number of steps ``T`` (``>= lengths.max()``).
+        self_pairs: also set ``E[o_t, o_t] = 1`` on every real step.
+
+    Returns:
+        ``[B, 2T, 2T]`` float tensor; padded rows and columns are zero.
+    """
+    lengths = torch.as_tensor(lengths, dtype=torch.long)
+    if len(pairs_list) != len(lengths):
+        raise ValueError(f"{len(pairs_list)} pair sets for {len(lengths)} trajectories")
+    if len(lengths) and int(lengths.max()) > max_len:
+        raise ValueError(f"a trajectory has {int(lengths.max())} steps, more than max_len={max_len}")
+    B = len(lengths)
+    E = torch.zeros(B, 2 * max_len, 2 * max_len)
+    rows, cols, batch = [], [], []
+    for b, pairs in enumerate(pairs_list):
+        pairs = _check_pairs(pairs, int(lengths[b]), f" of trajectory {b}")
+        batch.append(torch.full((len(pairs),), b, dtype=torch.long))
+        rows.append(obs_position(pairs[:, 1]))
+        cols.append(obs_position(pairs[:, 0]))
+    if self_pairs:
+        diag = obs_position(torch.arange(max_len))
+        E[:, diag, diag] = step_mask(lengths, max_len).float()
+    if rows:
+        E[torch.cat(batch), torch.cat(rows), torch.cat(cols)] = 1.0
+    return E
+
+
+def valid_attention_mask(
+    lengths: Tensor, max_len: int, *, rows: Literal["all", "obs"] = "all"
+) -> Tensor:
+    """Entries of the attention map the AttentionTuner BCE runs over.
+
+    Args:
+        lengths: ``[B]`` int64 steps per trajectory.
+        max_len: padded number of steps ``T``.
+        rows: ``"all"`` (default) keeps every causal, unpadded query-key pair; ``"obs"`` keeps only query rows of
+            observation tokens (the rows that carry the pairs).
+
+    Returns:
+        bool ``[B, 2T, 2T]``, True where ``key <= query < 2 * length`` (and, for ``"obs"``, the query is an ``o_t``).
+    """
+    lengths = torch.as_tensor(lengths, dtype=torch.long)
+    n = 2 * max_len
+    idx = torch.arange(n, device=lengths.device)
+    real = idx[None, :] < 2 * lengths[:, None]  # [B, n]
+    causal = idx[None, :] <= idx[:, None]  # [n(query), n(key)]
+    valid = causal[None] & real[:, :, None] & real[:, None, :]
+    if rows == "obs":
+        valid &= (idx % 2 == 0)[None, :, None]
+    elif rows != "all":
+        raise ValueError(f"rows must be 'all' or 'obs', got {rows!r}")
+    return valid
