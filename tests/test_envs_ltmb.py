@@ -36,10 +36,18 @@ def _replay(task: str, episode: Episode, *, seed: int, upto: int | None = None):
     return env
 
 
-@pytest.mark.parametrize("task", TASKS)
-def test_registered_env_passes_check_env(task: str) -> None:
-    env = gymnasium.make(ENV_IDS[task], render_mode="rgb_array", **SMOKE[task])
-    check_env(env.unwrapped)
+LTMB_IDS = sorted(env_id for env_id in gymnasium.registry if env_id.startswith("LTMB/"))
+
+
+def test_every_task_is_registered() -> None:
+    assert sorted(ENV_IDS.values()) == LTMB_IDS == ["LTMB/Counting-v0", "LTMB/Hallway-v0", "LTMB/Ordering-v0"]
+
+
+@pytest.mark.parametrize("env_id", LTMB_IDS)
+def test_registered_env_passes_check_env(env_id: str) -> None:
+    env = gymnasium.make(env_id)
+    # The render check would open a "human" pygame window for every declared mode; rgb_array is tested below.
+    check_env(env.unwrapped, skip_render_check=True)
     obs, _ = env.reset(seed=0)
     assert set(obs) == {"image", "direction", "mission"} and obs["image"].shape == (7, 7, 3)
     assert env.action_space == gymnasium.spaces.Discrete(7)

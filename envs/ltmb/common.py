@@ -104,7 +104,16 @@ def view_shows(image: np.ndarray, index: int) -> bool:
 
 
 def is_door(image: np.ndarray, x: int, y: int) -> bool:
-    """Whether a view cell shows a door (open or closed)."""
+    """Whether a view cell shows a door (open or closed).
+
+    Args:
+        image: uint8 [7, 7, 3] partial view.
+        x: view column.
+        y: view row.
+
+    Returns:
+        True for a door cell.
+    """
     return int(image[x, y, 0]) == OBJECT_TO_IDX["door"]
 
 

@@ -49,7 +49,14 @@ def _mission() -> str:
 
 
 def hall_x(index: int) -> int:
-    """Column of hall ``index`` (0-based, counted from the start room)."""
+    """Grid column of a hall.
+
+    Args:
+        index: hall number, 0-based from the start room.
+
+    Returns:
+        The x coordinate of the hall's doors and objects.
+    """
     return FIRST_HALL_X + HALL_SPACING * index
 
 
