@@ -92,7 +92,7 @@ def eval_worker(conn: Connection) -> None:
     """Serve evaluation requests over ``conn`` until ``("close",)`` or the pipe closes.
 
     Requests and replies:
-        ``("start", slots, max_steps)`` with ``slots = [(slot_id, task, k, [(episode, seed), ...]), ...]``
+        ``("start", slots, max_steps)`` with ``slots = [(slot_id, task, [(episode, seed), ...]), ...]``
         -> ``("obs", ids, obs, finished)``;
         ``("step", ids, actions)`` -> ``("obs", ids, obs, finished)``, where ``ids`` are the live slots in
         increasing order, ``obs`` their observations [n, 39] and ``finished`` a list of
@@ -119,14 +119,20 @@ def eval_worker(conn: Connection) -> None:
                 return
             if msg[0] == "start":
                 _, spec, max_steps = msg
-                wanted = {(task, k) for _, task, k, _ in spec}
-                for key in [key for key in envs if key not in wanted or envs[key].max_episode_steps != max_steps]:
+                # Env j of a task serves this worker's j-th slot of that task: stable across calls with the
+                # same layout, so an EvalPool reuses its simulators; envs no slot needs now are freed.
+                counts: dict[str, int] = {}
+                keys = []
+                for _, task, _ in spec:
+                    keys.append((task, counts.get(task, 0)))
+                    counts[task] = keys[-1][1] + 1
+                for key in [key for key in envs if key not in keys or envs[key].max_episode_steps != max_steps]:
                     envs.pop(key).close()
                 slots = {}
-                for slot_id, task, k, jobs in spec:
-                    if (task, k) not in envs:
-                        envs[(task, k)] = MetaWorldEnv(task=task, max_episode_steps=max_steps)
-                    slot = _Slot(envs[(task, k)], jobs)
+                for (slot_id, task, jobs), key in zip(spec, keys):
+                    if key not in envs:
+                        envs[key] = MetaWorldEnv(task=task, max_episode_steps=max_steps)
+                    slot = _Slot(envs[key], jobs)
                     if slot.start_next():
                         slots[slot_id] = slot
                 reply([])
