@@ -22,6 +22,7 @@ _EXPORTS = {
     "bucket_indices": "benchmarks",
     "canonical_task": "benchmarks",
     "get_benchmark": "benchmarks",
+    "max_lengths": "benchmarks",
     "MAX_EPISODE_STEPS": "env",
     "MetaWorldEnv": "env",
     "episode_seed": "env",

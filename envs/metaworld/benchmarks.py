@@ -26,6 +26,7 @@ import yaml
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 BENCHMARK_FILE = Path(__file__).resolve().parent.parent / "benchmarks" / "metaworld.yaml"
+MAX_LENGTHS_FILE = BENCHMARK_FILE.with_name("max_lengths.yaml")
 
 TASK_NAMES: tuple[str, ...] = tuple(sorted(ALL_V3_ENVIRONMENTS))
 """Every Meta-World v3 environment name accepted as a task (e.g. ``"hammer-v3"``)."""
@@ -169,6 +170,20 @@ def _build(name: str, names: Sequence[str], stream: str, repeat: int = 1) -> Ben
 def _specs() -> dict[str, dict[str, Any]]:
     with open(BENCHMARK_FILE) as f:
         return yaml.safe_load(f)
+
+
+@functools.cache
+def max_lengths() -> dict[str, int]:
+    """Measured maximum scripted-demonstration length per task (``envs/benchmarks/max_lengths.yaml``).
+
+    The table was measured for n=100, seed 0; the true maximum of a given data set is
+    ``demo_stats(td)["max_length"]``.
+
+    Returns:
+        ``{task: max_length}`` for the tasks in the table.
+    """
+    with open(MAX_LENGTHS_FILE) as f:
+        return {task: int(row["max_length"]) for task, row in yaml.safe_load(f).items()}
 
 
 BENCHMARK_NAMES: tuple[str, ...] = (*_specs(), "custom")
