@@ -1,0 +1,14 @@
+# The thesis exactly (appendix A.1): 250 epochs per task at batch 32, lr 1e-4, Adam(0.9, 0.999, 1e-8),
+# 100 demonstrations per task, 100 evaluation episodes per task; Multitask 500 epochs over all tasks.
+train:
+  epochs_per_bucket: 250
+  batch_size: 32
+  lr: 1.0e-4
+data:
+  demos_per_task: 100
+eval:
+  episodes: 100
+strategy_overrides:
+  multitask:
+    train:
+      epochs_per_bucket: 500

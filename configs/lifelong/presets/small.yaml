@@ -1,0 +1,15 @@
+# Sized for 2 CPU cores: CW10 Finetune in well under 2 hours. Calibration on this machine: with 30 epochs per
+# task at batch 256 the learner needs lr 1e-3 (1e-4 underfits). Multitask passes over all tasks' data 60 times
+# (the thesis' 2:1 ratio of multitask to per-task epochs).
+train:
+  epochs_per_bucket: 30
+  batch_size: 256
+  lr: 1.0e-3
+data:
+  demos_per_task: 100
+eval:
+  episodes: 30
+strategy_overrides:
+  multitask:
+    train:
+      epochs_per_bucket: 60

@@ -1,0 +1,2 @@
+# Finetune: train on the current bucket only (the base behaviour); no extra settings.
+{}

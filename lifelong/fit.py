@@ -1,0 +1,346 @@
+"""The front door of continual imitation learning: ``python -m lifelong.fit``.
+
+It composes the config (base, size preset, strategy presets, command line), looks strategies up by name (imported
+lazily from ``callbacks/``), builds the stream, data, learner and callbacks, and fits the whole stream in one
+``Trainer.fit``. This module and :mod:`lifelong.reference` are the only places in ``lifelong/`` that import
+``callbacks/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from tensordict import TensorDict
+
+from callbacks.guards import NonFiniteLossError
+from configs import ConfigError, RunFolder, UsageError, check_choice, from_dict, make_loggers, to_dict
+from lifelong.config import PRESET_NAMES, LifelongConfig, load_config
+from lifelong.data import OBS, StreamDataModule, load_demonstrations
+from lifelong.learner import Learner
+from lifelong.strategy import Strategy, StreamDispatcher, check_composition
+from lifelong.stream import Stream
+
+# Strategy name -> "module:Class", imported only when named. Later issues add their strategies here.
+STRATEGIES: dict[str, str] = {
+    "finetune": "callbacks.finetune:FinetuneStrategy",
+    "multitask": "callbacks.multitask:MultitaskStrategy",
+}
+
+RUN_DIR_ENV = "LONGHORIZON_RUN_DIR"  # set by rank 0 so that DDP children reopen the same run folder
+CKPT_ENV = "LONGHORIZON_CKPT"
+
+
+def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[Strategy]:
+    """Instantiate strategies by registry name, with their ``strategy_options`` as keyword arguments.
+
+    Raises:
+        UsageError: an unknown name (listing the accepted ones), or a conflicting or duplicated composition.
+    """
+    out = []
+    for name in names:
+        check_choice(name, STRATEGIES, what="strategy")
+        module, cls = STRATEGIES[name].split(":")
+        kwargs = dict(options.get(name) or {})
+        try:
+            out.append(getattr(importlib.import_module(module), cls)(**kwargs))
+        except TypeError as err:
+            raise ConfigError(f"config key 'strategy_options.{name}': {err}") from None
+    try:
+        check_composition(out)
+    except ValueError as err:
+        raise UsageError(str(err)) from None
+    return out
+
+
+def benchmark_of(cfg: LifelongConfig):
+    """The ``envs.metaworld.Benchmark`` a config names (``tasks`` makes it a custom stream)."""
+    from envs.metaworld import get_benchmark
+
+    if cfg.tasks:
+        return get_benchmark("custom", list(cfg.tasks))
+    return get_benchmark(cfg.benchmark)
+
+
+def build_stream(cfg: LifelongConfig, strategies: Sequence[Strategy]) -> Stream:
+    """The benchmark's stream, reshaped by each strategy in order."""
+    stream = Stream.from_benchmark(benchmark_of(cfg), epochs_per_bucket=cfg.train.epochs_per_bucket)
+    for s in strategies:
+        stream = s.adapt_stream(stream)
+    return stream
+
+
+def demonstrations(cfg: LifelongConfig, task_names: Sequence[str], *, progress: bool = True) -> dict[int, TensorDict]:
+    d = cfg.data
+    return load_demonstrations(
+        task_names, demos_per_task=d.demos_per_task, max_steps=d.max_steps, seed=d.seed, workers=d.workers,
+        cache_dir=d.cache_dir, progress=progress,
+    )
+
+
+def make_learner(cfg: LifelongConfig, num_tasks: int) -> Learner:
+    t = cfg.train
+    pl.seed_everything(cfg.seed, workers=False, verbose=False)
+    return Learner(
+        num_tasks=num_tasks, hidden=t.hidden, layers=t.layers, lr=t.lr, betas=tuple(t.betas), eps=t.eps,
+        weight_decay=t.weight_decay, observation_norm=t.observation_norm, clip_actions=t.clip_actions,
+        log_every_n_steps=t.log_every_n_steps,
+    )
+
+
+def ddp_strategy(cfg: LifelongConfig) -> str:
+    s = cfg.trainer.strategy
+    if s == "auto" and cfg.trainer.devices * cfg.trainer.num_nodes > 1:
+        return "ddp"  # subprocess launch re-runs the front door (`python -m lifelong.fit`); gloo on the CPU
+    return s
+
+
+def fit_stream(
+    cfg: LifelongConfig,
+    *,
+    run: RunFolder,
+    stream: Stream,
+    strategies: Sequence[Strategy],
+    callbacks: Sequence[pl.Callback] = (),
+    demos: Mapping[int, TensorDict] | None = None,
+    ckpt_path: str | Path | None = None,
+) -> tuple[pl.Trainer, Learner]:
+    """Fit the learner on the whole stream, with checkpoints, loggers and resume.
+
+    Args:
+        cfg: the resolved config.
+        run: the run folder.
+        stream: the (adapted) stream.
+        strategies: strategy callbacks (already composed and checked).
+        callbacks: other stream callbacks (evaluation).
+        demos: demonstrations per task id (loaded if None).
+        ckpt_path: resume point (``last.ckpt``) or None.
+
+    Returns:
+        The trainer and the trained learner.
+    """
+    from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
+    from callbacks.guards import EpochSeed, NaNGuard
+
+    check_composition(strategies)
+    if cfg.trainer.threads:
+        torch.set_num_threads(cfg.trainer.threads)
+    if demos is None:
+        demos = demonstrations(cfg, stream.task_names)
+    learner = make_learner(cfg, stream.num_tasks)
+    dispatcher = StreamDispatcher(
+        stream, seed=cfg.seed, checkpoint_dir=run.checkpoints, artifact_root=run.path / "strategy_state"
+    )
+    datamodule = StreamDataModule(
+        stream=stream, demos=demos, demos_per_task=cfg.data.demos_per_task, batch_size=cfg.train.batch_size,
+        seed=cfg.seed, events=dispatcher,
+    )
+    if ckpt_path is None:
+        learner.fit_normaliser(datamodule.bucket_data(0)[OBS])
+    trainer = pl.Trainer(
+        max_epochs=stream.total_epochs,
+        reload_dataloaders_every_n_epochs=1,
+        accelerator=cfg.trainer.accelerator,
+        devices=cfg.trainer.devices,
+        num_nodes=cfg.trainer.num_nodes,
+        precision=cfg.trainer.precision,
+        strategy=ddp_strategy(cfg),
+        logger=make_loggers(run),
+        callbacks=[
+            EpochSeed(cfg.seed),
+            NaNGuard(describe=dispatcher.describe),
+            dispatcher,
+            *strategies,
+            *callbacks,
+            last_checkpoint_callback(run.checkpoints),
+        ],
+        plugins=[AtomicCheckpointIO()],
+        enable_progress_bar=cfg.trainer.progress_bar,
+        enable_model_summary=False,
+        log_every_n_steps=1,  # the learner decides how often it logs (train.log_every_n_steps)
+        num_sanity_val_steps=0,
+        limit_val_batches=0,
+        default_root_dir=str(run.path),
+        use_distributed_sampler=False,  # EpochBatches shards by rank itself
+    )
+    os.environ[RUN_DIR_ENV] = str(run.path)  # DDP children (re-running this command) reopen this folder
+    os.environ[CKPT_ENV] = str(ckpt_path or "")
+    trainer.fit(learner, datamodule=datamodule, ckpt_path=str(ckpt_path) if ckpt_path else None)
+    return trainer, learner
+
+
+# -- one run -------------------------------------------------------------------------------------------------------
+def run_one(cfg: LifelongConfig, run: RunFolder, *, ckpt_path: str | Path | None = None) -> dict[str, Any]:
+    """Train and evaluate one seed into ``run``; returns its metrics (also in ``run/metrics.json``)."""
+    from callbacks.evaluation import EvaluationCallback
+    from lifelong.reference import load_reference
+
+    strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = build_stream(cfg, strategies)
+    reference, note = load_reference(cfg, stream.task_names)
+    evaluation = EvaluationCallback(
+        stream=stream, episodes=cfg.eval.episodes, max_steps=cfg.eval.max_steps, seed=cfg.seed,
+        workers=cfg.eval.workers, run_dir=run.path, reference=reference, reference_note=note,
+        before_first=cfg.eval.before_first,
+        extra_metrics={"benchmark": stream.name, "strategies": list(cfg.strategies), "seed": cfg.seed,
+                       "preset": cfg.preset},
+    )
+    trainer, _ = fit_stream(cfg, run=run, stream=stream, strategies=strategies, callbacks=[evaluation],
+                            ckpt_path=ckpt_path)
+    if not trainer.is_global_zero:
+        return {}
+    if not (evaluation.matrix[1:] == evaluation.matrix[1:]).all():
+        raise RuntimeError(f"run {run.path} ended with an incomplete success matrix")
+    evaluation.write_metrics(trainer)  # idempotent: a resume of a finished run rewrites the same file
+    return evaluation.metrics()
+
+
+def _print_summary(metrics: Mapping[str, Any], run: RunFolder) -> None:
+    keys = ("average_success", "forgetting", "forward_transfer", "forward_transfer_fixed_ref_0.5")
+    parts = [f"{k} {metrics[k]:.3f}" for k in keys if isinstance(metrics.get(k), (int, float))]
+    print(f"[lifelong.fit] {run.path}: " + ", ".join(parts), flush=True)
+
+
+# -- the command ---------------------------------------------------------------------------------------------------
+EPILOG = """examples:
+  python -m lifelong.fit --strategy finetune --benchmark cw10 --preset small
+  python -m lifelong.fit --strategy multitask --benchmark cw10 --preset small --seed 1,2,3
+  python -m lifelong.fit --strategy finetune --tasks hammer,push-wall --preset smoke --run-dir runs/try
+  python -m lifelong.fit --resume runs/try                      # continue a killed run
+  python -m lifelong.fit --preset smoke --tasks hammer,push --devices 2 --accelerator cpu   # DDP (gloo)
+  python -m lifelong.fit --preset small --set train.lr=3e-4 --set eval.episodes=50
+
+presets change sizes only: smoke (a minute), small (2 CPU cores, CW10 Finetune < 2 h), paper (the thesis).
+forward transfer needs the single-task reference: python -m lifelong.reference --benchmark cw10 --preset small
+"""
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m lifelong.fit", description="Continual imitation learning on a Meta-World stream of buckets.",
+        epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--strategy", default=None,
+                   help=f"strategy or comma-separated composition (accepted: {', '.join(STRATEGIES)}); default finetune")
+    p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); ignored with --tasks")
+    p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream")
+    p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")
+    p.add_argument("--seed", default=None, help="run seed, or comma-separated seeds run one after another")
+    p.add_argument("--run-dir", default=None, help="run folder (default runs/<strategy>-<benchmark>-<time>)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR from last.ckpt")
+    p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
+    p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
+    p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override, e.g. train.lr=1e-3 (repeatable)")
+    return p.parse_args(argv)
+
+
+def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongConfig:
+    from envs.metaworld import BENCHMARK_NAMES, UnknownNameError, canonical_task
+
+    strategies = [s.strip() for s in (args.strategy or "finetune").split(",") if s.strip()]
+    for s in strategies:
+        check_choice(s, STRATEGIES, what="strategy")
+    layer: dict[str, Any] = {}
+    if args.tasks:
+        try:
+            layer["tasks"] = [canonical_task(t) for t in args.tasks.split(",") if t.strip()]
+        except UnknownNameError as err:
+            raise UsageError(str(err)) from None
+        layer["benchmark"] = "custom"
+    elif args.benchmark:
+        check_choice(args.benchmark.lower(), [b for b in BENCHMARK_NAMES if b != "custom"], what="benchmark")
+        layer["benchmark"] = args.benchmark.lower()
+    if seed is not None:
+        layer["seed"] = seed
+    trainer = {k: v for k, v in (("accelerator", args.accelerator), ("devices", args.devices),
+                                 ("num_nodes", args.num_nodes)) if v is not None}
+    if trainer:
+        layer["trainer"] = trainer
+    return load_config(preset=args.preset or "small", strategies=strategies, layers=[layer], overrides=args.set)
+
+
+def _seeds(text: str | None) -> list[int | None]:
+    if text is None:
+        return [None]
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise UsageError(f"--seed must be an integer or comma-separated integers, got {text!r}") from None
+
+
+def _resume(path: str) -> list[tuple[LifelongConfig, RunFolder]]:
+    root = Path(path)
+    if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
+        subs = sorted(p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file())
+        if subs:  # a multi-seed parent folder: resume every seed
+            return [pair for s in subs for pair in _resume(str(s))]
+    run = RunFolder.open(path)
+    return [(from_dict(LifelongConfig, run.load_config()), run)]
+
+
+def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
+    from configs import write_json_atomic
+    from lifelong.metrics import aggregate_seeds
+
+    agg = aggregate_seeds(results)
+    write_json_atomic(parent / "aggregate.json", {"seeds": [r.get("seed") for r in results], "metrics": agg})
+    print(f"[lifelong.fit] {parent / 'aggregate.json'}: " + ", ".join(
+        f"{k} {v['mean']:.3f} +- {v['ci90']:.3f}" for k, v in agg.items()
+        if k in ("average_success", "forgetting", "forward_transfer")), flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        child_dir = os.environ.get(RUN_DIR_ENV) if os.environ.get("LOCAL_RANK", "0") != "0" else None
+        if child_dir:  # a DDP child launched by Lightning: same folder, same config, same resume point
+            run = RunFolder.open(child_dir)
+            cfg = from_dict(LifelongConfig, run.load_config())
+            run_one(cfg, run, ckpt_path=os.environ.get(CKPT_ENV) or None)
+            return 0
+        if args.resume:
+            jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume)]
+            parent = Path(args.resume) if len(jobs) > 1 else None
+        else:
+            seeds = _seeds(args.seed)
+            cfgs = [_config_from_args(args, s) for s in seeds]
+            if len(seeds) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
+                raise UsageError("several --seed values with DDP: launch one command per seed instead")
+            prefix = f"{'+'.join(cfgs[0].strategies)}-{cfgs[0].benchmark}-{cfgs[0].preset}"
+            if len(cfgs) == 1:
+                runs = [RunFolder.create(args.run_dir, prefix=prefix)]
+                parent = None
+            else:
+                parent = RunFolder.create(args.run_dir, prefix=prefix).path
+                runs = [RunFolder.create(parent / f"seed-{c.seed}", prefix=prefix) for c in cfgs]
+            for cfg, run in zip(cfgs, runs):
+                run.save_config(to_dict(cfg))
+            jobs = [(cfg, run, None) for cfg, run in zip(cfgs, runs)]
+        results = []
+        for cfg, run, ckpt in jobs:
+            metrics = run_one(cfg, run, ckpt_path=ckpt)
+            if metrics:
+                _print_summary(metrics, run)
+                results.append(metrics)
+        if parent is not None and len(results) > 1:
+            _aggregate(parent, results)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except NonFiniteLossError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
