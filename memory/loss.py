@@ -189,14 +189,19 @@ class AttentionTunerConfig:
         return [(l, h) for l in self.layers for h in range(n_heads)]
 
     def expert_targets(
-        self, pairs_list: Sequence[Tensor], lengths: Tensor, max_len: int, *, n_heads: int
+        self, pairs_list: Sequence[Tensor] | Tensor, lengths: Tensor, max_len: int, *, n_heads: int
     ) -> Tensor | dict[Head, Tensor]:
         """``E`` for the batch: one ``[B, 2T, 2T]`` tensor, or ``{(layer, head): E}`` when ``heads="split"``.
+
+        ``pairs_list`` is a list of ``[K_b, 2]`` or a collated ``[B, K_max, 2]`` padded with -1 (see
+        :func:`memory.tokens.batch_expert_matrix`). E is built on the device of ``lengths``.
 
         With ``"split"`` every head's share gets the self-pairs too (so each head has a target in every row).
         """
         if self.heads != "split":
             return batch_expert_matrix(pairs_list, lengths, max_len, self_pairs=self.self_pairs)
+        if isinstance(pairs_list, Tensor):  # padded [B, K_max, 2], rows of -1 are padding
+            pairs_list = [row[(row != -1).all(-1)] for row in pairs_list]
         shares = [split_pairs_across_heads(p, n_heads, mode=self.split_mode) for p in pairs_list]
         per_head = {
             h: batch_expert_matrix([s[h] for s in shares], lengths, max_len, self_pairs=self.self_pairs)
@@ -211,18 +216,26 @@ class AttentionTunerConfig:
     def loss(
         self,
         maps: Mapping[Head, Tensor],
-        pairs_list: Sequence[Tensor],
+        pairs_list: Sequence[Tensor] | Tensor,
         lengths: Tensor,
         *,
         n_heads: int,
         annotated: Tensor | None = None,
     ) -> Tensor:
-        """``lam * attention_tuner_loss(...)`` built from raw pairs: the term to add to the imitation loss."""
-        max_len = next(iter(maps.values())).shape[-1] // 2
-        device = next(iter(maps.values())).device
-        expert = self.expert_targets(pairs_list, lengths.cpu(), max_len, n_heads=n_heads)
-        expert = {k: v.to(device) for k, v in expert.items()} if isinstance(expert, dict) else expert.to(device)
-        valid = self.valid(lengths.to(device), max_len)
+        """``lam * attention_tuner_loss(...)`` built from the batch's pairs: the term to add to the imitation loss.
+
+        Args:
+            maps: captured maps of a full-sequence forward, ``[B, 2T, 2T]`` each.
+            pairs_list: list of ``[K_b, 2]`` or padded ``[B, K_max, 2]`` (-1 rows are padding).
+            lengths: ``[B]`` real steps.
+            n_heads: heads per layer of the model (for ``heads="split"``).
+            annotated: optional bool ``[B]``, trajectories whose pairs count.
+        """
+        first = next(iter(maps.values()))
+        max_len, device = first.shape[-1] // 2, first.device
+        lengths = lengths.to(device)
+        expert = self.expert_targets(pairs_list, lengths, max_len, n_heads=n_heads)
+        valid = self.valid(lengths, max_len)
         return self.lam * attention_tuner_loss(
             maps, expert, valid, normalise=self.normalise, lengths=lengths, annotated=annotated
         )

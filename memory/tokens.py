@@ -62,21 +62,23 @@ def step_mask(lengths: Tensor, max_len: int) -> Tensor:
     return torch.arange(max_len, device=lengths.device) < lengths[:, None]
 
 
-def _check_pairs(pairs: Tensor, length: int, where: str = "") -> Tensor:
-    pairs = torch.as_tensor(pairs, dtype=torch.long)
-    if pairs.numel() == 0:
-        return pairs.reshape(0, 2)
-    if pairs.ndim != 2 or pairs.shape[1] != 2:
-        raise ValueError(f"pairs{where} must have shape [K, 2] (p, q), got {tuple(pairs.shape)}")
-    p, q = pairs[:, 0], pairs[:, 1]
-    bad = (p < 0) | (q >= length) | (p > q)
-    if bad.any():
-        k = int(bad.nonzero()[0, 0])
-        raise ValueError(
-            f"pair {k}{where} (p={int(p[k])}, q={int(q[k])}) is invalid for a trajectory of {length} steps: "
-            "need 0 <= p <= q < length"
-        )
-    return pairs
+def _flatten_pairs(pairs_list: Sequence[Tensor] | Tensor, batch_size: int) -> tuple[Tensor, Tensor, Tensor]:
+    """``(trajectory, p, q)`` of every pair in a list of ``[K_b, 2]`` or a padded ``[B, K_max, 2]`` (-1 = padding)."""
+    if isinstance(pairs_list, Tensor) and pairs_list.ndim == 3:
+        if pairs_list.shape[0] != batch_size or pairs_list.shape[2] != 2:
+            raise ValueError(f"padded pairs must have shape [{batch_size}, K, 2], got {tuple(pairs_list.shape)}")
+        pairs = pairs_list.long()
+        keep = (pairs != -1).any(-1)  # a row is padding only when both entries are -1
+        b = torch.arange(batch_size, device=pairs.device)[:, None].expand(pairs.shape[:2])
+        pair_index = torch.arange(pairs.shape[1], device=pairs.device).expand(pairs.shape[:2])
+        return b[keep], pair_index[keep], pairs[keep]
+    if len(pairs_list) != batch_size:
+        raise ValueError(f"{len(pairs_list)} pair sets for {batch_size} trajectories")
+    flat = [torch.as_tensor(p, dtype=torch.long).reshape(-1, 2) for p in pairs_list]
+    device = flat[0].device if flat else None
+    b = torch.cat([torch.full((len(p),), i, dtype=torch.long, device=device) for i, p in enumerate(flat)])
+    pair_index = torch.cat([torch.arange(len(p), device=device) for p in flat])
+    return b, pair_index, torch.cat(flat) if flat else torch.zeros(0, 2, dtype=torch.long)
 
 
 def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
@@ -95,41 +97,46 @@ def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
         >>> E.nonzero().tolist()
         [[4, 0]]
     """
-    return batch_expert_matrix([pairs], torch.tensor([length]), length, self_pairs=self_pairs)[0]
+    pairs = torch.as_tensor(pairs, dtype=torch.long)
+    return batch_expert_matrix([pairs], torch.tensor([length], device=pairs.device), length, self_pairs=self_pairs)[0]
 
 
 def batch_expert_matrix(
-    pairs_list: Sequence[Tensor], lengths: Tensor, max_len: int, *, self_pairs: bool
+    pairs_list: Sequence[Tensor] | Tensor, lengths: Tensor, max_len: int, *, self_pairs: bool
 ) -> Tensor:
     """Expert matrices of a padded batch.
 
     Args:
-        pairs_list: one ``[K_b, 2]`` tensor of pairs per trajectory (``K_b`` may be 0).
+        pairs_list: one ``[K_b, 2]`` tensor of pairs per trajectory (``K_b`` may be 0), or the padded ``[B, K_max, 2]``
+            tensor of a collated batch, whose rows of ``-1`` are padding.
         lengths: ``[B]`` int64 steps per trajectory.
         max_len: padded number of steps ``T`` (``>= lengths.max()``).
         self_pairs: also set ``E[o_t, o_t] = 1`` on every real step.
 
     Returns:
-        ``[B, 2T, 2T]`` float tensor; padded rows and columns are zero.
+        ``[B, 2T, 2T]`` float tensor on the device of ``lengths``; padded rows and columns are zero.
+
+    Raises:
+        ValueError: naming the trajectory and pair, for a pair outside ``0 <= p <= q < length``.
     """
     lengths = torch.as_tensor(lengths, dtype=torch.long)
-    if len(pairs_list) != len(lengths):
-        raise ValueError(f"{len(pairs_list)} pair sets for {len(lengths)} trajectories")
-    if len(lengths) and int(lengths.max()) > max_len:
+    B, device = len(lengths), lengths.device
+    if B and int(lengths.max()) > max_len:
         raise ValueError(f"a trajectory has {int(lengths.max())} steps, more than max_len={max_len}")
-    B = len(lengths)
-    E = torch.zeros(B, 2 * max_len, 2 * max_len)
-    rows, cols, batch = [], [], []
-    for b, pairs in enumerate(pairs_list):
-        pairs = _check_pairs(pairs, int(lengths[b]), f" of trajectory {b}")
-        batch.append(torch.full((len(pairs),), b, dtype=torch.long))
-        rows.append(obs_position(pairs[:, 1]))
-        cols.append(obs_position(pairs[:, 0]))
+    b, k, pairs = (x.to(device) for x in _flatten_pairs(pairs_list, B))
+    p, q = pairs[:, 0], pairs[:, 1]
+    bad = (p < 0) | (p > q) | (q >= lengths[b])
+    if bad.any():
+        i = int(bad.nonzero()[0, 0])
+        raise ValueError(
+            f"pair {int(k[i])} of trajectory {int(b[i])} (p={int(p[i])}, q={int(q[i])}) is invalid for a trajectory "
+            f"of {int(lengths[b[i]])} steps: need 0 <= p <= q < length"
+        )
+    E = torch.zeros(B, 2 * max_len, 2 * max_len, device=device)
     if self_pairs:
-        diag = obs_position(torch.arange(max_len))
+        diag = obs_position(torch.arange(max_len, device=device))
         E[:, diag, diag] = step_mask(lengths, max_len).float()
-    if rows:
-        E[torch.cat(batch), torch.cat(rows), torch.cat(cols)] = 1.0
+    E[b, obs_position(q), obs_position(p)] = 1.0
     return E
 
 

@@ -69,6 +69,19 @@ def test_batch_expert_matrix_padding():
     assert E[:, 6:].sum() == 0
 
 
+def test_batch_expert_matrix_accepts_collated_padding():
+    pairs = [torch.tensor([[0, 2], [1, 2]]), torch.tensor([[0, 1]])]
+    padded = torch.tensor([[[0, 2], [1, 2]], [[0, 1], [-1, -1]]])
+    lengths = torch.tensor([3, 2])
+    for self_pairs in (False, True):
+        expected = batch_expert_matrix(pairs, lengths, 3, self_pairs=self_pairs)
+        assert torch.equal(batch_expert_matrix(padded, lengths, 3, self_pairs=self_pairs), expected)
+    with pytest.raises(ValueError, match="pair 1 of trajectory 1"):
+        batch_expert_matrix(torch.tensor([[[0, 2], [-1, -1]], [[0, 1], [1, 5]]]), lengths, 3, self_pairs=False)
+    with pytest.raises(ValueError, match="pair 0 of trajectory 0"):  # half-padded rows are errors, not padding
+        batch_expert_matrix(torch.tensor([[[-1, 2]], [[0, 1]]]), lengths, 3, self_pairs=False)
+
+
 @pytest.mark.parametrize("bad", [[[2, 1]], [[0, 3]], [[-1, 1]]])
 def test_expert_matrix_rejects_bad_pairs(bad):
     with pytest.raises(ValueError, match="pair 0 of trajectory 0"):
