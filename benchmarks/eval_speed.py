@@ -10,8 +10,10 @@ Usage: python benchmarks/eval_speed.py [--episodes 8] [--workers N] [--rounds 3]
 from __future__ import annotations
 
 import argparse
+import multiprocessing as mp
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import torch
@@ -35,6 +37,14 @@ def raw_steps_per_second(tasks: tuple[str, ...], steps: int = 200) -> float:
         elapsed += time.perf_counter() - start
         total += steps
     return total / elapsed
+
+
+def independent_steps_per_second(tasks: tuple[str, ...], workers: int) -> float:
+    """Upper bound for the pool: ``workers`` raw envs stepping at once in separate processes, no IPC at all."""
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        list(ex.map(raw_steps_per_second, [tasks[:1]] * workers))  # warm the processes
+        rates = list(ex.map(raw_steps_per_second, [tasks] * workers))
+    return sum(rates)
 
 
 def main() -> None:
@@ -69,7 +79,10 @@ def main() -> None:
     print(f"raw single env:        {max(raws):8.0f} steps/s  (rounds: {', '.join(f'{r:.0f}' for r in raws)})")
     print(f"EvalPool, warm:        {max(pooled):8.0f} steps/s  (rounds: {', '.join(f'{r:.0f}' for r in pooled)})")
     print(f"EvalPool first call:   {cold:8.1f} s including start-up")
+    independent = independent_steps_per_second(tasks, args.workers)
+    print(f"{args.workers} raw envs in parallel: {independent:8.0f} steps/s  (separate processes, no IPC: the ceiling)")
     print(f"ratio pool / raw:      {max(pooled) / max(raws):8.2f}")
+    print(f"ratio pool / ceiling:  {max(pooled) / independent:8.2f}")
 
 
 if __name__ == "__main__":

@@ -2,9 +2,10 @@
 
 Layout. Each task of a call gets ``envs_per_task`` concurrent episode slots; slot ``k`` of a task runs its
 episodes ``k, k + K, k + 2K, ...`` back to back, and slots are dealt round-robin to the workers, each slot
-owning one simulator (kept across calls by an :class:`EvalPool`). Every step the live slots' observations are
-stacked in slot order, the policy is called once on that batch, and each worker steps its slots with its rows
-of the actions. Which episodes are live at a step depends only on episode lengths, never on the number of
+owning one simulator (kept across calls by an :class:`EvalPool`). Slots form two groups (even and odd slot
+ids), each spread over all workers, stepped alternately: while the workers step one group, this process runs
+the policy once on the other group's live observations (stacked in slot order) and sends each worker its rows
+of the actions. Which episodes are in a batch depends only on episode lengths, never on the number of
 workers, and each episode starts from ``episode_seed(seed, task, episode, "eval")``; so results are the same
 for any worker count (and, for a batch-invariant policy, any ``envs_per_task``).
 
@@ -37,6 +38,7 @@ Policy = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 """``policy(obs [B, 39] float32, task_ids [B] int64) -> actions [B, 4]`` (CPU tensors in; any device out)."""
 
 _TARGET_SLOTS = 32  # concurrent episodes per call when envs_per_task is not given (about 30 MB each)
+_GROUPS = 2  # slot groups stepped alternately (slot id mod 2), so workers never wait for the policy
 
 
 def shard_episodes(episodes: int, rank: int, world_size: int) -> range:
@@ -179,40 +181,62 @@ class EvalPool:
         for p, task in enumerate(tasks):
             for k in range(per_task):
                 jobs = [(e, episode_seed(seed, task, e, "eval")) for e in mine[k::per_task]]
-                specs[len(slot_task) % self.workers].append((len(slot_task), task, jobs))
+                slot = len(slot_task)
+                specs[(slot // _GROUPS) % self.workers].append((slot, task, jobs))  # each worker gets every group
                 slot_task.append(p)
         slot_task_arr = np.asarray(slot_task)
         slot_ids = np.asarray(task_ids, dtype=np.int64)[slot_task_arr]
         active = [w for w in range(self.workers) if specs[w]]
+        # live[g][w] = (slot ids, observations) of group g on worker w; pending[g] = workers stepping group g.
+        live: list[dict[int, tuple[np.ndarray, np.ndarray]]] = [{} for _ in range(_GROUPS)]
+        pending: list[list[int]] = [[] for _ in range(_GROUPS)]
         bar = tqdm(total=len(tasks) * len(mine), desc="evaluate", disable=not progress, leave=False)
+
+        def dispatch(g: int) -> None:
+            entries = [(w, v) for w, v in live[g].items() if len(v[0])]
+            if not entries:
+                return
+            ids = np.concatenate([v[0] for _, v in entries])
+            obs = np.concatenate([v[1] for _, v in entries])
+            order = np.argsort(ids, kind="stable")
+            with torch.inference_mode():
+                out = policy(torch.from_numpy(obs[order]), torch.from_numpy(slot_ids[ids[order]]))
+            out = torch.as_tensor(out).detach().to("cpu", torch.float32).numpy()
+            if out.shape != (len(ids), 4):
+                raise ValueError(f"policy returned shape {out.shape}, expected {(len(ids), 4)}")
+            actions = np.empty_like(out)
+            actions[order] = np.clip(np.nan_to_num(out, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
+            start = 0
+            for w, (w_ids, _) in entries:
+                self._conns[w].send(("step", w_ids, actions[start : start + len(w_ids)]))
+                start += len(w_ids)
+            pending[g] = [w for w, _ in entries]
+
+        def absorb(w: int, msg: tuple) -> tuple[np.ndarray, np.ndarray]:
+            _, ids, obs, finished = msg
+            for slot, episode, success, _length in finished:
+                result[slot_task_arr[slot], episode] = float(success)
+            bar.update(len(finished))
+            return ids, obs
+
         try:
             for w in active:
                 self._conns[w].send(("start", specs[w], max_steps))
-            live = {w: self._recv(w)[1:3] for w in active}
-            while True:
-                live = {w: v for w, v in live.items() if len(v[0])}
-                if not live:
-                    break
-                ids = np.concatenate([v[0] for v in live.values()])
-                obs = np.concatenate([v[1] for v in live.values()])
-                order = np.argsort(ids, kind="stable")
-                with torch.inference_mode():
-                    out = policy(torch.from_numpy(obs[order]), torch.from_numpy(slot_ids[ids[order]]))
-                actions = np.empty((len(ids), 4), dtype=np.float32)
-                out = torch.as_tensor(out).detach().to("cpu", torch.float32).numpy()
-                if out.shape != actions.shape:
-                    raise ValueError(f"policy returned shape {out.shape}, expected {actions.shape}")
-                actions[order] = np.clip(np.nan_to_num(out, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
-                start = 0
-                for w, (w_ids, _) in live.items():
-                    self._conns[w].send(("step", w_ids, actions[start : start + len(w_ids)]))
-                    start += len(w_ids)
-                for w in list(live):
-                    _, w_ids, w_obs, finished = self._recv(w)
-                    live[w] = (w_ids, w_obs)
-                    for slot, episode, success, _length in finished:
-                        result[slot_task_arr[slot], episode] = float(success)
-                    bar.update(len(finished))
+            for w in active:
+                ids, obs = absorb(w, self._recv(w))
+                for g in range(_GROUPS):
+                    mask = ids % _GROUPS == g
+                    live[g][w] = (ids[mask], obs[mask])
+            # Two groups in flight: while the workers step one, this process runs the policy on the other, so
+            # neither side waits for the other. A group's batch does not depend on the worker count.
+            for g in range(_GROUPS):
+                dispatch(g)
+            while any(pending):
+                for g in range(_GROUPS):
+                    workers, pending[g] = pending[g], []
+                    for w in workers:
+                        live[g][w] = absorb(w, self._recv(w))
+                    dispatch(g)
         except BaseException:
             self.close()  # a half-finished exchange leaves the pipes out of step
             raise

@@ -94,8 +94,9 @@ def eval_worker(conn: Connection) -> None:
     Requests and replies:
         ``("start", slots, max_steps)`` with ``slots = [(slot_id, task, [(episode, seed), ...]), ...]``
         -> ``("obs", ids, obs, finished)``;
-        ``("step", ids, actions)`` -> ``("obs", ids, obs, finished)``, where ``ids`` are the live slots in
-        increasing order, ``obs`` their observations [n, 39] and ``finished`` a list of
+        ``("step", ids, actions)`` -> ``("obs", ids, obs, finished)``: the slots named in the request are
+        stepped; the reply's ``ids`` are those of them (all slots, after ``start``) still live, in request
+        order, ``obs`` their observations [n, 39] and ``finished`` a list of
         ``(slot_id, episode, success, length)``. A slot whose episode ends starts its next job at once.
         Errors come back as ``("error", traceback_text)``.
     """
@@ -104,8 +105,8 @@ def eval_worker(conn: Connection) -> None:
     slots: dict[int, _Slot] = {}
     max_steps = 0
 
-    def reply(finished: list) -> None:
-        ids = sorted(slots)
+    def reply(finished: list, ids: list[int]) -> None:
+        ids = [i for i in ids if i in slots]
         obs = np.stack([slots[i].obs for i in ids]) if ids else np.zeros((0, 39), np.float32)
         conn.send(("obs", np.asarray(ids, dtype=np.int64), obs, finished))
 
@@ -135,7 +136,7 @@ def eval_worker(conn: Connection) -> None:
                     slot = _Slot(envs[key], jobs)
                     if slot.start_next():
                         slots[slot_id] = slot
-                reply([])
+                reply([], sorted(slots))
             elif msg[0] == "step":
                 _, ids, actions = msg
                 finished = []
@@ -147,7 +148,7 @@ def eval_worker(conn: Connection) -> None:
                         finished.append((slot_id, slot.episode, bool(info["success"]), slot.t))
                         if not slot.start_next():
                             del slots[slot_id]
-                reply(finished)
+                reply(finished, ids.tolist())
             else:
                 raise ValueError(f"unknown request {msg[0]!r}")
         except Exception:
