@@ -96,6 +96,14 @@ class CausalSelfAttention(nn.Module):
         self.in_proj = nn.Linear(d_model, 3 * d_model)
         self.out_proj = nn.Linear(d_model, d_model)
         self._attention_hooks: OrderedDict[int, tuple[tuple[int, ...], AttentionHook]] = OrderedDict()
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Initialise as ``nn.MultiheadAttention`` does (the thesis' layer): Xavier-uniform in-projection, zero biases."""
+        nn.init.xavier_uniform_(self.in_proj.weight)
+        nn.init.zeros_(self.in_proj.bias)
+        self.out_proj.reset_parameters()
+        nn.init.zeros_(self.out_proj.bias)
 
     def register_attention_hook(self, heads: Iterable[int], hook: AttentionHook) -> RemovableHandle:
         """Ask for the softmax probabilities of ``heads`` on every forward pass.

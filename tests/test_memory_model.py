@@ -241,6 +241,18 @@ def test_capture_leaves_outputs_unchanged():
     assert all(not layer.self_attention._attention_hooks for layer in model.layers)
 
 
+def test_capture_leaves_training_outputs_unchanged():
+    model = tiny_model().train()
+    obs, actions, lengths = minigrid_batch()
+    torch.manual_seed(5)
+    ref = model(obs, actions, lengths)
+    torch.manual_seed(5)
+    with AttentionCapture(model, heads=[(0, 0)]) as cap:
+        out = model(obs, actions, lengths)
+    assert torch.equal(out, ref)  # same dropout draws: the capture consumes no randomness
+    assert cap.maps[(0, 0)].requires_grad
+
+
 def test_captured_map_is_the_attention_that_was_applied():
     torch.manual_seed(0)
     attn = CausalSelfAttention(8, 2).eval()
