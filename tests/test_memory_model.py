@@ -369,3 +369,26 @@ def test_memory_transformer_accepts_any_embedder():
     model = MemoryTransformer(obs_embedder=embed, num_actions=3, d_model=16, n_layers=1, n_heads=4, d_ff=32)
     out = model(torch.randn(2, 3, 2, 3), torch.zeros(2, 3, dtype=torch.long), torch.tensor([3, 1]))
     assert out.shape == (2, 3, 3)
+
+
+def test_split_loss_on_four_heads_with_nature_cnn():
+    """The thesis' split option on Searing Spotlights: every earlier step, dealt across 4 heads of layer 0."""
+    model = tiny_model(kind="nature", n_heads=4)
+    B, T = 2, 4
+    obs = torch.randint(0, 255, (B, T, 84, 84, 3), dtype=torch.uint8)
+    actions = torch.randint(0, 4, (B, T))
+    lengths = torch.tensor([4, 3])
+    every_earlier = [torch.tensor([[p, q] for q in range(1, n) for p in range(q)]) for n in lengths.tolist()]
+    padded = torch.full((B, 6, 2), -1)
+    for b, pairs in enumerate(every_earlier):
+        padded[b, : len(pairs)] = pairs
+    cfg = AttentionTunerConfig(heads="split")
+    heads = cfg.capture_heads(n_layers=model.n_layers, n_heads=model.n_heads)
+    assert heads == [(0, h) for h in range(4)]
+    with AttentionCapture(model, heads=heads) as cap:
+        logits = model(obs, actions, lengths)
+    from_list = cfg.loss(cap.maps, every_earlier, lengths, n_heads=4)
+    from_padded = cfg.loss(cap.maps, padded, lengths, n_heads=4)
+    torch.testing.assert_close(from_list, from_padded)
+    (imitation_loss(logits, actions, lengths) + from_list).backward()
+    assert torch.isfinite(model.layers[0].self_attention.in_proj.weight.grad).all()
