@@ -96,8 +96,8 @@ def attention_tuner_loss(
     losses = []
     for head, A in maps.items():
         E = expert[head] if isinstance(expert, Mapping) else expert
+        A = A.float().clamp(eps, 1 - eps)  # float32: 1 - 1e-6 rounds to 1 in half precision
         E = E.to(A.device, A.dtype)
-        A = A.clamp(eps, 1 - eps)
         bce = -(E * torch.log(A) + (1 - E) * torch.log1p(-A))
         losses.append((bce * weight).sum() / denom.clamp_min(1))
     return torch.stack(losses).mean()
