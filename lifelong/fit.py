@@ -164,7 +164,7 @@ def fit_stream(
         plugins=[AtomicCheckpointIO()],
         enable_progress_bar=cfg.trainer.progress_bar,
         enable_model_summary=False,
-        log_every_n_steps=1,  # the learner decides how often it logs (train.log_every_n_steps)
+        log_every_n_steps=cfg.train.log_every_n_steps,
         num_sanity_val_steps=0,
         limit_val_batches=0,
         default_root_dir=str(run.path),
@@ -298,7 +298,21 @@ def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
         if k in ("average_success", "forgetting", "forward_transfer")), flush=True)
 
 
+_QUIET = (  # known-harmless library notices that would bury the run's own output
+    r".*overridden `transfer_batch_to_device`.*",
+    r".*isinstance\(treespec, LeafSpec\).*",
+    r".*`weights_only` was not set.*",
+    r".*all_gather is deprecated.*",
+    r".*smaller than the logging interval.*",
+    r".*litlogger.*",
+)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    import warnings
+
+    for pattern in _QUIET:
+        warnings.filterwarnings("ignore", message=pattern)
     args = parse_args(argv)
     try:
         child_dir = os.environ.get(RUN_DIR_ENV) if os.environ.get("LOCAL_RANK", "0") != "0" else None

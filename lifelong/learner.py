@@ -153,10 +153,9 @@ class Learner(pl.LightningModule):
                     raise ValueError(f"loss term {name!r} is defined twice (strategy {strategy.name!r})")
                 terms[name] = value
                 total = total + value
-        if self.global_step % self.hparams.log_every_n_steps == 0:
-            logs = {"loss/bc": bc.detach(), "loss/total": total.detach()}
-            logs.update({f"loss/{k}": v.detach() for k, v in terms.items()})
-            self.log_dict(logs, on_step=True, on_epoch=False, batch_size=batch.shape[0])
+        logs = {"loss/bc": bc.detach(), "loss/total": total.detach()}
+        logs.update({f"loss/{k}": v.detach() for k, v in terms.items()})
+        self.log_dict(logs, on_step=True, on_epoch=False, batch_size=batch.shape[0])
         return total
 
     def configure_optimizers(self) -> torch.optim.Optimizer:

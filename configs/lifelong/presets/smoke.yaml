@@ -4,6 +4,7 @@ train:
   batch_size: 64
   lr: 1.0e-3
   hidden: 64
+  log_every_n_steps: 1
 data:
   demos_per_task: 3
   max_steps: 200

@@ -1,0 +1,194 @@
+"""The strategy contract on synthetic data (no simulator): loss terms, batch sources, bucket and task events
+(including across an interrupted and resumed fit), composition conflicts, stream positions."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from configs import RunFolder
+from envs.metaworld import BucketPart, get_benchmark
+from lifelong.config import LifelongConfig, load_config
+from lifelong.data import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY, BatchSource, EpochBatches
+from lifelong.fit import build_strategies, fit_stream
+from lifelong.strategy import Strategy, check_composition
+from lifelong.stream import Stream, StreamBucket
+from configs import UsageError
+
+
+def synthetic_demos(num_tasks: int, *, n_traj: int = 4, length: int = 10) -> dict[int, TensorDict]:
+    out = {}
+    for k in range(num_tasks):
+        g = torch.Generator().manual_seed(k)
+        n = n_traj * length
+        out[k] = TensorDict({
+            OBS: torch.randn(n, 39, generator=g), ACTION: torch.rand(n, 4, generator=g) * 2 - 1,
+            TIMESTEP: torch.arange(n) % length, TRAJECTORY: torch.arange(n) // length,
+        }, batch_size=[n])
+    return out
+
+
+def hard_stream(num_tasks: int, epochs: int) -> Stream:
+    return Stream(task_names=tuple(f"t{k}" for k in range(num_tasks)), hard_boundaries=True, buckets=tuple(
+        StreamBucket(index=k, parts=(BucketPart(task=k, start=0.0, stop=1.0),), epochs=epochs)
+        for k in range(num_tasks)))
+
+
+def small_config(**train) -> LifelongConfig:
+    cfg = load_config(preset="smoke", strategies=["finetune"])
+    cfg.data.demos_per_task = 4
+    cfg.train.batch_size = 8
+    cfg.train.hidden = 16
+    cfg.train.layers = 2
+    cfg.train.log_every_n_steps = 1
+    cfg.trainer.progress_bar = False
+    cfg.trainer.accelerator = "cpu"
+    for k, v in train.items():
+        setattr(cfg.train, k, v)
+    return cfg
+
+
+class Recorder(Strategy):
+    """Records every event it receives into a shared list (which survives a simulated kill)."""
+
+    name = "recorder"
+
+    def __init__(self, log: list, *, fail_at_epoch: int | None = None) -> None:
+        self.events = log
+        self.fail_at_epoch = fail_at_epoch
+
+    def on_bucket_start(self, trainer, learner, bucket_index, bucket):
+        self.events.append(("bucket_start", bucket_index))
+
+    def on_bucket_end(self, trainer, learner, bucket_index, bucket):
+        self.events.append(("bucket_end", bucket_index))
+
+    def on_task_start(self, trainer, learner, task, bucket_index):
+        self.events.append(("task_start", task))
+
+    def on_task_end(self, trainer, learner, task, bucket_index):
+        self.events.append(("task_end", task))
+
+    def on_train_epoch_start(self, trainer, pl_module):
+        if self.fail_at_epoch is not None and trainer.current_epoch == self.fail_at_epoch:
+            raise KeyboardInterrupt  # the closest in-process stand-in for a kill
+
+
+class ToyPenalty(Strategy):
+    name = "toy"
+
+    def loss_terms(self, learner, batch):
+        return {"toy": 0.5 + 0.0 * learner.net[0].weight.sum()}
+
+
+def _fit(tmp_path: Path, name: str, stream: Stream, strategies, cfg=None, ckpt=None, demos=None):
+    cfg = cfg or small_config()
+    run = RunFolder(tmp_path / name) if (tmp_path / name).exists() else RunFolder.create(tmp_path / name, prefix="")
+    return fit_stream(cfg, run=run, stream=stream, strategies=strategies, demos=demos or synthetic_demos(3),
+                      ckpt_path=ckpt)
+
+
+def test_bucket_and_task_events_fire_once_in_order(tmp_path):
+    log: list = []
+    _fit(tmp_path, "run", hard_stream(3, 2), [Recorder(log)])
+    expected = []
+    for b in range(3):
+        expected += [("bucket_start", b), ("task_start", b), ("task_end", b), ("bucket_end", b)]
+    assert log == expected
+    assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == [
+        "bucket-01.ckpt", "bucket-02.ckpt", "bucket-03.ckpt", "last.ckpt"]
+
+
+def test_task_events_do_not_fire_on_a_blurry_stream(tmp_path):
+    bench = get_benchmark("bb10")
+    stream = Stream.from_benchmark(bench, epochs_per_bucket=1)
+    stream = stream.replace(buckets=stream.buckets[:3])  # the first three BB10 buckets
+    log: list = []
+    cfg = small_config()
+    cfg.data.demos_per_task = 4
+    _fit(tmp_path, "run", stream, [Recorder(log)], cfg=cfg, demos=synthetic_demos(10))
+    assert log == [("bucket_start", 0), ("bucket_end", 0), ("bucket_start", 1), ("bucket_end", 1),
+                   ("bucket_start", 2), ("bucket_end", 2)]
+
+
+def test_events_fire_once_across_an_interrupted_fit_and_weights_match(tmp_path):
+    stream = hard_stream(3, 2)
+    # Uninterrupted reference.
+    ref_log: list = []
+    _, ref = _fit(tmp_path, "ref", stream, [Recorder(ref_log)])
+    # Interrupted in the middle of bucket 2 (epoch 3 is its second epoch), then resumed from last.ckpt.
+    log: list = []
+    with contextlib.suppress(KeyboardInterrupt, SystemExit):
+        _fit(tmp_path, "cut", stream, [Recorder(log, fail_at_epoch=3)])
+    assert log[-1] == ("task_start", 1)
+    ckpt = RunFolder(tmp_path / "cut").last_checkpoint()
+    assert ckpt is not None
+    _, resumed = _fit(tmp_path, "cut", stream, [Recorder(log)], ckpt=ckpt)
+    assert log == ref_log  # bucket 2's start did not fire twice, every end fired once
+    for (k, a), (_, b) in zip(ref.state_dict().items(), resumed.state_dict().items()):
+        assert torch.equal(a, b), k
+
+
+def test_loss_terms_are_added_and_logged_by_name(tmp_path):
+    stream = hard_stream(1, 1)
+    trainer, learner = _fit(tmp_path, "run", stream, [ToyPenalty()])
+    rows = list(csv.DictReader(open(tmp_path / "run" / "logs" / "csv" / "metrics.csv")))
+    rows = [r for r in rows if r.get("loss/toy")]
+    assert rows, "loss/toy was not logged"
+    for r in rows:
+        assert float(r["loss/toy"]) == pytest.approx(0.5)
+        assert float(r["loss/total"]) == pytest.approx(float(r["loss/bc"]) + 0.5, rel=1e-5)
+
+
+def _source(n: int, task: int) -> BatchSource:
+    td = TensorDict({OBS: torch.zeros(n, 39), ACTION: torch.zeros(n, 4), TASK: torch.full((n,), task)},
+                    batch_size=[n])
+    return BatchSource.from_tensordict(td, weight=0.75)
+
+
+def test_batch_source_mixes_at_the_stated_proportion():
+    current = TensorDict({OBS: torch.zeros(100, 39), ACTION: torch.zeros(100, 4), TASK: torch.zeros(100, dtype=torch.long)},
+                         batch_size=[100])
+    batches = list(EpochBatches(current, {"replay": _source(50, 7)}, batch_size=32, seed=0))
+    total = sum(b.shape[0] for b in batches)
+    replay = sum(int((b[TASK] == 7).sum()) for b in batches)
+    assert sum(int((b[TASK] == 0).sum()) for b in batches) == 100  # one pass over the current bucket
+    assert replay / total == pytest.approx(0.75, abs=0.01)
+    assert all(abs(int((b[TASK] == 7).sum()) - 24) <= 1 for b in batches)  # fixed share in every batch
+
+
+def test_ddp_ranks_get_disjoint_equal_shards():
+    current = TensorDict({OBS: torch.arange(90.0)[:, None].expand(90, 39), ACTION: torch.zeros(90, 4),
+                          TASK: torch.zeros(90, dtype=torch.long)}, batch_size=[90])
+    ranks = [list(EpochBatches(current, {}, batch_size=8, seed=3, rank=r, world_size=2)) for r in range(2)]
+    assert len(ranks[0]) == len(ranks[1])
+    seen = torch.cat([b[OBS][:, 0] for r in ranks for b in r])
+    assert set(seen.long().tolist()) == set(range(90))
+
+
+def test_composition_conflicts_and_unknown_names_are_refused():
+    with pytest.raises(UsageError, match="accepted: finetune, multitask"):
+        build_strategies(["nope"], {})
+    with pytest.raises(UsageError, match="named twice"):
+        build_strategies(["finetune", "finetune"], {})
+
+    class Packish(Strategy):
+        name = "packnet"
+
+    multitask = build_strategies(["multitask"], {})[0]
+    with pytest.raises(ValueError, match="conflict"):
+        check_composition([Packish(), multitask])
+
+
+def test_stream_positions_and_multitask_single_bucket():
+    s = Stream.from_benchmark(get_benchmark("cw20"), epochs_per_bucket=3)
+    assert s.total_epochs == 60 and s.position(0) == (0, 0) and s.position(59) == (19, 2)
+    assert s.bucket_tasks == list(range(10)) * 2
+    merged = build_strategies(["multitask"], {})[0].adapt_stream(s)
+    assert merged.num_buckets == 1 and not merged.hard_boundaries and merged.bucket_tasks is None
+    assert merged.buckets[0].tasks == tuple(range(10)) and merged.buckets[0].epochs == 3

@@ -1,0 +1,116 @@
+"""The front door end to end on real Meta-World pieces at smoke sizes: every output, kill -9 and resume, the CLI's
+errors, the NaN guard, a Multitask run, and a 2-process DDP run (gloo)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from lifelong.fit import main
+
+TASKS = "hammer,push-wall"
+
+
+@pytest.fixture(scope="session")
+def demo_cache(tmp_path_factory) -> Path:
+    """Demonstrations of the two smoke tasks, collected once for the whole session."""
+    from envs.metaworld import collect_demonstrations
+
+    root = tmp_path_factory.mktemp("demos")
+    for task in TASKS.split(","):
+        collect_demonstrations(task, n=3, max_steps=200, seed=0, cache_dir=root, progress=False)
+    return root
+
+
+def common(cache: Path, tmp: Path, *extra: str) -> list[str]:
+    return ["--tasks", TASKS, "--preset", "smoke", "--accelerator", "cpu",
+            "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp / 'reference'}",
+            "--set", "trainer.progress_bar=false", *extra]
+
+
+def weights(run: Path) -> dict[str, torch.Tensor]:
+    return torch.load(run / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+
+
+def test_two_task_smoke_run_writes_every_output(demo_cache, tmp_path):
+    run = tmp_path / "run"
+    assert main(common(demo_cache, tmp_path, "--run-dir", str(run))) == 0
+    for name in ("config.yaml", "metrics.json", "success_matrix.csv", "success_matrix.png",
+                 "checkpoints/last.ckpt", "checkpoints/bucket-01.ckpt", "checkpoints/bucket-02.ckpt",
+                 "logs/csv/metrics.csv"):
+        assert (run / name).is_file(), name
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["num_buckets"] == 2 and len(m["success_matrix"]) == 3
+    assert {"average_success", "forgetting", "forward_transfer_fixed_ref_0.5"} <= set(m)
+    assert "forward_transfer" not in m and m["forward_transfer_reference"].startswith("missing")
+    assert "loss/bc" in (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
+
+
+def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
+    args = common(demo_cache, tmp_path, "--set", "train.epochs_per_bucket=25")
+    ref = tmp_path / "ref"
+    assert main([*args, "--run-dir", str(ref)]) == 0
+
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "lifelong.fit", *args, "--run-dir", str(cut)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 300
+        while not (cut / "checkpoints" / "bucket-01.ckpt").exists():
+            assert proc.poll() is None, "the run ended before its first bucket checkpoint"
+            assert time.time() < deadline
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
+    assert main(["--resume", str(cut)]) == 0
+    a, b = json.loads((ref / "metrics.json").read_text()), json.loads((cut / "metrics.json").read_text())
+    assert a == b
+    wa, wb = weights(ref), weights(cut)
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+@pytest.mark.parametrize("flags, accepted", [
+    (["--strategy", "nope"], "accepted: finetune, multitask"),
+    (["--benchmark", "cw11"], "accepted: cw10, cw20, bb10"),
+    (["--preset", "huge"], "accepted: smoke, small, paper"),
+    (["--tasks", "hammer,not-a-task"], "hammer-v3"),
+    (["--set", "train.lrr=1"], "train.lrr"),
+    (["--set", "train.batch_size=big"], "train.batch_size"),
+])
+def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
+    assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and accepted in err
+
+
+def test_nan_loss_stops_with_bucket_and_step(demo_cache, tmp_path, capsys):
+    assert main(common(demo_cache, tmp_path, "--set", "train.lr=.inf", "--run-dir", str(tmp_path / "r"))) == 1
+    err = capsys.readouterr().err
+    assert "bucket 1/2 (hammer-v3)" in err and "global step" in err
+
+
+def test_multitask_smoke_is_one_bucket(demo_cache, tmp_path):
+    run = tmp_path / "mt"
+    assert main(common(demo_cache, tmp_path, "--strategy", "multitask", "--run-dir", str(run))) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["num_buckets"] == 1 and "forgetting" not in m and m["strategies"] == ["multitask"]
+
+
+def test_ddp_two_processes_complete_a_smoke_stream(demo_cache, tmp_path):
+    run = tmp_path / "ddp"
+    env = {k: v for k, v in os.environ.items() if k not in ("LOCAL_RANK", "LONGHORIZON_RUN_DIR")}
+    out = subprocess.run([sys.executable, "-m", "lifelong.fit", *common(demo_cache, tmp_path, "--devices", "2"),
+                          "--run-dir", str(run)], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-3000:]
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["num_buckets"] == 2 and len(m["success_matrix"]) == 3
