@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Iterable, Literal, Sequence
 
 import torch
@@ -99,7 +99,7 @@ class CausalSelfAttention(nn.Module):
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
-        """Initialise as ``nn.MultiheadAttention`` does (the thesis' layer): Xavier-uniform in-projection, zero biases."""
+        """Initialise as ``nn.MultiheadAttention`` (the thesis' layer): Xavier-uniform in-projection, zero biases."""
         nn.init.xavier_uniform_(self.in_proj.weight)
         nn.init.zeros_(self.in_proj.bias)
         self.out_proj.reset_parameters()
