@@ -130,6 +130,21 @@ def test_env_randomises_every_reset_and_replays_from_a_seed():
     assert episode_seed(0, "push-v3", 5, "demo") != s
 
 
+def test_env_passes_check_env_and_pickles():
+    import pickle
+
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("longhorizon/MetaWorld-v3", task="window-close", seed=0).unwrapped
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # unbounded Box warnings: Meta-World's observation bounds are inf
+        check_env(env, skip_render_check=True)
+    copy = pickle.loads(pickle.dumps(env))
+    s = episode_seed(1, "window-close-v3", 0)
+    np.testing.assert_array_equal(copy.reset(seed=s)[0], env.reset(seed=s)[0])
+
+
 def test_env_truncates_at_200_not_earlier():
     env = make_env("faucet-close-v3", seed=0)
     env.reset(seed=1)
@@ -267,3 +282,12 @@ def test_pool_shuts_down_workers_on_error():
     assert p.closed and not any(proc.is_alive() for proc in procs)
     with pytest.raises(RuntimeError, match="closed"):
         p.evaluate(_zero, tasks=FAST[:1], task_ids=[0], episodes=1, seed=0)
+
+
+def test_dead_worker_is_reported():
+    p = EvalPool(workers=1)
+    p._processes[0].kill()
+    p._processes[0].join()
+    with pytest.raises(RuntimeError, match="died"):
+        p.evaluate(_zero, tasks=FAST[:1], task_ids=[0], episodes=1, seed=0)
+    assert p.closed

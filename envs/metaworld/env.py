@@ -117,6 +117,14 @@ class MetaWorldEnv(gym.Env):
     def close(self) -> None:
         self._env.close()
 
+    def __reduce__(self) -> tuple:
+        # MuJoCo state does not pickle; a copy is a fresh simulator of the same task (call reset(seed=...)).
+        return (_rebuild, (self.task, self.max_episode_steps))
+
+
+def _rebuild(task: str, max_episode_steps: int) -> MetaWorldEnv:
+    return MetaWorldEnv(task=task, max_episode_steps=max_episode_steps)
+
 
 def make_env(task: str, seed: int, *, max_episode_steps: int = MAX_EPISODE_STEPS) -> MetaWorldEnv:
     """Build one Meta-World task env with positions randomised at every reset.

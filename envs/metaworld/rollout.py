@@ -131,8 +131,17 @@ class EvalPool:
         """Stop the workers (idempotent)."""
         self._finalizer()
 
+    def _send(self, w: int, msg: tuple) -> None:
+        try:
+            self._conns[w].send(msg)
+        except OSError as err:
+            raise RuntimeError(f"evaluation worker {w} died (exit code {self._processes[w].exitcode})") from err
+
     def _recv(self, w: int) -> tuple:
-        msg = self._conns[w].recv()
+        try:
+            msg = self._conns[w].recv()
+        except (EOFError, OSError) as err:
+            raise RuntimeError(f"evaluation worker {w} died (exit code {self._processes[w].exitcode})") from err
         if msg[0] == "error":
             raise RuntimeError(f"evaluation worker {w} failed:\n{msg[1]}")
         return msg
@@ -208,7 +217,7 @@ class EvalPool:
             actions[order] = np.clip(np.nan_to_num(out, nan=0.0, posinf=1.0, neginf=-1.0), -1.0, 1.0)
             start = 0
             for w, (w_ids, _) in entries:
-                self._conns[w].send(("step", w_ids, actions[start : start + len(w_ids)]))
+                self._send(w, ("step", w_ids, actions[start : start + len(w_ids)]))
                 start += len(w_ids)
             pending[g] = [w for w, _ in entries]
 
@@ -221,7 +230,7 @@ class EvalPool:
 
         try:
             for w in active:
-                self._conns[w].send(("start", specs[w], max_steps))
+                self._send(w, ("start", specs[w], max_steps))
             for w in active:
                 ids, obs = absorb(w, self._recv(w))
                 for g in range(_GROUPS):
