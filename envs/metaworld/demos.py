@@ -165,7 +165,10 @@ def collect_demonstrations(
         return hit[0]
     workers = workers or os.cpu_count() or 1
     td = _rollout(task, n=n, max_steps=max_steps, seed=seed, workers=workers, progress=progress)
-    cache.save(root, key, td, demo_stats(td))
+    try:
+        cache.save(root, key, td, demo_stats(td))
+    except OSError as err:  # an unwritable cache costs a recollection next time, not this run
+        warnings.warn(f"could not cache demonstrations under {root}: {err}", stacklevel=2)
     return td
 
 
