@@ -1,0 +1,483 @@
+"""``python -m memory.fit``: train the memory Transformer on a task, with AttentionTuner or vanilla, and evaluate it.
+
+Presets are composed in order: ``configs/memory/base.yaml`` (the thesis' settings), ``tasks/<task>.yaml``,
+``methods/<method>.yaml``, ``presets/<preset>.yaml`` (its ``per_task.<task>`` section last), then the flags
+(``--annotated-fraction``, ``--annotation-noise``, ``--accelerator``) and ``--set key=value`` overrides. The resolved
+config is saved in the run folder, and ``--resume RUN_DIR`` continues from it after a kill with the same results.
+
+Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic), ``logs/`` (CSV, TensorBoard when
+installed), ``metrics.json`` (success rate, held-out accuracy, settings) and ``attention.png`` (every head's learned
+attention beside the expert matrix E, for a held-out trajectory).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from configs import CONFIG_ROOT, RunFolder, UsageError, check_choice, compose, from_dict, load_yaml, to_dict
+from configs.errors import ConfigError
+
+MEMORY_CONFIGS = CONFIG_ROOT / "memory"
+
+EXAMPLES = """\
+examples:
+  python -m memory.fit --task hallway --method attention-tuner --preset smoke
+  python -m memory.fit --task hallway --method vanilla --preset small --seed 2 --run-dir runs/hallway-vanilla-2
+  python -m memory.fit --task hallway --method attention-tuner --preset small --annotated-fraction 0.01
+  python -m memory.fit --task hallway --method attention-tuner --preset paper --annotation-noise 1.0 --accelerator gpu
+  python -m memory.fit --task counting --method attention-tuner --preset small --set train.lr=3e-4 --set data.n=2000
+  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000
+
+exit codes: 0 done, 2 bad usage (unknown name, malformed config: the message names the key)
+"""
+
+
+# ------------------------------------------------------------------------------------------------------ config
+
+
+@dataclass
+class DataConfig:
+    """Demonstrations: how many, from which env settings, and the annotation ablations."""
+
+    n: int = 5000
+    seed: int = 0  # dataset seed: runs of every method and seed share one dataset
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    val_fraction: float = 0.05
+    annotated_fraction: float = 1.0
+    annotation_noise: float = 0.0
+    noise_q: bool = False  # also perturb q (the thesis' second imprecise-annotation table)
+    workers: int | None = None
+    cache_dir: str | None = None
+
+
+@dataclass
+class ModelConfig:
+    """The causal Transformer (thesis appendix)."""
+
+    d_model: int = 512
+    n_layers: int = 4
+    n_heads: int = 2
+    d_ff: int = 2048
+    dropout: float = 0.1
+    max_steps: int | None = None  # positional table; default: the env's step limit
+
+
+@dataclass
+class TunerConfig:
+    """The AttentionTuner memory loss (memory.loss.AttentionTunerConfig); lam 0 is the vanilla Transformer."""
+
+    lam: float = 10.0
+    layers: list[int] = field(default_factory=lambda: [0])
+    heads: Literal["one", "all", "split"] = "one"
+    head: int = 0
+    self_pairs: bool = True
+    normalise: Literal["causal", "square"] = "causal"
+    rows: Literal["all", "obs"] = "all"
+    split_mode: Literal["interleave", "contiguous"] = "interleave"
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation (thesis: Adam 1e-4, betas (0.9, 0.999), eps 1e-8, batch 64; epochs per task and method)."""
+
+    epochs: int | None = None
+    epochs_by_method: dict[str, int] = field(default_factory=dict)
+    batch_size: int = 64
+    lr: float = 1e-4
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    accelerator: str = "auto"
+    precision: str = "32-true"
+    threads: int | None = None  # torch threads in the main process; default every core
+    val_every_n_epochs: int = 1
+    log_every_n_steps: int = 10
+    progress_bar: bool | None = None  # default: when stderr is a terminal
+
+
+@dataclass
+class EvalConfig:
+    """Success rate by rollouts (thesis: 1000 trials)."""
+
+    trials: int = 1000
+    workers: int | None = None  # default every core
+    wave: int = 64
+    every_n_epochs: int = 0  # also a quick in-process success estimate during training (0: off)
+    trials_during_training: int = 100
+
+
+@dataclass
+class MemoryConfig:
+    task: str = "hallway"
+    method: str = "attention-tuner"
+    preset: str = "paper"
+    seed: int = 1
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    tuner: TunerConfig = field(default_factory=TunerConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    plots: bool = True
+
+    def epochs(self) -> int:
+        if self.train.epochs is not None:
+            return self.train.epochs
+        if self.method in self.train.epochs_by_method:
+            return self.train.epochs_by_method[self.method]
+        raise ConfigError(f"config key 'train.epochs' is not set and 'train.epochs_by_method' has no {self.method!r}")
+
+    def validate(self) -> None:
+        checks = [
+            ("data.n", self.data.n >= 2, "must be >= 2"),
+            ("data.val_fraction", 0.0 <= self.data.val_fraction < 1.0, "must be in [0, 1)"),
+            ("data.annotated_fraction", 0.0 <= self.data.annotated_fraction <= 1.0, "must be in [0, 1]"),
+            ("data.annotation_noise", self.data.annotation_noise >= 0.0, "must be >= 0"),
+            ("train.batch_size", self.train.batch_size >= 1, "must be >= 1"),
+            ("train.lr", self.train.lr > 0, "must be > 0"),
+            ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
+            ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
+            ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
+            ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
+        ]
+        for key, ok, why in checks:
+            if not ok:
+                raise ConfigError(f"config key {key!r} {why}, got {_get(self, key)!r}")
+        for layer in self.tuner.layers:
+            if not 0 <= layer < self.model.n_layers:
+                raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is {self.model.n_layers}")
+        if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
+            raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is {self.model.n_heads}")
+        self.epochs()
+
+
+def _get(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _names(folder: str) -> list[str]:
+    return sorted(p.stem for p in (MEMORY_CONFIGS / folder).glob("*.yaml"))
+
+
+def accepted_tasks() -> list[str]:
+    from memory.data import TASKS
+
+    return [t for t in _names("tasks") if t in TASKS]
+
+
+def build_config(
+    *,
+    task: str,
+    method: str,
+    preset: str,
+    seed: int = 1,
+    overrides: list[str] | tuple[str, ...] = (),
+    extra: dict[str, Any] | None = None,
+) -> MemoryConfig:
+    """Compose the presets of a run (see the module docstring) into a validated :class:`MemoryConfig`.
+
+    Raises:
+        UsageError: an unknown task, method or preset (listing the accepted ones).
+        ConfigError: a malformed config, naming the key.
+    """
+    check_choice(task, accepted_tasks(), what="task")
+    check_choice(method, _names("methods"), what="method")
+    check_choice(preset, _names("presets"), what="preset")
+    preset_layer = load_yaml(MEMORY_CONFIGS / "presets" / f"{preset}.yaml")
+    per_task = preset_layer.pop("per_task", {}) or {}
+    if not isinstance(per_task, dict):
+        raise ConfigError(f"config key 'per_task' of preset {preset!r} must be a mapping")
+    layers: list[Any] = [
+        MEMORY_CONFIGS / "base.yaml",
+        MEMORY_CONFIGS / "tasks" / f"{task}.yaml",
+        MEMORY_CONFIGS / "methods" / f"{method}.yaml",
+        preset_layer,
+        per_task.get(task, {}) or {},
+        {"task": task, "method": method, "preset": preset, "seed": seed},
+        extra or {},
+    ]
+    cfg = compose(MemoryConfig, layers, overrides=list(overrides))
+    cfg.validate()
+    return cfg
+
+
+# ----------------------------------------------------------------------------------------------------- running
+
+
+class SeededBatchSampler:
+    """Shuffled batches whose order depends only on ``(seed, epoch)``.
+
+    Lightning creates (and prefetches from) the training iterator before it calls ``set_epoch`` and before
+    ``on_train_epoch_start``, so a sampler drawing from the global RNG, or reading its epoch from ``set_epoch``
+    alone, would shuffle the first epoch after a resume differently. This one takes its epoch from ``start_epoch``
+    (the resumed epoch), counts epochs itself, and checks that Lightning agrees.
+    """
+
+    def __init__(self, indices, *, batch_size: int, seed: int, start_epoch: int = 0) -> None:
+        import torch
+
+        self.indices = torch.as_tensor(indices, dtype=torch.long)
+        self.batch_size, self.seed = int(batch_size), int(seed)
+        self.next_epoch = int(start_epoch)
+        self.started: int | None = None  # the epoch of the iteration begun last
+        self.sampler = self  # Lightning calls set_epoch on batch_sampler.sampler
+
+    def set_epoch(self, epoch: int) -> None:
+        if self.started == epoch:
+            return  # the iterator of this epoch was made (and prefetched from) before Lightning said so
+        if self.started is not None and self.started != epoch - 1:
+            raise RuntimeError(f"sampler shuffled for epoch {self.started} but Lightning runs epoch {epoch}")
+        self.next_epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return -(-len(self.indices) // self.batch_size)
+
+    def __iter__(self):
+        import torch
+
+        epoch = self.started = self.next_epoch
+        self.next_epoch += 1
+        gen = torch.Generator().manual_seed((self.seed * 1_000_003 + epoch * 7919 + 17) % (2**62))
+        order = self.indices[torch.randperm(len(self.indices), generator=gen)]
+        for i in range(0, len(order), self.batch_size):
+            yield order[i : i + self.batch_size].tolist()
+
+
+def _ckpt_next_epoch(path: Path) -> int:
+    import torch
+
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    return int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
+
+
+def prepare_data(cfg: MemoryConfig, *, progress: bool = True):
+    """The dataset of a config, with its ablations applied, and a record of what was done."""
+    from memory.data import generate_dataset, keep_annotated_fraction, perturb_pairs
+
+    ds = generate_dataset(
+        cfg.task, n=cfg.data.n, seed=cfg.data.seed, env_kwargs=cfg.data.env_kwargs, workers=cfg.data.workers,
+        cache_dir=cfg.data.cache_dir, progress=progress,
+    )
+    original = ds
+    info: dict[str, Any] = {"dataset": str(ds.root), "dataset_checksum": ds.manifest.get("checksum"),
+                            "trajectories": len(ds), "mean_length": float(ds.lengths.float().mean()),
+                            "max_length": ds.max_length}
+    if cfg.data.annotated_fraction < 1.0:
+        if cfg.data.annotated_fraction == 0.0:
+            ds = ds.with_pairs(ds.pairs[:0], ds.annotated & False)
+            realised = 0.0
+        else:
+            ds, realised = keep_annotated_fraction(ds, cfg.data.annotated_fraction, seed=cfg.data.seed + 101)
+        info["annotated_fraction_realised"] = realised
+    else:
+        info["annotated_fraction_realised"] = float(ds.annotated.float().mean())
+    if cfg.data.annotation_noise > 0:
+        ds, stats = perturb_pairs(ds, cfg.data.annotation_noise, seed=cfg.data.seed + 202, perturb_q=cfg.data.noise_q)
+        info["annotation_noise_stats"] = stats
+    return ds, original, info
+
+
+def _env_max_steps(cfg: MemoryConfig) -> int:
+    from memory.data import make_task_env
+
+    env = make_task_env(cfg.task, **cfg.data.env_kwargs)
+    try:
+        return int(getattr(env.unwrapped, "max_steps", 0)) or 1024
+    finally:
+        env.close()
+
+
+def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[str, Any]:
+    """Train, evaluate, plot and write ``metrics.json``; returns the metrics."""
+    import lightning.pytorch as pl
+    import torch
+    from torch.utils.data import DataLoader
+
+    from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
+    from callbacks.guards import EpochSeed, NaNGuard
+    from configs import make_loggers
+    from memory.data import TASKS
+    from memory.module import MemoryImitation
+    from memory.rollout import eval_seeds, evaluate
+
+    torch.set_num_threads(cfg.train.threads or os.cpu_count() or 1)
+    started = time.time()
+    interactive = sys.stderr.isatty() if cfg.train.progress_bar is None else cfg.train.progress_bar
+    ds, original, data_info = prepare_data(cfg, progress=interactive)
+    train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
+    max_steps = cfg.model.max_steps or max(_env_max_steps(cfg), ds.max_length)
+    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "d_model": cfg.model.d_model,
+            "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads, "d_ff": cfg.model.d_ff,
+            "dropout": cfg.model.dropout, "max_steps": max_steps}
+    pl.seed_everything(cfg.seed, workers=False, verbose=False)
+    tuner = dataclasses.asdict(cfg.tuner)
+    tuner["layers"] = tuple(tuner["layers"])
+    module = MemoryImitation(model=spec, tuner=tuner, lr=cfg.train.lr, betas=tuple(cfg.train.betas),
+                             eps=cfg.train.eps, weight_decay=cfg.train.weight_decay)
+    ckpt = run_dir.last_checkpoint() if resume else None
+    start_epoch = _ckpt_next_epoch(ckpt) if ckpt is not None else 0
+    sampler = SeededBatchSampler(train_idx, batch_size=cfg.train.batch_size, seed=cfg.seed, start_epoch=start_epoch)
+    train_loader = DataLoader(list(range(len(ds))), batch_sampler=sampler, collate_fn=ds.collate)
+    val_batches = [val_idx[i : i + cfg.train.batch_size].tolist() for i in range(0, len(val_idx), cfg.train.batch_size)]
+    val_loader = DataLoader(val_batches, batch_size=None, collate_fn=ds.collate) if len(val_idx) else None
+    callbacks: list[Any] = [last_checkpoint_callback(run_dir.checkpoints), EpochSeed(cfg.seed), NaNGuard()]
+    if cfg.eval.every_n_epochs > 0:
+        from callbacks.memory_eval import RolloutSuccess
+
+        callbacks.append(RolloutSuccess(task=cfg.task, env_kwargs=cfg.data.env_kwargs,
+                                        seeds=eval_seeds(cfg.seed, cfg.eval.trials_during_training),
+                                        every_n_epochs=cfg.eval.every_n_epochs, wave=cfg.eval.wave))
+    epochs = cfg.epochs()
+    trainer = pl.Trainer(
+        max_epochs=epochs,
+        accelerator=cfg.train.accelerator,
+        devices=1,
+        precision=cfg.train.precision,
+        logger=make_loggers(run_dir),
+        callbacks=callbacks,
+        plugins=[AtomicCheckpointIO()],
+        default_root_dir=str(run_dir.path),
+        check_val_every_n_epoch=cfg.train.val_every_n_epochs,
+        num_sanity_val_steps=0,
+        log_every_n_steps=cfg.train.log_every_n_steps,
+        enable_progress_bar=interactive,
+        enable_model_summary=False,
+        deterministic=False,
+    )
+    train_started = time.time()
+    trainer.fit(module, train_dataloaders=train_loader, val_dataloaders=val_loader,
+                ckpt_path=str(ckpt) if ckpt is not None else None)
+    train_seconds = time.time() - train_started
+    # Final numbers are recomputed from the final weights, so they are the same whether or not the run was resumed.
+    module.eval()
+    final_val: dict[str, float] = {}
+    if val_loader is not None:
+        results = trainer.validate(module, dataloaders=val_loader, verbose=False)
+        final_val = {k: float(v) for k, v in results[0].items()} if results else {}
+    eval_started = time.time()
+    model = module.model.cpu() if cfg.eval.workers != 0 else module.model
+    result = evaluate(spec, model.state_dict(), task=cfg.task, env_kwargs=cfg.data.env_kwargs,
+                      seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers, wave=cfg.eval.wave,
+                      progress=interactive, model=model)
+    eval_seconds = time.time() - eval_started
+    plot_path = None
+    if cfg.plots:
+        plot_path = plot_sample(module, original, val_idx if len(val_idx) else train_idx, cfg, run_dir.path)
+    metrics = {
+        "success_rate": result["success_rate"],
+        "eval": result,
+        "val_acc": final_val.get("val/acc"),
+        "val_acc_memory": final_val.get("val/acc_memory"),
+        "val_loss_il": final_val.get("val/loss_il"),
+        "val_loss_memory": final_val.get("val/loss_memory"),
+        "epochs": epochs,
+        "global_steps": int(trainer.global_step),
+        "settings": {"task": cfg.task, "method": cfg.method, "preset": cfg.preset, "seed": cfg.seed,
+                     "lam": cfg.tuner.lam, "annotated_fraction": cfg.data.annotated_fraction,
+                     "annotation_noise": cfg.data.annotation_noise, "env_kwargs": cfg.data.env_kwargs,
+                     "model": spec, "train_trajectories": len(train_idx), "val_trajectories": len(val_idx),
+                     **data_info},
+        "timing": {"train_seconds": train_seconds, "eval_seconds": eval_seconds,
+                   "total_seconds": time.time() - started, "resumed": bool(resume and ckpt is not None)},
+        "attention_plot": str(plot_path) if plot_path else None,
+    }
+    run_dir.write_metrics(metrics)
+    return metrics
+
+
+def plot_sample(module, ds, indices, cfg: MemoryConfig, folder: Path) -> Path:
+    """Draw every head's attention on a held-out annotated trajectory beside its E (``attention.png``)."""
+    import torch
+
+    from memory.plots import expert_of, plot_attention
+
+    candidates = [int(i) for i in indices if bool(ds.annotated[int(i)]) and len(ds.pairs_of(int(i)))]
+    i = candidates[0] if candidates else int(indices[0])
+    batch = ds.collate([i])
+    maps = module.attention_maps(batch.to(module.device))
+    length = int(ds.lengths[i])
+    expert = expert_of(ds.pairs_of(i), length, self_pairs=cfg.tuner.self_pairs)
+    title = f"{cfg.task}, {cfg.method} (lam {cfg.tuner.lam:g}), seed {cfg.seed}: trajectory {i}, {length} steps"
+    return plot_attention({k: v[0] for k, v in maps.items()}, expert, length=length,
+                          path=folder / "attention.png", title=title)
+
+
+# --------------------------------------------------------------------------------------------------------- CLI
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m memory.fit",
+        description="Train a causal Transformer by imitation on an LTMB task, with the AttentionTuner memory loss "
+        "(--method attention-tuner, lam 10) or without it (--method vanilla, lam 0), then measure its success rate "
+        "by rollouts. Presets: smoke (a minute), small (under an hour on 2 CPU cores), paper (the thesis' sizes; "
+        "for a GPU).",
+        epilog=EXAMPLES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--task", help="hallway | ordering | counting")
+    p.add_argument("--method", help="attention-tuner | vanilla")
+    p.add_argument("--preset", default=None, help="smoke | small | paper (default: paper)")
+    p.add_argument("--seed", type=int, default=None, help="run seed: weights, shuffling, evaluation episodes (default 1)")
+    p.add_argument("--run-dir", default=None, help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
+    p.add_argument("--resume", metavar="RUN_DIR", default=None,
+                   help="continue a killed run from its last checkpoint, with its saved config")
+    p.add_argument("--annotated-fraction", type=float, default=None, metavar="F",
+                   help="keep pairs on only this fraction of trajectories (0..1; thesis ablation: 0.001..1)")
+    p.add_argument("--annotation-noise", type=float, default=None, metavar="SIGMA",
+                   help="perturb p of every pair by rounded Gaussian noise of this std (data.noise_q=true: q too)")
+    p.add_argument("--accelerator", default=None, help="Lightning accelerator: auto | cpu | gpu | mps (default auto)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="override any config key, e.g. --set train.lr=1e-3 --set data.env_kwargs.length=5")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        if args.resume:
+            given = [f for f in ("task", "method", "preset", "seed", "run_dir", "annotated_fraction",
+                                 "annotation_noise", "accelerator") if getattr(args, f) is not None]
+            if given or args.overrides:
+                raise UsageError(f"--resume takes the config saved in the run folder; drop {', '.join('--' + g.replace('_', '-') for g in given) or '--set'}")
+            folder = RunFolder.open(args.resume)
+            cfg = from_dict(MemoryConfig, folder.load_config())
+            cfg.validate()
+            resume = True
+        else:
+            if not args.task or not args.method:
+                raise UsageError("--task and --method are required (or --resume RUN_DIR); see --help")
+            extra: dict[str, Any] = {}
+            if args.annotated_fraction is not None:
+                extra.setdefault("data", {})["annotated_fraction"] = args.annotated_fraction
+            if args.annotation_noise is not None:
+                extra.setdefault("data", {})["annotation_noise"] = args.annotation_noise
+            if args.accelerator is not None:
+                extra.setdefault("train", {})["accelerator"] = args.accelerator
+            preset = args.preset or "paper"
+            seed = 1 if args.seed is None else args.seed
+            cfg = build_config(task=args.task, method=args.method, preset=preset, seed=seed,
+                               overrides=args.overrides, extra=extra)
+            folder = RunFolder.create(args.run_dir, prefix=f"{cfg.task}-{cfg.method}-{cfg.preset}-{cfg.seed}")
+            folder.save_config(to_dict(cfg))
+            resume = False
+    except UsageError as err:
+        print(f"memory.fit: error: {err}", file=sys.stderr)
+        return 2
+    print(f"memory.fit: run folder {folder.path}", file=sys.stderr)
+    metrics = run(cfg, folder, resume=resume)
+    print(f"memory.fit: success rate {metrics['success_rate']:.3f} over {metrics['eval']['trials']} trials, "
+          f"held-out accuracy {metrics['val_acc']}, metrics in {folder.metrics_path}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
