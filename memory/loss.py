@@ -6,10 +6,11 @@ matrix ``E`` (:mod:`memory.tokens`).
 
 Normalisation. The thesis writes the BCE as a mean over all ``n^2`` entries, and the reference code averaged over the
 unpadded square, upper triangle included. Above the diagonal a causal softmax is exactly 0 and so is ``E``: those
-entries add nothing to the sum and nothing to the gradient, they only scale the loss by about 1/2. We average over the
-valid causal entries (``normalise="causal"``, the default), pooled over the batch, so the value is the mean BCE per
-entry that the loss actually constrains, independent of sequence length; ``normalise="square"`` reproduces the
-thesis' and reference code's scale (``sum / sum_b (2 T_b)^2``, about half of "causal" for long sequences). With
+entries add nothing to the sum and nothing to the gradient, they only scale the loss by about 1/2. The config
+default, ``normalise="square"``, keeps the thesis' and reference code's scale (``sum / sum_b (2 T_b)^2``), so ``lam = 10``
+weighs the memory loss exactly as the thesis did. ``normalise="causal"`` averages over the valid causal entries
+only, pooled over the batch: the mean BCE per entry the loss actually constrains, about twice "square" for long
+sequences (so the same ``lam`` weighs it about twice as much). With
 several heads the per-head losses are averaged, as in the reference code, so ``lam`` means the same for one head or
 many.
 
@@ -163,7 +164,7 @@ class AttentionTunerConfig:
     heads: Literal["one", "all", "split"] = "one"
     head: int = 0
     self_pairs: bool = True
-    normalise: Literal["causal", "square"] = "causal"
+    normalise: Literal["causal", "square"] = "square"
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"
 
