@@ -125,6 +125,10 @@ class EvaluationCallback(StreamCallback):
         logs["success/row"] = float(row)
         for logger in trainer.loggers:
             logger.log_metrics(logs, step=trainer.global_step)
+        if trainer.is_global_zero:
+            label = "before training" if row == 0 else f"after bucket {row}"
+            cells = " ".join(f"{v:.2f}" for v in self.matrix[row])
+            print(f"[lifelong] success {label}: average {self.matrix[row].mean():.3f} | {cells}", flush=True)
         if trainer.is_global_zero and self.run_dir is not None:
             write_success_csv(self.run_dir / "success_matrix.csv", self.matrix, self.stream.task_names)
             plot_success_heatmap(

@@ -34,7 +34,7 @@ def plot_success_heatmap(path: str | Path, matrix: np.ndarray, task_names: Seque
     import matplotlib.pyplot as plt
 
     m = np.asarray(matrix, dtype=float)
-    fig, ax = plt.subplots(figsize=(1.0 + 0.7 * m.shape[1], 1.0 + 0.45 * m.shape[0]))
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.5 + 0.75 * m.shape[1]), max(3.0, 1.5 + 0.45 * m.shape[0])))
     im = ax.imshow(np.ma.masked_invalid(m), vmin=0.0, vmax=1.0, cmap="viridis", aspect="auto")
     for r in range(m.shape[0]):
         for c in range(m.shape[1]):

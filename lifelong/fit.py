@@ -291,7 +291,8 @@ def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
     from configs import write_json_atomic
     from lifelong.metrics import aggregate_seeds
 
-    agg = aggregate_seeds(results)
+    descriptive = {"seed", "episodes_per_task", "num_buckets", "num_tasks"}
+    agg = aggregate_seeds([{k: v for k, v in r.items() if k not in descriptive} for r in results])
     write_json_atomic(parent / "aggregate.json", {"seeds": [r.get("seed") for r in results], "metrics": agg})
     print(f"[lifelong.fit] {parent / 'aggregate.json'}: " + ", ".join(
         f"{k} {v['mean']:.3f} +- {v['ci90']:.3f}" for k, v in agg.items()

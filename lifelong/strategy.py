@@ -105,6 +105,10 @@ class Strategy(StreamCallback):
         """Wraps the rollouts of ``task``. Default: nothing changes."""
         yield
 
+    def position(self, trainer: pl.Trainer) -> tuple[int, int]:
+        """``(bucket_index, epoch_in_bucket)`` of the epoch being trained (e.g. PackNet's retraining phase)."""
+        return StreamDispatcher.find(trainer).position()
+
     def artifact_dir(self, trainer: pl.Trainer) -> Path:
         """A folder in the run folder for this strategy's large state (buffers), kept beside the checkpoints."""
         root = StreamDispatcher.find(trainer).artifact_root
@@ -221,6 +225,8 @@ class StreamDispatcher(pl.Callback):
         b, _ = self.stream.position(epoch)
         if self.started < b:
             self.started = b
+            if trainer.is_global_zero:
+                print(f"[lifelong] {self.stream.describe_bucket(b)}: start (epoch {epoch})", flush=True)
             self._fire(trainer, "start", b)
         sources: dict[str, BatchSource] = {}
         for strategy in self.strategies(trainer):

@@ -192,3 +192,36 @@ def test_stream_positions_and_multitask_single_bucket():
     merged = build_strategies(["multitask"], {})[0].adapt_stream(s)
     assert merged.num_buckets == 1 and not merged.hard_boundaries and merged.bucket_tasks is None
     assert merged.buckets[0].tasks == tuple(range(10)) and merged.buckets[0].epochs == 3
+
+
+def test_forward_transfer_uses_the_cached_single_task_reference(tmp_path):
+    import json
+
+    import numpy as np
+
+    from callbacks.evaluation import EvaluationCallback
+    from lifelong.reference import load_reference, reference_path
+
+    cfg = small_config()
+    cfg.eval.reference_dir = str(tmp_path)
+    names = ("hammer-v3", "push-wall-v3")
+    ref, note = load_reference(cfg, names)
+    assert ref is None and "python -m lifelong.reference" in note
+    for name, rate in zip(names, (0.8, 0.6)):
+        path = reference_path(cfg, name, len(names))
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"success": rate}))
+    ref, _ = load_reference(cfg, names)
+    assert ref == [0.8, 0.6]
+    other = small_config(lr=0.5)
+    other.eval.reference_dir = str(tmp_path)
+    assert load_reference(other, names)[0] is None  # a different preset size is a different reference
+
+    stream = hard_stream(2, 1).replace(task_names=names)
+    cb = EvaluationCallback(stream=stream, episodes=2, max_steps=10, seed=1, reference=ref)
+    cb.matrix = np.array([[0.0, 0.0], [1.0, 0.5], [0.5, 1.0]])
+    m = cb.metrics()
+    # FT_i = (D_i - D_ref) / (1 - D_ref), D_i = (s_i(i) + s_i(i-1)) / 2, D_ref = s_ref / 2
+    ft = [((1.0 + 0.0) / 2 - 0.4) / 0.6, ((1.0 + 0.5) / 2 - 0.3) / 0.7]
+    assert m["forward_transfer"] == pytest.approx(sum(ft) / 2)
+    assert m["forgetting"] == pytest.approx(((1.0 - 0.5) + (1.0 - 1.0)) / 2)
