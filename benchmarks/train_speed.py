@@ -82,13 +82,19 @@ def main() -> None:
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--samples", type=int, default=20000)
     p.add_argument("--epochs", type=int, default=2)
+    p.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    p.add_argument("--repeats", type=int, default=2, help="alternate the two paths this often; best of each")
     args = p.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore")
     td = synthetic(args.samples, 10)
     kw = dict(batch_size=args.batch_size, epochs=args.epochs, num_tasks=10)
     raw_loop(td, batch_size=args.batch_size, epochs=1, num_tasks=10)  # warm-up
-    raw = raw_loop(td, **kw)
-    light = lightning_path(td, **kw)
+    raw = light = 0.0
+    for _ in range(args.repeats):  # alternate so that a noisy neighbour hurts both paths alike
+        raw = max(raw, raw_loop(td, **kw))
+        light = max(light, lightning_path(td, **kw))
     print(f"batch {args.batch_size}, {torch.get_num_threads()} threads: raw PyTorch {raw:,.0f} samples/s, "
           f"Lightning stream path {light:,.0f} samples/s, ratio {light / raw:.2f}")
 

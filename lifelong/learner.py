@@ -153,9 +153,13 @@ class Learner(pl.LightningModule):
                     raise ValueError(f"loss term {name!r} is defined twice (strategy {strategy.name!r})")
                 terms[name] = value
                 total = total + value
-        logs = {"loss/bc": bc.detach(), "loss/total": total.detach()}
-        logs.update({f"loss/{k}": v.detach() for k, v in terms.items()})
-        self.log_dict(logs, on_step=True, on_epoch=False, batch_size=batch.shape[0])
+        if self.global_step % self.hparams.log_every_n_steps == 0:
+            # Straight to the loggers: LightningModule.log costs about as much as the backward pass of this MLP.
+            logs = {"loss/bc": bc, "loss/total": total, **{f"loss/{k}": v for k, v in terms.items()}}
+            logs = {k: float(v.detach()) for k, v in logs.items()}
+            logs["epoch"] = float(self.current_epoch)
+            for logger in self.trainer.loggers:
+                logger.log_metrics(logs, step=self.global_step)
         return total
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
