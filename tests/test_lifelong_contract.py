@@ -225,3 +225,71 @@ def test_forward_transfer_uses_the_cached_single_task_reference(tmp_path):
     ft = [((1.0 + 0.0) / 2 - 0.4) / 0.6, ((1.0 + 0.5) / 2 - 0.3) / 0.7]
     assert m["forward_transfer"] == pytest.approx(sum(ft) / 2)
     assert m["forgetting"] == pytest.approx(((1.0 - 0.5) + (1.0 - 1.0)) / 2)
+
+
+class BucketReplay(Strategy):
+    """At each bucket start, offers a replay source (task id 99) that must be in the bucket's very first batch."""
+
+    name = "bucket-replay"
+
+    def __init__(self) -> None:
+        self.source = None
+        self.first_batches: list = []
+
+    def on_bucket_start(self, trainer, learner, bucket_index, bucket):
+        td = TensorDict({OBS: torch.zeros(20, 39), ACTION: torch.zeros(20, 4),
+                         TASK: torch.full((20,), 2, dtype=torch.long)}, batch_size=[20])
+        self.source = BatchSource.from_tensordict(td, weight=0.5)
+        self.pending = True
+
+    def batch_sources(self, learner):
+        return {"replay": self.source} if self.source is not None else {}
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        if self.pending:
+            self.first_batches.append(batch[TASK].tolist())
+            self.pending = False
+
+
+def test_a_source_offered_at_bucket_start_is_in_the_first_batch_of_the_bucket(tmp_path):
+    s = BucketReplay()
+    stream = hard_stream(3, 2)
+    _fit(tmp_path, "run", stream.replace(buckets=stream.buckets[:2]), [s])  # task 2 is never a bucket
+    assert len(s.first_batches) == 2
+    for ids in s.first_batches:
+        assert ids.count(2) == len(ids) // 2
+
+
+def test_task_specific_eval_enters_each_tasks_context(monkeypatch):
+    import numpy as np
+
+    from callbacks.evaluation import EvaluationCallback
+
+    entered: list = []
+
+    class Masked(Strategy):
+        name = "masked"
+        task_specific_eval = True
+
+        @contextlib.contextmanager
+        def eval_context(self, learner, task):
+            entered.append(("enter", task))
+            yield
+            entered.append(("exit", task))
+
+    class FakePool:
+        def evaluate(self, policy, *, tasks, task_ids, episodes, max_steps, seed, shard):
+            entered.append(("rollout", list(task_ids)))
+            return np.ones((len(tasks), episodes))
+
+    class FakeTrainer:
+        callbacks = [Masked()]
+        global_rank, world_size = 0, 1
+
+    cb = EvaluationCallback(stream=hard_stream(2, 1), episodes=3, max_steps=5, seed=0)
+    monkeypatch.setattr(cb, "_get_pool", lambda trainer: FakePool())
+    from lifelong.learner import Learner
+
+    row = cb.evaluate_row(FakeTrainer(), Learner(num_tasks=2, hidden=4, layers=1), 1)
+    assert row.tolist() == [1.0, 1.0]
+    assert entered == [("enter", 0), ("rollout", [0]), ("exit", 0), ("enter", 1), ("rollout", [1]), ("exit", 1)]
