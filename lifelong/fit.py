@@ -323,7 +323,17 @@ def main(argv: Sequence[str] | None = None) -> int:
             run_one(cfg, run, ckpt_path=os.environ.get(CKPT_ENV) or None)
             return 0
         if args.resume:
+            ignored = [f for f, v in (("--strategy", args.strategy), ("--benchmark", args.benchmark),
+                                      ("--tasks", args.tasks), ("--preset", args.preset), ("--seed", args.seed),
+                                      ("--run-dir", args.run_dir), ("--set", args.set)) if v]
+            if ignored:
+                raise UsageError(f"--resume continues the run with its saved config.yaml; drop {', '.join(ignored)}")
             jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume)]
+            for cfg, _, _ in jobs:  # hardware may change across a resume; the method may not
+                for key, value in (("accelerator", args.accelerator), ("devices", args.devices),
+                                   ("num_nodes", args.num_nodes)):
+                    if value is not None:
+                        setattr(cfg.trainer, key, value)
             parent = Path(args.resume) if len(jobs) > 1 else None
         else:
             seeds = _seeds(args.seed)
