@@ -325,9 +325,13 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     ckpt = run_dir.last_checkpoint() if resume else None
     start_epoch = _ckpt_next_epoch(ckpt) if ckpt is not None else 0
     sampler = SeededBatchSampler(train_idx, batch_size=cfg.train.batch_size, seed=cfg.seed, start_epoch=start_epoch)
-    train_loader = DataLoader(list(range(len(ds))), batch_sampler=sampler, collate_fn=ds.collate)
+    # Each DataLoader draws a base seed when its iterator is made; its own generator keeps that draw off the global
+    # RNG, whose state EpochSeed sets (Lightning makes the first iterator after a resume before on_train_epoch_start).
+    train_loader = DataLoader(list(range(len(ds))), batch_sampler=sampler, collate_fn=ds.collate,
+                              generator=torch.Generator().manual_seed(cfg.seed))
     val_batches = [val_idx[i : i + cfg.train.batch_size].tolist() for i in range(0, len(val_idx), cfg.train.batch_size)]
-    val_loader = DataLoader(val_batches, batch_size=None, collate_fn=ds.collate) if len(val_idx) else None
+    val_loader = (DataLoader(val_batches, batch_size=None, collate_fn=ds.collate,
+                             generator=torch.Generator().manual_seed(cfg.seed)) if len(val_idx) else None)
     callbacks: list[Any] = [last_checkpoint_callback(run_dir.checkpoints), EpochSeed(cfg.seed), NaNGuard()]
     if cfg.eval.every_n_epochs > 0:
         from callbacks.memory_eval import RolloutSuccess

@@ -1,0 +1,156 @@
+"""python -m memory.fit: presets, CLI errors, end-to-end smoke runs of both methods, and kill-and-resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from configs import ConfigError, UsageError
+from memory.fit import build_config, main
+
+REPO = Path(__file__).resolve().parents[1]
+# Smoke runs: datasets made in-process (a spawn pool costs more than 96 tiny episodes), 4 epochs for the resume test.
+FAST = ["--set", "data.workers=0"]
+
+
+@pytest.fixture(scope="module")
+def env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    return {**os.environ, "LONGHORIZON_CACHE": str(cache), "PYTHONPATH": str(REPO)}
+
+
+def _fit(args, env, **kw):
+    return subprocess.run([sys.executable, "-m", "memory.fit", *args], env=env, cwd=REPO, capture_output=True,
+                          text=True, timeout=300, **kw)
+
+
+def test_presets_resolve_to_the_thesis_settings():
+    at = build_config(task="hallway", method="attention-tuner", preset="paper")
+    van = build_config(task="hallway", method="vanilla", preset="paper")
+    assert (at.model.d_model, at.model.n_layers, at.model.n_heads, at.model.d_ff) == (512, 4, 2, 2048)
+    assert (at.train.lr, at.train.batch_size, at.train.betas, at.train.eps) == (1e-4, 64, [0.9, 0.999], 1e-8)
+    assert at.data.n == 5000 and at.data.env_kwargs == {"length": 30} and at.eval.trials == 1000
+    assert (at.epochs(), van.epochs(), at.tuner.lam, van.tuner.lam) == (300, 600, 10.0, 0.0)
+    counting = build_config(task="counting", method="vanilla", preset="paper")
+    assert counting.data.n == 10000 and counting.epochs() == 600
+    assert build_config(task="ordering", method="attention-tuner", preset="paper").data.n == 5000
+    small = build_config(task="hallway", method="vanilla", preset="small")
+    assert small.data.env_kwargs == {"length": 5} and small.data.n == 6000 and small.model.d_model == 128
+    assert small.epochs() == build_config(task="hallway", method="attention-tuner", preset="small").epochs()
+    over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
+    assert over.train.lr == 0.5
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--task", "maze", "--method", "vanilla"], "unknown task 'maze'; accepted: counting, hallway, ordering"),
+        (["--task", "hallway", "--method", "rnn"], "unknown method 'rnn'; accepted: attention-tuner, vanilla"),
+        (["--task", "hallway", "--method", "vanilla", "--preset", "huge"], "unknown preset 'huge'; accepted: paper, small, smoke"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.lrr=1"], "unknown config key 'train.lrr'"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.lr=fast"], "config key 'train.lr' must be a number"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "tuner.layers=[7]"], "config key 'tuner.layers'"),
+        (["--task", "hallway", "--method", "vanilla", "--annotated-fraction", "2"], "config key 'data.annotated_fraction'"),
+        (["--method", "vanilla"], "--task and --method are required"),
+        (["--resume", "/nonexistent/run"], "cannot resume"),
+    ],
+)
+def test_cli_errors_exit_2_naming_the_problem(argv, message, capsys, tmp_path):
+    assert main([*argv, "--run-dir", str(tmp_path / "r")] if "--resume" not in argv else argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "r" / "config.yaml").exists()
+
+
+def test_help_has_examples():
+    out = subprocess.run([sys.executable, "-m", "memory.fit", "--help"], cwd=REPO, capture_output=True, text=True)
+    assert out.returncode == 0 and "examples:" in out.stdout and "--annotated-fraction" in out.stdout
+
+
+def _metrics(run: Path) -> dict:
+    return json.loads((run / "metrics.json").read_text())
+
+
+def _comparable(m: dict) -> dict:
+    return {k: m[k] for k in ("success_rate", "eval", "val_acc", "val_acc_memory", "val_loss_il", "val_loss_memory",
+                              "global_steps", "epochs")}
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(env, tmp_path_factory):
+    run = tmp_path_factory.mktemp("runs") / "at"
+    out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
+                "--set", "train.epochs=4", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return run
+
+
+@pytest.mark.parametrize("method", ["attention-tuner", "vanilla"])
+def test_smoke_run_writes_every_output(method, env, uninterrupted, tmp_path):
+    if method == "attention-tuner":
+        run = uninterrupted
+    else:
+        run = tmp_path / "run"
+        out = _fit(["--task", "hallway", "--method", method, "--preset", "smoke", "--run-dir", str(run), *FAST], env)
+        assert out.returncode == 0, out.stderr[-3000:]
+    assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.ckpt").is_file()
+    assert (run / "attention.png").stat().st_size > 1000
+    assert (run / "logs" / "csv" / "metrics.csv").is_file()
+    logged = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    for key in ("loss/il", "loss/memory", "train/acc", "val/acc"):
+        assert key in logged
+    m = _metrics(run)
+    assert 0.0 <= m["success_rate"] <= 1.0 and m["eval"]["trials"] == 16 and 0.0 <= m["val_acc"] <= 1.0
+    assert m["settings"]["method"] == method and m["settings"]["lam"] == (10.0 if method == "attention-tuner" else 0.0)
+
+
+def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
+    run = tmp_path / "killed"
+    args = ["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
+            "--set", "train.epochs=4", *FAST]
+    proc = subprocess.Popen([sys.executable, "-m", "memory.fit", *args], env=env, cwd=REPO,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ckpt = run / "checkpoints" / "last.ckpt"
+    deadline = time.time() + 240
+    while not ckpt.exists() and proc.poll() is None and time.time() < deadline:
+        time.sleep(0.02)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists() and not (run / "metrics.json").exists(), "the run should have been killed mid-way"
+    killed_at = torch.load(ckpt, map_location="cpu", weights_only=False)["epoch"]
+    out = _fit(["--resume", str(run)], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    resumed, reference = _metrics(run), _metrics(uninterrupted)
+    assert resumed["timing"]["resumed"] and killed_at < 3
+    assert _comparable(resumed) == _comparable(reference)
+    a = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
+    b = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
+    assert all(torch.equal(a[k], b[k]) for k in b)
+
+
+def test_resume_refuses_other_settings(tmp_path, capsys):
+    assert main(["--resume", str(tmp_path), "--seed", "3"]) == 2
+    assert "--resume takes the config saved in the run folder" in capsys.readouterr().err
+
+
+def test_rollouts_in_workers_match_in_process(tmp_path):
+    from memory.module import build_policy
+    from memory.rollout import eval_seeds, evaluate
+
+    torch.manual_seed(0)
+    spec = {"kind": "minigrid", "num_actions": 7, "d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32,
+            "max_steps": 100}
+    model = build_policy(spec)
+    seeds = eval_seeds(3, 12)
+    assert min(seeds) > 10**11  # disjoint from training seeds (dataset seed * 1e6 + i)
+    kwargs = dict(task="hallway", env_kwargs={"length": 2}, seeds=seeds, wave=4)
+    local = evaluate(spec, model.state_dict(), workers=0, model=model, **kwargs)
+    remote = evaluate(spec, model.state_dict(), workers=2, **kwargs)
+    assert local == remote and local["trials"] == 12
