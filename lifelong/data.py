@@ -13,8 +13,11 @@ exactly the batches of the uninterrupted one; under DDP every rank draws the sam
 from __future__ import annotations
 
 import math
+import os
+import shutil
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import lightning.pytorch as pl
@@ -177,6 +180,28 @@ class EpochBatches:
             parts = [self.current[p["current"]]] if p["current"].numel() else []
             parts += [self.sources[name].take(p[name]) for name in self.sources if p[name].numel()]
             yield parts[0] if len(parts) == 1 else torch.cat(parts, 0)
+
+
+def save_tensordict(td: TensorDict, path: str | Path) -> Path:
+    """Write ``td`` as a memory-mapped TensorDict folder, atomically (a temporary folder renamed into place).
+
+    For strategies' large state (replay buffers, generated data): save it in ``Strategy.artifact_dir`` and keep
+    only the path in ``state_dict``, so checkpoints stay small and a killed write never leaves a half folder.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    td.memmap(str(tmp))
+    if path.exists():
+        shutil.rmtree(path)
+    os.replace(tmp, path)
+    return path
+
+
+def load_tensordict(path: str | Path) -> TensorDict:
+    """Read a folder written by :func:`save_tensordict` back into memory."""
+    return TensorDict.load_memmap(str(path)).clone()
 
 
 def select_part(demos: TensorDict, part: Any, demos_per_task: int) -> TensorDict:

@@ -15,7 +15,11 @@ set (on_task_start, on_task_end, get_auxiliary_loss, adjust_gradients):
   task's mask); strategies that need it set ``task_specific_eval = True`` so tasks are then rolled out one by one;
 * ``adapt_stream(stream) -> stream``: reshape the stream before training (Multitask merges it into one bucket);
 * ``state_dict``/``load_state_dict`` and ``state_key`` (two instances can coexist); large state (buffers) goes into
-  ``artifact_dir(trainer)`` beside the checkpoints, and only its path goes into the state dict;
+  ``artifact_dir(trainer)`` beside the checkpoints (``lifelong.data.save_tensordict``), and only its path goes
+  into the state dict;
+* data access: ``trainer.datamodule.bucket_data(i)`` / ``.bucket_buffer(i)`` give bucket ``i``'s real data
+  (e.g. to train a generator); ``self.position(trainer)`` gives ``(bucket_index, epoch_in_bucket)`` for
+  phase-based methods (PackNet's retraining epochs, added to each bucket by ``adapt_stream``);
 * ``name`` and ``conflicts_with``: composing conflicting strategies is refused (:func:`check_composition`).
 
 :class:`StreamDispatcher` turns Lightning's epochs into these events. The bucket is a pure function of the epoch;

@@ -293,3 +293,27 @@ def test_task_specific_eval_enters_each_tasks_context(monkeypatch):
     row = cb.evaluate_row(FakeTrainer(), Learner(num_tasks=2, hidden=4, layers=1), 1)
     assert row.tolist() == [1.0, 1.0]
     assert entered == [("enter", 0), ("rollout", [0]), ("exit", 0), ("enter", 1), ("rollout", [1]), ("exit", 1)]
+
+
+def test_first_bucket_normaliser_is_frozen_and_checkpointed(tmp_path):
+    from lifelong.learner import Learner
+
+    learner = Learner(num_tasks=2, hidden=4, layers=1, observation_norm="first_bucket")
+    obs = torch.randn(100, 39) * 3 + 1
+    learner.fit_normaliser(obs)
+    learner.fit_normaliser(obs * 10)  # frozen after the first bucket
+    assert torch.allclose(learner.obs_mean, obs.mean(0)) and bool(learner.norm_fitted)
+    assert {"obs_mean", "obs_std", "norm_fitted"} <= set(learner.state_dict())
+    raw = Learner(num_tasks=2, hidden=4, layers=1)
+    raw.fit_normaliser(obs)
+    assert torch.equal(raw.obs_mean, torch.zeros(39))  # "none": raw observations
+
+
+def test_large_strategy_state_round_trips_beside_the_checkpoint(tmp_path):
+    from lifelong.data import load_tensordict, save_tensordict
+
+    td = synthetic_demos(1)[0]
+    path = save_tensordict(td, tmp_path / "replay-bucket-01")
+    save_tensordict(td, path)  # overwriting is atomic too
+    back = load_tensordict(path)
+    assert (back == td).all()
