@@ -87,6 +87,7 @@ def main() -> None:
     args = p.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as lifelong.fit does (denormal Adam moments are 10-15x slower)
     warnings.filterwarnings("ignore")
     td = synthetic(args.samples, 10)
     kw = dict(batch_size=args.batch_size, epochs=args.epochs, num_tasks=10)

@@ -125,6 +125,7 @@ class EvaluationCallback(StreamCallback):
         logs["success/row"] = float(row)
         for logger in trainer.loggers:
             logger.log_metrics(logs, step=trainer.global_step)
+            logger.save()  # the matrix rows are few and precious: flush them now
         if trainer.is_global_zero:
             label = "before training" if row == 0 else f"after bucket {row}"
             cells = " ".join(f"{v:.2f}" for v in self.matrix[row])

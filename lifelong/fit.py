@@ -130,6 +130,9 @@ def fit_stream(
     from callbacks.guards import EpochSeed, NaNGuard
 
     check_composition(strategies)
+    # Adam's second moments of weights that stop getting gradient (dead ReLUs, unused one-hot columns) decay into
+    # denormal floats, which made each CPU optimizer step 10-15x slower after a few thousand steps (measured).
+    torch.set_flush_denormal(True)
     if cfg.trainer.threads:
         torch.set_num_threads(cfg.trainer.threads)
     if demos is None:

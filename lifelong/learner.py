@@ -153,7 +153,7 @@ class Learner(pl.LightningModule):
                     raise ValueError(f"loss term {name!r} is defined twice (strategy {strategy.name!r})")
                 terms[name] = value
                 total = total + value
-        if self.global_step % self.hparams.log_every_n_steps == 0:
+        if (self.global_step + 1) % self.hparams.log_every_n_steps == 0:  # Lightning's cadence (CSV flushes)
             # Straight to the loggers: LightningModule.log costs about as much as the backward pass of this MLP.
             logs = {"loss/bc": bc, "loss/total": total, **{f"loss/{k}": v for k, v in terms.items()}}
             logs = {k: float(v.detach()) for k, v in logs.items()}
