@@ -309,6 +309,9 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     from memory.rollout import eval_seeds, evaluate
 
     torch.set_num_threads(cfg.train.threads or os.cpu_count() or 1)
+    # Adam's decaying second moments turn denormal after some thousand steps and make CPU steps 10-15x slower
+    # (measured by the lifelong runs here); flushing them to zero changes nothing that matters.
+    torch.set_flush_denormal(True)
     started = time.time()
     interactive = sys.stderr.isatty() if cfg.train.progress_bar is None else cfg.train.progress_bar
     ds, original, data_info = prepare_data(cfg, progress=interactive)
