@@ -139,6 +139,12 @@ def _convert(tp: Any, value: Any, where: str) -> Any:
             raise ConfigError(f"config key {where!r} must be an integer, got {value!r}")
         return value
     if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads 3e-4 (no dot) as a string; accept what Python reads as a number.
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"config key {where!r} must be a number, got {value!r}")
         return float(value)
