@@ -7,7 +7,8 @@ same model, the same forward pass and capture, the memory BCE still computed and
 methods' curves can be compared, but it adds nothing to the gradient.
 
 Batches are the padded TensorDicts of :meth:`memory.data.DemoDataset.collate` (each padded to its own longest
-episode). Logged: ``loss/il``, ``loss/memory`` (unscaled BCE), ``loss/total``, ``train/acc``, and on the held-out
+episode). Logged: ``loss/il``, ``loss/memory`` (unscaled BCE), ``loss/total``, ``train/acc`` (``_step`` values every
+``log_every_n_steps`` steps, ``_epoch`` means at each epoch's end), and on the held-out
 split ``val/acc``, ``val/acc_memory`` (accuracy at the steps q that recall something, the decisions the task is
 about) and ``val/loss_il``.
 
@@ -31,6 +32,10 @@ from memory.data import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIR
 from memory.loss import AttentionTunerConfig, attention_tuner_loss, imitation_loss
 from memory.model import MemoryTransformer, build_model
 from memory.tokens import step_mask
+
+
+_TRAIN_TERMS = ("total", "il", "memory", "acc")
+_TRAIN_NAMES = ("loss/total", "loss/il", "loss/memory", "train/acc")
 
 
 def batch_pairs(batch: TensorDict) -> list[Tensor]:
@@ -80,6 +85,8 @@ class MemoryImitation(pl.LightningModule):
         self.model = build_policy(self.model_spec)
         self.tuner = AttentionTunerConfig(**dict(tuner or {}))
         self.heads = self.tuner.capture_heads(n_layers=self.model.n_layers, n_heads=self.model.n_heads)
+        self._epoch_sum: Tensor | None = None  # running sums of the training terms this epoch (see training_step)
+        self._epoch_count = 0
 
     def forward(self, batch: TensorDict) -> Tensor:
         return self.model(batch[OBSERVATION], batch[ACTION], batch[LENGTH])
@@ -124,13 +131,28 @@ class MemoryImitation(pl.LightningModule):
     def training_step(self, batch: TensorDict, batch_idx: int) -> Tensor:
         out = self.losses(batch)
         b = len(batch[LENGTH])
-        self.log_dict(
-            {"loss/total": out["total"], "loss/il": out["il"], "loss/memory": out["memory"], "train/acc": out["acc"]},
-            on_step=True,
-            on_epoch=True,
-            batch_size=b,
-        )
+        values = torch.stack([out[k].detach() for k in _TRAIN_TERMS])
+        # Per-step ``self.log`` (4 metrics, step and epoch reductions) cost about as much as the backward pass of the
+        # small preset's model on the CPU (measured on the lifelong side too): the epoch means are accumulated here in
+        # one tensor and logged once per epoch, the step values go straight to the loggers on Lightning's cadence.
+        self._epoch_sum = values * b + (self._epoch_sum if self._epoch_sum is not None else 0.0)
+        self._epoch_count += b
+        trainer = self._trainer
+        if trainer is not None and trainer.loggers and (self.global_step + 1) % max(trainer.log_every_n_steps, 1) == 0:
+            logs = {f"{name}_step": float(v) for name, v in zip(_TRAIN_NAMES, values.tolist())}
+            logs["epoch"] = float(self.current_epoch)
+            for logger in trainer.loggers:
+                logger.log_metrics(logs, step=self.global_step)
         return out["total"]
+
+    def on_train_epoch_start(self) -> None:
+        self._epoch_sum, self._epoch_count = None, 0
+
+    def on_train_epoch_end(self) -> None:
+        if self._epoch_sum is not None and self._epoch_count:
+            means = (self._epoch_sum / self._epoch_count).tolist()
+            self.log_dict({f"{name}_epoch": v for name, v in zip(_TRAIN_NAMES, means)}, on_step=False, on_epoch=True)
+        self._epoch_sum, self._epoch_count = None, 0
 
     def validation_step(self, batch: TensorDict, batch_idx: int) -> None:
         out = self.losses(batch)
