@@ -77,7 +77,7 @@ class TunerConfig:
     layers: list[int] = field(default_factory=lambda: [0])
     heads: Literal["one", "all", "split"] = "one"
     head: int = 0
-    self_pairs: bool = True
+    self_pairs: bool = False  # see memory/tokens.py (self-pairs)
     normalise: Literal["causal", "square"] = "causal"
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"
@@ -99,6 +99,7 @@ class TrainConfig:
     threads: int | None = None  # torch threads in the main process; default every core
     val_every_n_epochs: int = 1
     log_every_n_steps: int = 10
+    gradient_clip_val: float | None = None  # clip the gradient norm (None: off, as in the thesis)
     progress_bar: bool | None = None  # default: when stderr is a terminal
 
 
@@ -355,6 +356,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         check_val_every_n_epoch=cfg.train.val_every_n_epochs,
         num_sanity_val_steps=0,
         log_every_n_steps=cfg.train.log_every_n_steps,
+        gradient_clip_val=cfg.train.gradient_clip_val,
         enable_progress_bar=interactive,
         enable_model_summary=False,
         deterministic=False,

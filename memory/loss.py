@@ -7,15 +7,15 @@ matrix ``E`` (:mod:`memory.tokens`).
 Normalisation. The thesis writes the BCE as a mean over all ``n^2`` entries, and the reference code averaged over the
 unpadded square, upper triangle included. Above the diagonal a causal softmax is exactly 0 and so is ``E``: those
 entries add nothing to the sum and nothing to the gradient, they only scale the loss by about 1/2. The config
-default, ``normalise="square"``, keeps the thesis' and reference code's scale (``sum / sum_b (2 T_b)^2``), so ``lam = 10``
-weighs the memory loss exactly as the thesis did. ``normalise="causal"`` averages over the valid causal entries
+dataclass default, ``normalise="square"``, keeps the thesis' and reference code's scale (``sum / sum_b (2 T_b)^2``), so ``lam = 10``
+weighs the memory loss exactly as the thesis did (``configs/memory/base.yaml`` picks ``"causal"``). ``normalise="causal"`` averages over the valid causal entries
 only, pooled over the batch: the mean BCE per entry the loss actually constrains, about twice "square" for long
 sequences (so the same ``lam`` weighs it about twice as much). With
 several heads the per-head losses are averaged, as in the reference code, so ``lam`` means the same for one head or
 many.
 
 Examples:
-    >>> cfg = AttentionTunerConfig()  # lam 10 on head (0, 0), self-pairs on
+    >>> cfg = AttentionTunerConfig()  # lam 10 on head (0, 0), no self-pairs
     >>> cfg.capture_heads(n_layers=4, n_heads=2)
     [(0, 0)]
 """
@@ -153,7 +153,9 @@ class AttentionTunerConfig:
         heads: ``"one"`` (head ``head`` of each layer in ``layers``), ``"all"`` heads of those layers with the same
             ``E``, or ``"split"``: the pairs dealt out across the heads with :func:`split_pairs_across_heads`.
         head: the head for ``heads="one"`` (thesis: head 1, i.e. index 0).
-        self_pairs: add ``E[o_t, o_t] = 1`` for every real step (reference experts did; see :mod:`memory.tokens`).
+        self_pairs: add ``E[o_t, o_t] = 1`` for every real step (the reference experts did). Off by default: they
+            halve the recalled observation's weight in the tuned head, and on Hallway the policy did not leave the
+            chance plateau with them in the time the run without them needed (see :mod:`memory.tokens`).
         normalise: BCE normalisation, see :func:`attention_tuner_loss`.
         rows: which query rows are scored, see :func:`memory.tokens.valid_attention_mask`.
         split_mode: how :func:`split_pairs_across_heads` deals keys out.
@@ -163,7 +165,7 @@ class AttentionTunerConfig:
     layers: tuple[int, ...] = (0,)
     heads: Literal["one", "all", "split"] = "one"
     head: int = 0
-    self_pairs: bool = True
+    self_pairs: bool = False
     normalise: Literal["causal", "square"] = "square"
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"

@@ -19,7 +19,8 @@ tuner:
   layers: [0]             # the first layer ...
   heads: one              # ... one head of it (thesis: head 1 of layer 1)
   head: 0
-  self_pairs: true        # E[o_t, o_t] = 1 on every step, as the reference experts annotated
+  self_pairs: false       # no E[o_t, o_t] = 1 (the reference experts added them): they halve the recalled
+                          # observation's weight; see memory/tokens.py for the Hallway measurement
   normalise: causal       # BCE averaged over the valid causal entries (see memory/loss.py)
   rows: all
 train:

@@ -1,5 +1,7 @@
 # Under an hour per run on 2 CPU cores (this machine), keeping the thesis' effect on Hallway. Changed from the thesis
-# (and nothing about the method): shorter tasks, a smaller model (d_model 128, 2 layers, ff 512), lr 1e-3 (1e-4 does
+# (and nothing about the method): shorter tasks, a smaller model (d_model 128, 2 layers, ff 512), no dropout (the
+# thesis has 0.1; at d_model 128 its noise on the embeddings is about ten times the start-room object's share of the
+# o_1 token, and no run with it left the chance plateau here; its effect alone was not isolated), lr 1e-3 (1e-4 does
 # not leave the chance plateau in this budget), fewer epochs (the same budget for both methods), 1,000 eval trials.
 # Calibration and measured numbers: see the README (memory, small preset).
 model:
@@ -7,6 +9,7 @@ model:
   n_layers: 2
   n_heads: 2
   d_ff: 512
+  dropout: 0.0
 train:
   lr: 1.0e-3
   batch_size: 64
@@ -17,7 +20,7 @@ eval:
 per_task:
   hallway:
     data: {n: 6000, env_kwargs: {length: 5}}
-    train: {epochs: 80}
+    train: {epochs: 40}       # 3,600 steps; AttentionTuner left the plateau at about 1,700 (seed 1)
   ordering:
     data: {n: 3000, env_kwargs: {length: 10}}
     train: {epochs: 40}
