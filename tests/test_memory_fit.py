@@ -45,6 +45,10 @@ def test_presets_resolve_to_the_thesis_settings():
     small = build_config(task="hallway", method="vanilla", preset="small")
     assert small.data.env_kwargs == {"length": 5} and small.data.n == 6000 and small.model.d_model == 128
     assert small.epochs() == build_config(task="hallway", method="attention-tuner", preset="small").epochs()
+    # small's deviations from the thesis (see presets/small.yaml); the paper preset keeps dropout and no clipping
+    assert (small.model.dropout, small.train.gradient_clip_val) == (0.0, 1.0)
+    assert (at.model.dropout, at.train.gradient_clip_val) == (0.1, None)
+    assert not at.tuner.self_pairs and not small.tuner.self_pairs  # off in every preset (memory/tokens.py)
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
 

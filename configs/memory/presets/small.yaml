@@ -1,8 +1,9 @@
 # Under an hour per run on 2 CPU cores (this machine), keeping the thesis' effect on Hallway. Changed from the thesis
 # (and nothing about the method): shorter tasks, a smaller model (d_model 128, 2 layers, ff 512), no dropout (the
-# thesis has 0.1; at d_model 128 its noise on the embeddings is about ten times the start-room object's share of the
+# thesis has 0.1; at d_model 128 its noise on the embeddings is over ten times the start-room object's share of the
 # o_1 token, and no run with it left the chance plateau here; its effect alone was not isolated), lr 1e-3 (1e-4 does
-# not leave the chance plateau in this budget), fewer epochs (the same budget for both methods), 1,000 eval trials.
+# not leave the chance plateau in this budget) with the gradient norm clipped at 1, fewer epochs (the same budget for
+# both methods), 1,000 eval trials.
 # Calibration and measured numbers: see the README (memory, small preset).
 model:
   d_model: 128
@@ -13,6 +14,9 @@ model:
 train:
   lr: 1.0e-3
   batch_size: 64
+  gradient_clip_val: 1.0  # not in the thesis: leaving the plateau at lr 1e-3 once ended in a loss spike (seed 1, no
+                          # clipping: back to chance at step 1,709); with it the same seed left at about 1,650
+                          # (plateau gradient norms are 0.1-0.25, so it only acts on spikes)
 eval:
   trials: 1000
   every_n_epochs: 5
