@@ -24,7 +24,7 @@ eval:
 per_task:
   hallway:
     data: {n: 6000, env_kwargs: {length: 5}}
-    train: {epochs: 40}       # 3,600 steps; AttentionTuner left the plateau at about 1,700 (seed 1)
+    train: {epochs: 40}       # 3,600 steps; AttentionTuner seed 1: off the plateau at ~1,650, 97.9% at the end
   ordering:
     data: {n: 3000, env_kwargs: {length: 10}}
     train: {epochs: 40}
