@@ -404,7 +404,6 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
 
 def plot_sample(module, ds, indices, cfg: MemoryConfig, folder: Path) -> Path:
     """Draw every head's attention on a held-out annotated trajectory beside its E (``attention.png``)."""
-    import torch
 
     from memory.plots import expert_of, plot_attention
 

@@ -13,7 +13,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from configs import ConfigError, UsageError
 from memory.fit import build_config, main
 
 REPO = Path(__file__).resolve().parents[1]

@@ -19,6 +19,7 @@ from minigrid.core.actions import Actions
 from minigrid.core.constants import COLOR_NAMES, COLOR_TO_IDX, IDX_TO_COLOR, IDX_TO_OBJECT, OBJECT_TO_IDX, TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import Ball, Box, Key, WorldObj
+from minigrid.minigrid_env import MiniGridEnv
 
 AGENT_VIEW_POS: tuple[int, int] = (3, 6)  # where the agent sits in its own 7x7 view
 OBJECT_TYPES: tuple[str, ...] = ("key", "ball", "box")
@@ -157,6 +158,25 @@ def check_reset_options(env_name: str, options: dict[str, Any] | None) -> None:
     """
     if options:
         raise ValueError(f"{env_name}.reset accepts no options (configure it at construction), got {sorted(options)}")
+
+
+class LTMBEnv(MiniGridEnv):
+    """Base of the LTMB environments: episodes configured at construction, every random choice from ``np_random``."""
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """Start an episode; the whole layout is drawn from ``self.np_random`` seeded here.
+
+        Args:
+            seed: seeds ``self.np_random`` (same seed, same episode).
+            options: must be empty; the task is configured at construction.
+
+        Returns:
+            The Minigrid observation dict and an empty info dict.
+        """
+        check_reset_options(type(self).__name__, options)
+        return super().reset(seed=seed)
 
 
 @dataclass

@@ -37,9 +37,8 @@ from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door
-from minigrid.minigrid_env import MiniGridEnv
 
-from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, check_reset_options, make_object
+from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
 
 SIZE = 5
 AGENT_POS = (2, 3)
@@ -54,7 +53,7 @@ def _mission() -> str:
     return "count the objects in the galleries; in a test room take the green door if the query count is even, else red"
 
 
-class CountingEnv(MiniGridEnv):
+class CountingEnv(LTMBEnv):
     """Counting task of the Long-term Memory Benchmark (thesis appendix, "Counting").
 
     Args:
@@ -143,20 +142,6 @@ class CountingEnv(MiniGridEnv):
         self._new_room()
         self.mission = _mission()
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Start an episode; every room is drawn from ``self.np_random`` seeded here.
-
-        Args:
-            seed: seeds ``self.np_random`` (same seed, same episode).
-            options: must be empty; the task is configured at construction.
-
-        Returns:
-            The Minigrid observation dict and an empty info dict.
-        """
-        check_reset_options(type(self).__name__, options)
-        return super().reset(seed=seed)
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step; standing in a doorway passes the room (or fails a test room).

@@ -32,9 +32,8 @@ from minigrid.core.constants import COLOR_NAMES, TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Wall
-from minigrid.minigrid_env import MiniGridEnv
 
-from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, check_reset_options, make_object
+from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
 
 HEIGHT = 9
 CORRIDOR_Y = 4
@@ -60,7 +59,7 @@ def hall_x(index: int) -> int:
     return FIRST_HALL_X + HALL_SPACING * index
 
 
-class HallwayEnv(MiniGridEnv):
+class HallwayEnv(LTMBEnv):
     """Hallway task of the Long-term Memory Benchmark (thesis appendix, "Hallway").
 
     Args:
@@ -139,20 +138,6 @@ class HallwayEnv(MiniGridEnv):
         self.agent_dir = 0
         self.mission = _mission()
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Start an episode; all layout randomness comes from ``self.np_random`` seeded here.
-
-        Args:
-            seed: seeds ``self.np_random`` (same seed, same episode).
-            options: must be empty; the task is configured at construction.
-
-        Returns:
-            The Minigrid observation dict and an empty info dict.
-        """
-        check_reset_options(type(self).__name__, options)
-        return super().reset(seed=seed)
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step; standing on a door ends the episode.

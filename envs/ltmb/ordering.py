@@ -30,9 +30,8 @@ from minigrid.core.actions import Actions
 from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
-from minigrid.minigrid_env import MiniGridEnv
 
-from envs.ltmb.common import NOOP, OBJECTS, check_reset_options, make_object
+from envs.ltmb.common import NOOP, OBJECTS, LTMBEnv, make_object
 
 SIZE = 7
 AGENT_POS = (3, 5)
@@ -46,7 +45,7 @@ def _mission() -> str:
     return "remember the order the objects appear in, then pick the one of two that appeared first"
 
 
-class OrderingEnv(MiniGridEnv):
+class OrderingEnv(LTMBEnv):
     """Ordering task of the Long-term Memory Benchmark (thesis appendix, "Ordering").
 
     Args:
@@ -118,20 +117,6 @@ class OrderingEnv(MiniGridEnv):
         self.agent_dir = 3
         self.mission = _mission()
 
-    def reset(
-        self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[dict[str, Any], dict[str, Any]]:
-        """Start an episode; the order and all queries come from ``self.np_random`` seeded here.
-
-        Args:
-            seed: seeds ``self.np_random`` (same seed, same episode).
-            options: must be empty; the task is configured at construction.
-
-        Returns:
-            The Minigrid observation dict and an empty info dict.
-        """
-        check_reset_options(type(self).__name__, options)
-        return super().reset(seed=seed)
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step: show the next object or judge the pick and show the next query.
