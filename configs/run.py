@@ -69,13 +69,17 @@ class RunFolder:
         return self.path / "metrics.json"
 
     @classmethod
-    def create(cls, path: str | Path | None, *, prefix: str, root: str | Path = "runs") -> "RunFolder":
+    def create(
+        cls, path: str | Path | None, *, prefix: str, root: str | Path = "runs", subfolders: bool = True
+    ) -> "RunFolder":
         """Make a new run folder.
 
         Args:
             path: where to put it; ``None`` picks ``root/prefix-YYYYmmdd-HHMMSS``.
             prefix: name stem used when ``path`` is ``None``.
             root: parent folder used when ``path`` is ``None``.
+            subfolders: make ``checkpoints/`` and ``logs/``; ``False`` for a folder that only groups runs
+                (several seeds, each in a run folder of its own).
 
         Raises:
             UsageError: ``path`` already holds a run (use ``--resume`` for that).
@@ -91,8 +95,9 @@ class RunFolder:
         if run.config_path.exists():
             raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to continue it")
         run.path.mkdir(parents=True, exist_ok=True)
-        run.checkpoints.mkdir(exist_ok=True)
-        run.logs.mkdir(exist_ok=True)
+        if subfolders:
+            run.checkpoints.mkdir(exist_ok=True)
+            run.logs.mkdir(exist_ok=True)
         return run
 
     @classmethod

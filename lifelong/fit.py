@@ -348,7 +348,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 runs = [RunFolder.create(args.run_dir, prefix=prefix)]
                 parent = None
             else:
-                parent = RunFolder.create(args.run_dir, prefix=prefix).path
+                parent = RunFolder.create(args.run_dir, prefix=prefix, subfolders=False).path
                 runs = [RunFolder.create(parent / f"seed-{c.seed}", prefix=prefix) for c in cfgs]
             for cfg, run in zip(cfgs, runs):
                 run.save_config(to_dict(cfg))

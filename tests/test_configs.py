@@ -77,6 +77,8 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
         RunFolder.open(tmp_path / "nothing")
     auto = RunFolder.create(None, prefix="tdgr", root=tmp_path / "runs")
     assert auto.path.name.startswith("tdgr-") and auto.checkpoints.is_dir() and auto.logs.is_dir()
+    group = RunFolder.create(tmp_path / "seeds", prefix="x", subfolders=False)
+    assert group.path.is_dir() and not group.checkpoints.exists() and not group.logs.exists()
 
 
 def test_atomic_json_leaves_no_temporary_files(tmp_path):
