@@ -137,14 +137,44 @@ class RunFolder:
         write_json_atomic(self.metrics_path, metrics)
 
 
+def _appending_csv_logger(save_dir: str, name: str, version: str):
+    """A Lightning CSV logger that keeps the rows already on disk (Lightning's deletes ``metrics.csv`` on start).
+
+    A resumed run appends to the rows of the run it continues; an epoch that was cut off by the kill and is redone
+    after the resume appears twice (with the same values on the CPU, where a resumed run repeats the same numbers).
+    """
+    import csv
+
+    from lightning.pytorch.loggers import CSVLogger
+    from lightning.pytorch.loggers.csv_logs import ExperimentWriter
+
+    class AppendingWriter(ExperimentWriter):
+        def _check_log_dir_exists(self) -> None:
+            if self._fs.isfile(self.metrics_file_path):
+                with self._fs.open(self.metrics_file_path, "r", newline="") as f:
+                    header = next(csv.reader(f), [])
+                self.metrics_keys = sorted(header)
+
+    class AppendingCSVLogger(CSVLogger):
+        @property
+        def experiment(self) -> ExperimentWriter:
+            if self._experiment is None:
+                self._fs.makedirs(self.root_dir, exist_ok=True)
+                self._experiment = AppendingWriter(log_dir=self.log_dir)
+            return self._experiment
+
+    return AppendingCSVLogger(save_dir=save_dir, name=name, version=version)
+
+
 def make_loggers(run: RunFolder) -> list:
     """Lightning loggers writing into ``run.logs``: CSV always, TensorBoard when it is installed.
 
-    The same folder is reused on resume, so logs of a resumed run continue where they stopped.
+    The same folders are reused on resume, and the CSV rows of the interrupted run are kept: logs of a resumed run
+    continue where they stopped.
     """
-    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+    from lightning.pytorch.loggers import TensorBoardLogger
 
-    loggers: list = [CSVLogger(save_dir=str(run.path), name="logs", version="csv")]
+    loggers: list = [_appending_csv_logger(str(run.path), "logs", "csv")]
     try:
         import tensorboard  # noqa: F401
     except ImportError:

@@ -86,3 +86,22 @@ def test_atomic_json_leaves_no_temporary_files(tmp_path):
     write_json_atomic(tmp_path / "m.json", {"a": 2.0})
     assert (tmp_path / "m.json").read_text().strip().startswith("{")
     assert [p.name for p in tmp_path.iterdir()] == ["m.json"]
+
+
+def test_csv_logs_survive_a_resume(tmp_path):
+    """Lightning's CSV logger deletes metrics.csv when it starts; ours keeps the interrupted run's rows."""
+    import csv
+
+    from configs import make_loggers
+
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 1})
+    first = make_loggers(run)[0]
+    first.log_metrics({"loss": 1.0}, step=0)
+    first.save()
+    again = make_loggers(RunFolder.open(run.path))[0]  # the resumed process
+    again.log_metrics({"loss": 0.5, "success": 0.2}, step=1)  # a new column too
+    again.save()
+    rows = list(csv.DictReader(open(run.logs / "csv" / "metrics.csv")))
+    assert [(r["step"], r["loss"]) for r in rows] == [("0", "1.0"), ("1", "0.5")]
+    assert rows[0]["success"] == "" and rows[1]["success"] == "0.2"
