@@ -11,6 +11,7 @@ agent's own column) and ``y`` runs from the farthest row (0) to the agent's row 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -19,6 +20,7 @@ from minigrid.core.actions import Actions
 from minigrid.core.constants import COLOR_NAMES, COLOR_TO_IDX, IDX_TO_COLOR, IDX_TO_OBJECT, OBJECT_TO_IDX, TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import Ball, Box, Key, WorldObj
+from minigrid.core.mission import MissionSpace
 from minigrid.minigrid_env import MiniGridEnv
 
 AGENT_VIEW_POS: tuple[int, int] = (3, 6)  # where the agent sits in its own 7x7 view
@@ -161,7 +163,28 @@ def check_reset_options(env_name: str, options: dict[str, Any] | None) -> None:
 
 
 class LTMBEnv(MiniGridEnv):
-    """Base of the LTMB environments: episodes configured at construction, every random choice from ``np_random``."""
+    """Base of the LTMB environments: episodes configured at construction, every random choice from ``np_random``.
+
+    Args:
+        mission_func: returns the mission string (a module-level function, so the env pickles).
+        width, height: grid size in cells.
+        max_steps: episode truncation.
+        render_mode, tile_size: as in :class:`minigrid.minigrid_env.MiniGridEnv`.
+    """
+
+    def __init__(
+        self, *, mission_func: Callable[[], str], width: int, height: int, max_steps: int, render_mode: str | None, tile_size: int
+    ) -> None:
+        # walls are see-through so hall and gallery objects show in the partial view behind doors and walls
+        super().__init__(
+            mission_space=MissionSpace(mission_func=mission_func),
+            width=width,
+            height=height,
+            max_steps=max_steps,
+            see_through_walls=True,
+            render_mode=render_mode,
+            tile_size=tile_size,
+        )
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None

@@ -35,7 +35,6 @@ from typing import Any, SupportsFloat
 import numpy as np
 from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
-from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door
 
 from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
@@ -90,11 +89,10 @@ class CountingEnv(LTMBEnv):
         self.query: int = 0  # index into OBJECTS of the current test room's query
         self.counts = np.zeros(len(OBJECTS), dtype=np.int64)  # gallery appearances so far
         super().__init__(
-            mission_space=MissionSpace(mission_func=_mission),
+            mission_func=_mission,
             width=SIZE,
             height=SIZE,
             max_steps=max_steps,
-            see_through_walls=True,
             render_mode=render_mode,
             tile_size=tile_size,
         )
@@ -141,7 +139,6 @@ class CountingEnv(LTMBEnv):
         self.counts = np.zeros(len(OBJECTS), dtype=np.int64)
         self._new_room()
         self.mission = _mission()
-
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step; standing in a doorway passes the room (or fails a test room).

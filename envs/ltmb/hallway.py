@@ -30,7 +30,6 @@ from typing import Any, SupportsFloat
 import numpy as np
 from minigrid.core.constants import COLOR_NAMES, TILE_PIXELS
 from minigrid.core.grid import Grid
-from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Door, Wall
 
 from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
@@ -91,11 +90,10 @@ class HallwayEnv(LTMBEnv):
         self.target_hall: int = 0
         self.target_side: int = 0  # -1: north door, +1: south door
         super().__init__(
-            mission_space=MissionSpace(mission_func=_mission),
+            mission_func=_mission,
             width=4 * self.length + 5,
             height=HEIGHT,
             max_steps=max_steps,
-            see_through_walls=True,
             render_mode=render_mode,
             tile_size=tile_size,
         )
@@ -137,7 +135,6 @@ class HallwayEnv(LTMBEnv):
         self.agent_pos = np.array(START_POS)
         self.agent_dir = 0
         self.mission = _mission()
-
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step; standing on a door ends the episode.

@@ -29,7 +29,6 @@ import numpy as np
 from minigrid.core.actions import Actions
 from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
-from minigrid.core.mission import MissionSpace
 
 from envs.ltmb.common import NOOP, OBJECTS, LTMBEnv, make_object
 
@@ -72,11 +71,10 @@ class OrderingEnv(LTMBEnv):
         self.query: tuple[int, int] = (0, 1)  # (left, right) object indices of the current query
         self.phase_step = 0
         super().__init__(
-            mission_space=MissionSpace(mission_func=_mission),
+            mission_func=_mission,
             width=SIZE,
             height=SIZE,
             max_steps=max_steps,
-            see_through_walls=True,
             render_mode=render_mode,
             tile_size=tile_size,
         )
@@ -116,7 +114,6 @@ class OrderingEnv(LTMBEnv):
         self.agent_pos = np.array(AGENT_POS)
         self.agent_dir = 3
         self.mission = _mission()
-
 
     def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
         """Advance one step: show the next object or judge the pick and show the next query.
