@@ -32,6 +32,20 @@ from lifelong.stream import Stream
 STRATEGIES: dict[str, str] = {
     "finetune": "callbacks.finetune:FinetuneStrategy",
     "multitask": "callbacks.multitask:MultitaskStrategy",
+    "tdgr": "callbacks.replay:TDGRStrategy",
+    "dgr": "callbacks.replay:DGRStrategy",
+    "cril": "callbacks.replay:CRILStrategy",
+    "ewc": "callbacks.ewc:EWCStrategy",
+    "packnet": "callbacks.packnet:PackNetStrategy",
+    "l2": "callbacks.l2:L2Strategy",
+}
+
+# Method flags of the command line -> (strategies that take it, their option name). A flag goes into
+# ``strategy_options.<strategy>.<option>`` of every strategy of the composition that takes it.
+STRATEGY_FLAGS: dict[str, tuple[tuple[str, ...], str]] = {
+    "generator": (("tdgr", "dgr", "cril"), "generator"),
+    "replay_ratio": (("tdgr", "dgr", "cril"), "replay_ratio"),
+    "ewc_lambda": (("ewc",), "lam"),
 }
 
 RUN_DIR_ENV = "LONGHORIZON_RUN_DIR"  # set by rank 0 so that DDP children reopen the same run folder
@@ -241,6 +255,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
+    p.add_argument("--generator", default=None, help="generator backbone of tdgr/dgr/cril: diffusion | gan")
+    p.add_argument("--replay-ratio", type=float, default=None, metavar="R",
+                   help="tdgr/dgr/cril: fraction of every batch that is replay (thesis 0.9; ablation 0.5..0.9)")
+    p.add_argument("--ewc-lambda", type=float, default=None, metavar="LAMBDA",
+                   help="ewc: the Fisher penalty multiplier (thesis 1e2)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, e.g. train.lr=1e-3 (repeatable)")
     return p.parse_args(argv)
@@ -264,6 +283,19 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
         layer["benchmark"] = args.benchmark.lower()
     if seed is not None:
         layer["seed"] = seed
+    options: dict[str, dict[str, Any]] = {}
+    for flag, (takers, option) in STRATEGY_FLAGS.items():
+        value = getattr(args, flag)
+        if value is None:
+            continue
+        named = [s for s in strategies if s in takers]
+        if not named:
+            raise UsageError(f"--{flag.replace('_', '-')} applies to the strategies {', '.join(takers)}; "
+                             f"the composition is {','.join(strategies)}")
+        for s in named:
+            options.setdefault(s, {})[option] = value
+    if options:
+        layer["strategy_options"] = options
     trainer = {k: v for k, v in (("accelerator", args.accelerator), ("devices", args.devices),
                                  ("num_nodes", args.num_nodes)) if v is not None}
     if trainer:
@@ -328,7 +360,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.resume:
             ignored = [f for f, v in (("--strategy", args.strategy), ("--benchmark", args.benchmark),
                                       ("--tasks", args.tasks), ("--preset", args.preset), ("--seed", args.seed),
-                                      ("--run-dir", args.run_dir), ("--set", args.set)) if v]
+                                      ("--run-dir", args.run_dir), ("--set", args.set), ("--generator", args.generator),
+                                      ("--replay-ratio", args.replay_ratio), ("--ewc-lambda", args.ewc_lambda))
+                       if v is not None and v != []]
             if ignored:
                 raise UsageError(f"--resume continues the run with its saved config.yaml; drop {', '.join(ignored)}")
             jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume)]
