@@ -27,7 +27,8 @@ Editing pairs (the annotation tool, issue 7) never rewrites the big files: :func
 pairs of one trajectory into ``annotations.json``, atomically (write a temporary file, ``fsync``, rename) and under
 an exclusive ``fcntl`` lock on ``annotations.lock``, so two writers cannot lose each other's edits and a crash leaves
 either the old or the new file. The loader merges it: a trajectory listed there takes its pairs from the side file
-(``"pairs": null`` marks it unannotated). :func:`compact_annotations` folds the side file into ``pairs.bin``.
+(``"pairs": null`` marks it unannotated). :func:`compact_annotations` folds the side file into ``pairs.bin``, and
+:func:`append_trajectory` adds a trajectory (a demonstration recorded by hand); both commit by rewriting the manifest.
 
 Examples:
     >>> ds = generate_dataset("hallway", n=100, seed=0, env_kwargs={"length": 5})  # doctest: +SKIP
@@ -783,6 +784,118 @@ def compact_annotations(root: str | Path) -> None:
                 os.unlink(root / name)
 
 
+def _extend_array(root: Path, name: str, spec: Mapping[str, Any], rows: np.ndarray) -> dict[str, Any]:
+    """Write ``old file + rows`` as a new, fully hashed array file ``<name>-<sha12>.bin``; returns its spec."""
+    dtype, shape = np.dtype(spec["dtype"]), [int(s) for s in spec["shape"]]
+    fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        f = _ArrayFile(Path(tmp), dtype, tuple(shape[1:]))
+        with open(root / spec["file"], "rb") as old:
+            while block := old.read(1 << 22):
+                f.file.write(block)
+                f.sha.update(block)
+        f.rows = shape[0]
+        f.append(rows)
+        new = f.close()
+        final = f"{name}-{new['sha256'][:12]}.bin"
+        os.replace(tmp, root / final)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    return {**new, "file": final}
+
+
+def append_trajectory(
+    root: str | Path,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    pairs: np.ndarray | Sequence | None = None,
+    *,
+    seed: int = -1,
+    success: bool = True,
+) -> int:
+    """Append one trajectory to an existing dataset folder (a demonstration a person just recorded, issue 7).
+
+    The trajectory is validated as :meth:`DatasetWriter.add` validates it. Every array file is rewritten under a new
+    name (the old content, then the new rows, hashed as written) and the atomic rewrite of ``manifest.json`` that
+    points at the new files is the commit point, as in :func:`compact_annotations`: a crash before it leaves the old
+    dataset, one after it the new. Annotation side-file entries keep their meaning (existing indices do not move).
+    It costs one copy of the dataset, so it suits datasets collected by hand; bulk data goes through
+    :class:`DatasetWriter`.
+
+    Args:
+        root: the dataset folder.
+        observations: ``[T, *obs_shape]`` of the dataset's dtype.
+        actions: ``[T]`` in ``[0, num_actions)``.
+        pairs: ``[K, 2]`` memory dependency pairs, or ``None`` to store it unannotated.
+        seed: the env seed it came from (-1: unknown).
+        success: whether the episode succeeded.
+
+    Returns:
+        The new trajectory's index.
+
+    Raises:
+        DatasetError: naming the trajectory (and step or pair) for a trajectory that does not fit the dataset.
+    """
+    root = Path(root)
+    with _locked(root):
+        ds = load_dataset(root, verify=False)
+        manifest = dict(ds.manifest)
+        i, obs_shape, obs_dtype = len(ds), tuple(ds.obs_shape), np.dtype(manifest["obs_dtype"])
+        del ds
+        observations = np.asarray(observations)
+        actions = np.asarray(actions, dtype=np.int64).reshape(-1)
+        length = len(actions)
+        if length < 1:
+            raise DatasetError(f"trajectory {i}: no steps")
+        if tuple(observations.shape) != (length, *obs_shape):
+            raise DatasetError(
+                f"trajectory {i}: observations of shape {list(observations.shape)}, expected {[length, *obs_shape]}"
+            )
+        if observations.dtype != obs_dtype:
+            raise DatasetError(f"trajectory {i}: observations of dtype {observations.dtype}, expected {obs_dtype}")
+        a = int(manifest["num_actions"])
+        if ((actions < 0) | (actions >= a)).any():
+            t = int(np.argmax((actions < 0) | (actions >= a)))
+            raise DatasetError(f"trajectory {i}, step {t}: action {int(actions[t])} not in [0, {a})")
+        table = np.zeros((0, 3), np.int64)
+        if pairs is not None:
+            arr = _sorted_unique(check_pairs(pairs, length, trajectory=i))
+            table = np.concatenate([np.full((len(arr), 1), i, np.int64), arr], axis=1)
+        rows = {
+            "observations": observations,
+            "actions": actions,
+            "offsets": np.array([int(manifest["num_steps"])], np.int64),
+            "lengths": np.array([length], np.int64),
+            "seeds": np.array([int(seed)], np.int64),
+            "success": np.array([bool(success)], np.bool_),
+            "annotated": np.array([pairs is not None], np.bool_),
+            "pairs": table,
+        }
+        arrays = dict(manifest["arrays"])
+        old_files = []
+        for name, new_rows in rows.items():
+            spec = _extend_array(root, name, arrays[name], new_rows)
+            if spec["file"] != arrays[name]["file"]:
+                old_files.append(arrays[name]["file"])
+            arrays[name] = spec
+        manifest.update(
+            arrays=arrays,
+            num_trajectories=i + 1,
+            num_steps=int(manifest["num_steps"]) + length,
+            num_pairs=int(arrays["pairs"]["shape"][0]),
+        )
+        manifest["checksum"] = _manifest_checksum(manifest)
+        _write_json_atomic(root / MANIFEST, manifest)
+        _fsync_dir(root)
+        for name in old_files:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(root / name)
+    return i
+
+
 # ------------------------------------------------------------------------------------------ ablation transforms
 
 
@@ -1049,6 +1162,7 @@ __all__ = [
     "TaskSpec",
     "SEED_STRIDE",
     "THESIS_SIZES",
+    "append_trajectory",
     "cache_key",
     "check_pairs",
     "compact_annotations",

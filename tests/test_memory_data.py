@@ -217,3 +217,29 @@ def test_generate_in_spawned_workers_matches_in_process(tmp_path):
                          progress=False)
     assert torch.equal(a.observations, b.observations) and torch.equal(a.pairs, b.pairs)
     assert a.manifest["checksum"] == b.manifest["checksum"]
+
+
+def test_append_trajectory_validates_and_keeps_the_format(tmp_path):
+    root = tmp_path / "ds"
+    trajs = _write(root, m=3)
+    set_trajectory_pairs(root, 1, [[0, 2]])
+    rng = np.random.default_rng(1)
+    obs = rng.integers(0, 5, size=(4, 7, 7, 3), dtype=np.uint8)
+    with pytest.raises(DatasetError, match=r"trajectory 3, pair \(3, 1\): p > q"):
+        md.append_trajectory(root, obs, [0, 1, 2, 3], [[3, 1]])
+    with pytest.raises(DatasetError, match=r"trajectory 3, step 2: action 7 not in \[0, 7\)"):
+        md.append_trajectory(root, obs, [0, 1, 7, 3])
+    with pytest.raises(DatasetError, match=r"observations of shape \[4, 7, 7, 1\], expected \[4, 7, 7, 3\]"):
+        md.append_trajectory(root, obs[..., :1], [0, 1, 2, 3])
+    assert len(load_dataset(root)) == 3  # refused appends left nothing behind
+    assert md.append_trajectory(root, obs, [0, 1, 2, 3], None, seed=-1, success=True) == 3
+    assert md.append_trajectory(root, obs[:2], [5, 6], [[0, 1]], seed=42) == 4
+    ds = load_dataset(root, verify=True)  # checksums of the rewritten files hold
+    assert len(ds) == 5 and ds.manifest["num_steps"] == sum(t["length"] for t in trajs) + 6
+    assert torch.equal(ds.episode(3)["observation"], torch.from_numpy(obs))
+    assert ds.episode(4)["action"].tolist() == [5, 6] and int(ds.seeds[4]) == 42
+    assert not bool(ds.annotated[3]) and ds.pairs_of(4).tolist() == [[0, 1]]
+    assert ds.pairs_of(1).tolist() == [[0, 2]]  # the side file still applies
+    assert torch.equal(ds.episode(0)["observation"], torch.from_numpy(trajs[0]["obs"]))
+    assert sorted(p.name for p in root.glob("*.tmp")) == []
+    assert len(list(root.glob("observations*.bin"))) == 1  # the old file is gone
