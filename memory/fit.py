@@ -33,7 +33,7 @@ examples:
   python -m memory.fit --task hallway --method attention-tuner --preset small --annotated-fraction 0.01
   python -m memory.fit --task hallway --method attention-tuner --preset paper --annotation-noise 1.0 --accelerator gpu
   python -m memory.fit --task counting --method attention-tuner --preset small --set train.lr=3e-4 --set data.n=2000
-  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000
+  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --set train.threads=2
 
 exit codes: 0 done, 2 bad usage (unknown name, malformed config: the message names the key)
 """
@@ -172,6 +172,29 @@ def accepted_tasks() -> list[str]:
     from memory.data import TASKS
 
     return [t for t in _names("tasks") if t in TASKS]
+
+
+# Keys a resumed run may change: where and how fast it runs, never what it computes.
+RESUME_KEYS = frozenset({"train.accelerator", "train.threads", "train.progress_bar", "eval.workers", "data.workers"})
+
+
+def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), *,
+                  accelerator: str | None = None) -> MemoryConfig:
+    """The saved config of a run folder, with hardware-only overrides (:data:`RESUME_KEYS`) applied.
+
+    Raises:
+        UsageError: an override of any other key (naming it and the accepted ones).
+        ConfigError: a malformed saved config or override value, naming the key.
+    """
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key not in RESUME_KEYS:
+            raise UsageError(f"--resume continues the run with its saved config; --set {key} would change what it "
+                             f"computes (a resumed run accepts only {', '.join(sorted(RESUME_KEYS))})")
+    extra = {"train": {"accelerator": accelerator}} if accelerator is not None else {}
+    cfg = compose(MemoryConfig, [saved, extra], overrides=list(overrides))
+    cfg.validate()
+    return cfg
 
 
 def build_config(
@@ -437,7 +460,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=None, help="run seed: weights, shuffling, evaluation episodes (default 1)")
     p.add_argument("--run-dir", default=None, help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
-                   help="continue a killed run from its last checkpoint, with its saved config")
+                   help="continue a killed run from its last checkpoint, with its saved config (only --accelerator and hardware --set keys may change: train.threads, eval.workers, ...)")
     p.add_argument("--annotated-fraction", type=float, default=None, metavar="F",
                    help="keep pairs on only this fraction of trajectories (0..1; thesis ablation: 0.001..1)")
     p.add_argument("--annotation-noise", type=float, default=None, metavar="SIGMA",
@@ -453,12 +476,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.resume:
             given = [f for f in ("task", "method", "preset", "seed", "run_dir", "annotated_fraction",
-                                 "annotation_noise", "accelerator") if getattr(args, f) is not None]
-            if given or args.overrides:
-                raise UsageError(f"--resume takes the config saved in the run folder; drop {', '.join('--' + g.replace('_', '-') for g in given) or '--set'}")
+                                 "annotation_noise") if getattr(args, f) is not None]
+            if given:
+                raise UsageError(f"--resume takes the config saved in the run folder; drop "
+                                 f"{', '.join('--' + g.replace('_', '-') for g in given)}")
             folder = RunFolder.open(args.resume)
-            cfg = from_dict(MemoryConfig, folder.load_config())
-            cfg.validate()
+            cfg = resume_config(folder.load_config(), args.overrides, accelerator=args.accelerator)
             resume = True
         else:
             if not args.task or not args.method:

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from configs import UsageError, to_dict
 from memory.fit import build_config, main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -128,7 +129,7 @@ def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
     proc.wait()
     assert ckpt.exists() and not (run / "metrics.json").exists(), "the run should have been killed mid-way"
     killed_at = torch.load(ckpt, map_location="cpu", weights_only=False)["epoch"]
-    out = _fit(["--resume", str(run)], env)
+    out = _fit(["--resume", str(run), "--set", "eval.workers=1"], env)  # where it runs may change on resume
     assert out.returncode == 0, out.stderr[-3000:]
     resumed, reference = _metrics(run), _metrics(uninterrupted)
     assert resumed["timing"]["resumed"] and killed_at < 3
@@ -141,6 +142,17 @@ def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
 def test_resume_refuses_other_settings(tmp_path, capsys):
     assert main(["--resume", str(tmp_path), "--seed", "3"]) == 2
     assert "--resume takes the config saved in the run folder" in capsys.readouterr().err
+
+
+def test_resume_accepts_hardware_overrides_only():
+    from memory.fit import resume_config
+
+    saved = to_dict(build_config(task="hallway", method="vanilla", preset="smoke"))
+    cfg = resume_config(saved, ["train.threads=1", "eval.workers=3"], accelerator="cpu")
+    assert (cfg.train.threads, cfg.eval.workers, cfg.train.accelerator) == (1, 3, "cpu")
+    assert cfg.train.lr == saved["train"]["lr"] and cfg.model.d_model == saved["model"]["d_model"]
+    with pytest.raises(UsageError, match="train.lr"):
+        resume_config(saved, ["train.lr=1e-3"])
 
 
 def test_rollouts_in_workers_match_in_process(tmp_path):
