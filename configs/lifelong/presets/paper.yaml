@@ -12,3 +12,8 @@ strategy_overrides:
   multitask:
     train:
       epochs_per_bucket: 500
+  # packnet: 125 retraining epochs after the prune (thesis appendix A.1).
+  packnet:
+    strategy_options:
+      packnet:
+        retrain_epochs: 125

@@ -13,3 +13,8 @@ strategy_overrides:
   multitask:
     train:
       epochs_per_bucket: 60
+  # packnet: retrain half the bucket's epochs after the prune (the thesis' 125 of 250, here 15 of 30).
+  packnet:
+    strategy_options:
+      packnet:
+        retrain_epochs: 15

@@ -15,3 +15,8 @@ strategy_overrides:
   multitask:
     train:
       epochs_per_bucket: 2
+  # packnet: one retraining epoch after the prune (every code path, a minute).
+  packnet:
+    strategy_options:
+      packnet:
+        retrain_epochs: 1
