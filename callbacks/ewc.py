@@ -32,15 +32,13 @@ import torch
 from tensordict import TensorDict
 from torch.func import functional_call, grad, vmap
 
-from lifelong.data import ACTION, OBS, TASK
+from lifelong.data import ACTION, OBS, TASK, derive_seed
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy
 from lifelong.stream import StreamBucket
 
 
-def empirical_fisher(
-    learner: Learner, data: TensorDict, *, chunk_size: int = 64, max_samples: int | None = None
-) -> dict[str, torch.Tensor]:
+def empirical_fisher(learner: Learner, data: TensorDict, *, chunk_size: int = 16) -> dict[str, torch.Tensor]:
     """Diagonal empirical Fisher ``mean_n (d loss_n / d theta) ** 2`` of the learner's BC loss on ``data``.
 
     ``loss_n`` is the per-sample behavioural-cloning loss (mean squared error over action dimensions, targets
@@ -50,7 +48,6 @@ def empirical_fisher(
         learner: the policy (all its parameters live in ``learner.net``).
         data: steps with :data:`OBS`, :data:`ACTION` and :data:`TASK`.
         chunk_size: samples per vectorised chunk (memory: ``chunk_size`` copies of the gradient).
-        max_samples: use only the first ``max_samples`` steps (None: all).
 
     Returns:
         ``{parameter name (as in learner.named_parameters()): Fisher diagonal}``, on the learner's device.
@@ -62,7 +59,7 @@ def empirical_fisher(
         >>> sorted(empirical_fisher(learner, data))
         ['net.0.bias', 'net.0.weight']
     """
-    n = data.shape[0] if max_samples is None else min(int(max_samples), data.shape[0])
+    n = data.shape[0]
     if n < 1:
         raise ValueError("the Fisher needs at least one sample")
     names = [name for name, p in learner.named_parameters() if p.requires_grad]
@@ -100,7 +97,9 @@ class EWCStrategy(Strategy):
         lam: the Fisher multiplier (thesis: 1e2, tuned over 1e-2..1e6); the penalty is ``lam / 2 * sum F d**2``.
         gamma: online decay of the running Fisher (``F <- gamma * F + F_new``); 1 keeps every bucket's Fisher.
         chunk_size: samples per vectorised per-sample-gradient chunk (memory only; the Fisher does not change).
-        max_samples: cap on the steps of a bucket used for its Fisher (None: all of them, as in the thesis).
+        max_samples: cap on the steps of a bucket used for its Fisher, drawn uniformly without replacement from a
+            generator seeded by the bucket index (None: all of them). A size: per-sample gradients of the full
+            MLP cost about 5 ms a step on one CPU core, so the ``small`` preset uses 2,048 steps per bucket.
 
     Examples:
         >>> EWCStrategy(lam=10.0).lam
@@ -110,7 +109,7 @@ class EWCStrategy(Strategy):
     name = "ewc"
     conflicts_with = frozenset({"multitask", "packnet"})  # see callbacks/packnet.py for why packnet
 
-    def __init__(self, *, lam: float = 100.0, gamma: float = 1.0, chunk_size: int = 64,
+    def __init__(self, *, lam: float = 100.0, gamma: float = 1.0, chunk_size: int = 16,
                  max_samples: int | None = None) -> None:
         lam, gamma = float(lam), float(gamma)
         if not (math.isfinite(lam) and lam >= 0):
@@ -130,8 +129,11 @@ class EWCStrategy(Strategy):
         """Fold this bucket's Fisher into the running Fisher and move the anchor to the current weights."""
         if bucket_index < self.buckets_folded:
             return  # already folded (cannot happen with the dispatcher's bookkeeping; kept for safety)
-        data = trainer.datamodule.bucket_data(bucket_index)
-        new = empirical_fisher(learner, data, chunk_size=self.chunk_size, max_samples=self.max_samples)
+        data = trainer.datamodule.bucket_data(bucket_index).select(OBS, ACTION, TASK)
+        if self.max_samples is not None and data.shape[0] > self.max_samples:
+            g = torch.Generator().manual_seed(derive_seed("ewc-fisher", bucket_index))
+            data = data[torch.randperm(data.shape[0], generator=g)[: self.max_samples]]
+        new = empirical_fisher(learner, data, chunk_size=self.chunk_size)
         if self.fisher is None:
             self.fisher = new
         else:

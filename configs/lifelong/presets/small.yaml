@@ -18,3 +18,8 @@ strategy_overrides:
     strategy_options:
       packnet:
         retrain_epochs: 15
+  # ewc: the Fisher of each bucket from 2,048 of its steps (per-sample gradients cost ~5 ms a step on a core).
+  ewc:
+    strategy_options:
+      ewc:
+        max_samples: 2048
