@@ -17,3 +17,10 @@ strategy_overrides:
     strategy_options:
       packnet:
         retrain_epochs: 125
+  # tdgr, cril: 300 epochs per task (thesis appendix A.1; DGR keeps 250); the generator's defaults are the thesis'.
+  tdgr:
+    train:
+      epochs_per_bucket: 300
+  cril:
+    train:
+      epochs_per_bucket: 300

@@ -20,3 +20,37 @@ strategy_overrides:
     strategy_options:
       packnet:
         retrain_epochs: 1
+  # tdgr/dgr/cril: a tiny generator (4-level U-net of width 8, 6-layer GAN of width 32) trained a few dozen steps,
+  # DDIM with 4 denoising steps, 2 held-out demonstrations per task for the replay-quality curve.
+  tdgr:
+    strategy_options:
+      tdgr:
+        quality_demos: 2
+        generator_config: &smoke_generator
+          unet_dim: 8
+          unet_groups: 4
+          steps_per_task: 30
+          warmup_steps: 30
+          batch_size: 64
+          lr: 1.0e-3
+          ema_start: 0
+          ema_every: 1
+          sampler: ddim
+          sample_steps: 4
+          quality_samples: 256
+          log_every: 10
+          gan_noise_dim: 8
+          gan_time_dim: 16
+          gan_hidden: [32, 32, 32, 32, 32, 32]
+          gan_critic_hidden: [32, 32]
+  dgr:
+    strategy_options:
+      dgr:
+        quality_demos: 2
+        generator_config: *smoke_generator
+  cril:
+    strategy_options:
+      cril:
+        quality_demos: 2
+        generator_config: *smoke_generator
+        dynamics: {hidden: 32, steps_per_task: 30, warmup_steps: 30, batch_size: 64, lr: 1.0e-3}

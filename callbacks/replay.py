@@ -1,0 +1,773 @@
+"""Generative replay on bucket events: t-DGR (thesis chapter 2, Algorithm 1), DGR and CRIL.
+
+All three follow the same loop, keyed on bucket events only (no task boundary is needed, so BB10 works as is):
+
+* **bucket start** ``k > 0``: with replay ratio ``r``, replay ``n = r |D| / (1 - r)`` trajectories, where ``|D|`` is
+  the number of trajectories in the current bucket, spread evenly over the tasks the generator has seen (their true
+  task ids); label every replayed state with the *previous* learner's action (the learner as it stands at the bucket
+  start, before any training on the new bucket) and expose the replay as a batch source of weight ``r``, so a
+  fraction ``r`` of every batch is replay;
+* **bucket end**: train the generator on the bucket's real data plus its own replay (Algorithm 1's augmented
+  dataset ``D``), ``steps_per_task`` steps (plus ``warmup_steps`` the first time), and measure its replay quality
+  on held-out real demonstrations of every task seen so far.
+
+How each method makes a replayed trajectory of length ``L`` (``L``: the longest trajectory seen so far, the thesis'
+choice, or each task's own longest length, ``replay_length: per_task``, what the reference code did):
+
+* ``tdgr`` (:class:`TDGRStrategy`): the generator is conditioned on the trajectory timestep and samples state
+  ``s_j`` for every ``j = 0 .. L-1`` (window 1, the thesis), or windows of ``W`` frames starting at ``0, W, 2W, ..``
+  concatenated (the reference code's window 16);
+* ``dgr`` (:class:`DGRStrategy`): the same budget of ``n L`` states, sampled i.i.d. (no timestep conditioning);
+* ``cril`` (:class:`CRILStrategy`): a start-state generator (conditioned on the task only, trained on first
+  states) plus a dynamics model ``(s, a) -> s'`` trained on real and replayed transitions; a trajectory is rolled
+  out autoregressively from a generated start state with the previous learner for ``L`` steps.
+
+Every generator is a :class:`lifelong.generative.Generator` (``generator: diffusion | gan``). All random work at a
+bucket event is seeded from ``(run seed, bucket)`` and depends only on checkpointed state (the learner, this
+strategy's state dict, and files in its artifact folder), so a run killed anywhere ends with the same results:
+generation is written in chunks that a resumed run reuses, and generator training resumes from its own
+``last.ckpt`` (``lifelong.generative.train_generator``). The state dict holds only counters and paths (relative to
+the artifact folder); buffers and generator checkpoints live beside the run's checkpoints.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from collections.abc import Mapping, Sequence
+from dataclasses import fields
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+import lightning.pytorch as pl
+import torch
+from tensordict import TensorDict
+
+from configs import ConfigError, check_choice
+from lifelong.data import (
+    ACTION,
+    LENGTH,
+    OBS,
+    TASK,
+    TIMESTEP,
+    TRAJECTORY,
+    BatchSource,
+    derive_seed,
+    load_tensordict,
+    save_tensordict,
+)
+from lifelong.strategy import Strategy, StreamDispatcher
+from lifelong.stream import StreamBucket
+
+if TYPE_CHECKING:
+    from lifelong.generative import Generator
+    from lifelong.learner import Learner
+
+REPLAY_LENGTHS: tuple[str, ...] = ("global", "per_task")
+BACKBONES: tuple[str, ...] = ("diffusion", "gan")
+GEN_TASK = "task"  # the generator library's name for the task condition
+NEXT_OBS = "next_observation"
+QUALITY_FILE = "replay_quality.json"
+QUALITY_PLOT = "replay_quality.png"
+
+
+# -- the replay budget (Algorithm 1, lines 4-6) ---------------------------------------------------------------------
+def replay_count(num_trajectories: int, ratio: float) -> int:
+    """Trajectories to replay so that they make a fraction ``ratio`` of the augmented dataset: ``r |D| / (1 - r)``.
+
+    Examples:
+        >>> replay_count(100, 0.9), replay_count(3, 0.5), replay_count(10, 0.0)
+        (900, 3, 0)
+    """
+    check_ratio(ratio)
+    return int(round(ratio * num_trajectories / (1.0 - ratio)))
+
+
+def check_ratio(ratio: float) -> float:
+    """The replay ratio, validated (``0 <= r < 1``, thesis section 2.4).
+
+    Raises:
+        ConfigError: naming the bad value and the accepted range.
+    """
+    try:
+        r = float(ratio)
+    except (TypeError, ValueError):
+        raise ConfigError(f"replay ratio must be a number in [0, 1), got {ratio!r}") from None
+    if not 0.0 <= r < 1.0 or math.isnan(r):
+        raise ConfigError(f"replay ratio must be in [0, 1) (0 <= r < 1; the thesis uses 0.9, its ablation "
+                          f"0.5..0.9), got {ratio!r}")
+    return r
+
+
+def spread_evenly(n: int, k: int) -> list[int]:
+    """``n`` items over ``k`` bins, as evenly as integers allow (the first ``n % k`` bins get one more).
+
+    Examples:
+        >>> spread_evenly(10, 3)
+        [4, 3, 3]
+    """
+    if k <= 0:
+        return []
+    return [n // k + (1 if i < n % k else 0) for i in range(k)]
+
+
+def trajectory_keys(td: TensorDict) -> torch.Tensor:
+    """One integer per step identifying its trajectory across tasks (``task_id``, ``trajectory`` pairs)."""
+    return td[TASK].long() * 1_000_000 + td[TRAJECTORY].long()
+
+
+def trajectory_lengths(td: TensorDict) -> dict[int, int]:
+    """The longest trajectory of every task in a flat step TensorDict (``length`` if present, else counted)."""
+    out: dict[int, int] = {}
+    keys = trajectory_keys(td)
+    uniq, counts = torch.unique(keys, return_counts=True)
+    for key, count in zip(uniq.tolist(), counts.tolist()):
+        t = key // 1_000_000
+        out[t] = max(out.get(t, 0), int(count))
+    if LENGTH in td.keys():
+        for t in list(out):
+            out[t] = max(out[t], int(td[LENGTH][td[TASK] == t].max()))
+    return out
+
+
+def num_trajectories(td: TensorDict) -> int:
+    """Distinct trajectories in a flat step TensorDict (``|D|`` of Algorithm 1)."""
+    return int(torch.unique(trajectory_keys(td)).numel()) if td.shape[0] else 0
+
+
+def transitions(td: TensorDict, *, clip: bool = True) -> TensorDict:
+    """``(observation, action, next_observation, task)`` of every step whose successor is in the same trajectory.
+
+    Actions are clipped to [-1, 1] (``clip``), what the environment executes, so the dynamics model learns the
+    effect of the actions the learner will label replay with.
+    """
+    keys = trajectory_keys(td)
+    ts = td[TIMESTEP]
+    ok = (keys[:-1] == keys[1:]) & (ts[1:] == ts[:-1] + 1)
+    idx = torch.nonzero(ok).squeeze(-1)
+    act = td[ACTION][idx]
+    if clip:
+        act = act.clamp(-1.0, 1.0)
+    return TensorDict({OBS: td[OBS][idx], ACTION: act, NEXT_OBS: td[OBS][idx + 1], GEN_TASK: td[TASK][idx].long()},
+                      batch_size=[idx.numel()])
+
+
+def _rank_zero_work(trainer: pl.Trainer) -> bool:
+    return trainer.is_global_zero
+
+
+def _barrier(trainer: pl.Trainer) -> None:
+    if trainer.world_size > 1:
+        trainer.strategy.barrier()
+
+
+def _accelerator(learner: "Learner") -> str:
+    return "gpu" if learner.device.type == "cuda" else "cpu"
+
+
+def _atomic_copy(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    shutil.copyfile(src, tmp)
+    tmp.replace(dst)
+
+
+def _write_json(path: Path, data: Any) -> None:
+    from configs import write_json_atomic
+
+    write_json_atomic(path, data)
+
+
+# -- the strategies ---------------------------------------------------------------------------------------------
+class ReplayStrategy(Strategy):
+    """The shared loop of the generative-replay strategies (see the module docstring).
+
+    Subclasses say how a generator is configured (``timestep_conditioned``), what it is trained on
+    (:meth:`generator_data`), and how replayed states are made (:meth:`generate_chunk`).
+
+    Args:
+        replay_ratio: ``r`` in [0, 1): the fraction of every batch that is replay (thesis 0.9).
+        generator: the backbone, ``"diffusion"`` or ``"gan"``.
+        generator_config: keyword arguments of :class:`lifelong.generative.GeneratorConfig` (sizes, steps,
+            sampler); ``backbone`` and ``timestep_conditioned`` are set by the method.
+        replay_length: ``"global"`` (``L`` = the longest trajectory seen so far, the thesis) or ``"per_task"``
+            (each task's own longest trajectory, the reference code).
+        max_timestep: the longest trajectory the generator is built for (the demonstrations' step limit).
+        quality_demos: held-out expert demonstrations per task for the replay-quality curve (0: no curve).
+        quality_seed: base seed of those demonstrations (distinct from the training demonstrations' seed 0).
+        generation_chunk: generator units (states, windows or rollouts) per generation chunk; each chunk is
+            written to disk, so a run killed mid-generation resumes from the chunks it finished.
+        generator_checkpoint: start from this generator checkpoint instead of a fresh one (refused when it was
+            trained on another benchmark or observation size).
+    """
+
+    name: ClassVar[str] = "replay"
+    conflicts_with: ClassVar[frozenset[str]] = frozenset({"multitask", "tdgr", "dgr", "cril"})
+    timestep_conditioned: ClassVar[bool] = True
+
+    def __init__(
+        self,
+        *,
+        replay_ratio: float = 0.9,
+        generator: Literal["diffusion", "gan"] = "diffusion",
+        generator_config: Mapping[str, Any] | None = None,
+        replay_length: Literal["global", "per_task"] = "global",
+        max_timestep: int = 200,
+        quality_demos: int = 10,
+        quality_seed: int = 1000,
+        generation_chunk: int = 8192,
+        generator_checkpoint: str | None = None,
+    ) -> None:
+        from lifelong.generative import GeneratorConfig
+
+        self.replay_ratio = check_ratio(replay_ratio)
+        self.backbone = check_choice(str(generator), BACKBONES, what="generator")
+        self.replay_length = check_choice(str(replay_length), REPLAY_LENGTHS, what="replay_length")
+        if int(max_timestep) < 1:
+            raise ConfigError(f"max_timestep must be a positive number of steps, got {max_timestep!r}")
+        self.max_timestep = int(max_timestep)
+        self.quality_demos = int(quality_demos)
+        self.quality_seed = int(quality_seed)
+        if int(generation_chunk) < 1:
+            raise ConfigError(f"generation_chunk must be positive, got {generation_chunk!r}")
+        self.generation_chunk = int(generation_chunk)
+        self.generator_checkpoint = generator_checkpoint
+        self.generator_cfg = self._make_config(GeneratorConfig, generator_config, "generator_config")
+        # -- checkpointed state (small): what the generator has seen, where its files are ------------------------
+        self.seen_tasks: list[int] = []
+        self.task_lengths: dict[int, int] = {}
+        self.generator_file: str | None = None  # relative to the artifact folder
+        self.generator_bucket = -1  # last bucket whose generator training finished
+        self.replay_file: str | None = None
+        self.replay_bucket = -1
+        self.quality: list[dict[str, Any]] = []
+        # -- in memory only ------------------------------------------------------------------------------------
+        self._source: BatchSource | None = None
+        self._source_file: str | None = None
+        self._heldout: dict[int, TensorDict] = {}
+
+    # -- configuration ------------------------------------------------------------------------------------------
+    def _make_config(self, cls: type, options: Mapping[str, Any] | None, key: str, **forced: Any):
+        options = dict(options or {})
+        accepted = [f.name for f in fields(cls)]
+        unknown = sorted(set(options) - set(accepted))
+        if unknown:
+            raise ConfigError(f"config key 'strategy_options.{self.name}.{key}.{unknown[0]}' is unknown "
+                              f"(accepted: {', '.join(accepted)})")
+        forced = {"backbone": self.backbone, "timestep_conditioned": self.timestep_conditioned, **forced}
+        for k, v in forced.items():
+            if k in options and options[k] != v and k != "backbone":
+                raise ConfigError(f"strategy_options.{self.name}.{key}.{k} = {options[k]!r} contradicts the "
+                                  f"{self.name} method ({k} = {v!r})")
+            options[k] = v
+        try:
+            return cls(**options)
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"strategy_options.{self.name}.{key}: {err}") from None
+
+    @property
+    def window(self) -> int:
+        return int(getattr(self.generator_cfg, "window", 1))
+
+    # -- paths ------------------------------------------------------------------------------------------------
+    def _dir(self, trainer: pl.Trainer) -> Path:
+        return self.artifact_dir(trainer)
+
+    def _bucket_dir(self, trainer: pl.Trainer, k: int) -> Path:
+        path = self._dir(trainer) / f"bucket-{k + 1:02d}"
+        path.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def _run_dir(self, trainer: pl.Trainer) -> Path | None:
+        root = StreamDispatcher.find(trainer).artifact_root
+        return Path(root).parent if root is not None else None
+
+    def _seed(self, trainer: pl.Trainer, *parts: Any) -> int:
+        return derive_seed(StreamDispatcher.find(trainer).seed, self.name, *parts)
+
+    def meta(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
+        """What a generator checkpoint must match to be reused: benchmark, tasks and observation size."""
+        stream = StreamDispatcher.find(trainer).stream
+        return {"benchmark": stream.name, "tasks": list(stream.task_names), "obs_dim": int(obs_dim)}
+
+    # -- generators -------------------------------------------------------------------------------------------
+    def new_generator(self, trainer: pl.Trainer, learner: "Learner", obs_dim: int, first: TensorDict) -> "Generator":
+        """A fresh generator (seeded from the run seed) or the configured ``generator_checkpoint``."""
+        from lifelong.generative import Generator
+
+        meta = self.meta(trainer, obs_dim)
+        if self.generator_checkpoint:
+            return Generator.load(self.generator_checkpoint, expected_meta=meta)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self._seed(trainer, "init"))
+            gen = Generator(self.generator_cfg, obs_dim=obs_dim, num_tasks=learner.num_tasks,
+                            max_timestep=self.max_timestep, meta=meta)
+        gen.fit_normaliser(first[OBS])
+        return gen
+
+    def load_generator(self, trainer: pl.Trainer, obs_dim: int) -> "Generator":
+        """The generator of the last finished bucket, from its checkpoint in the artifact folder."""
+        from lifelong.generative import Generator
+
+        if self.generator_file is None:
+            raise RuntimeError(f"{self.name}: no generator has been trained yet")
+        return Generator.load(self._dir(trainer) / self.generator_file, expected_meta=self.meta(trainer, obs_dim))
+
+    def generator_data(self, real: TensorDict, replay: TensorDict | None) -> TensorDict:
+        """What the generator trains on: the bucket's real states plus the replayed ones (Algorithm 1's ``D``)."""
+        parts = [self.to_generator_format(real)]
+        if replay is not None and replay.shape[0]:
+            parts.append(self.to_generator_format(replay))
+        return torch.cat(parts, 0) if len(parts) > 1 else parts[0]
+
+    def to_generator_format(self, td: TensorDict) -> TensorDict:
+        """Flat steps (observation, timestep, task_id, trajectory) -> the generator's batch keys (windows if W > 1)."""
+        steps = TensorDict({OBS: td[OBS].float(), TIMESTEP: td[TIMESTEP].long(), GEN_TASK: td[TASK].long(),
+                            TRAJECTORY: trajectory_keys(td)}, batch_size=td.shape)
+        if self.window == 1:
+            return steps.select(OBS, TIMESTEP, GEN_TASK)
+        from lifelong.generative import make_windows
+
+        return make_windows(steps, self.window)
+
+    def train_steps(self) -> int:
+        """Generator steps for this bucket (the warm-up is added on its first bucket)."""
+        cfg = self.generator_cfg
+        return int(cfg.steps_per_task) + (int(cfg.warmup_steps) if self.generator_file is None else 0)
+
+    def _train_generator(self, trainer, learner, k, gen, data, *, tag: str, steps: int) -> Path:
+        """Train ``gen`` (resumable) and keep its final checkpoint as ``<tag>-bucket-XX.ckpt``; returns the path."""
+        from lifelong.generative import train_generator
+
+        work = self._bucket_dir(trainer, k) / f"{tag}-train"
+        gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
+                              accelerator=_accelerator(learner), progress=False)
+        out = self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt"
+        last = work / "last.ckpt"
+        if last.is_file():
+            _atomic_copy(last, out)
+        else:  # a library that keeps no last.ckpt: save the returned module's weights ourselves
+            gen.save(out)
+        return out
+
+    # -- bucket events ------------------------------------------------------------------------------------------
+    def on_bucket_start(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+        self._source, self._source_file = None, None
+        self._prune(trainer)
+        if self.generator_file is None or self.replay_ratio == 0.0:
+            self.replay_file, self.replay_bucket = None, -1
+            return
+        real = trainer.datamodule.bucket_data(bucket_index)
+        plan = self.plan(real)
+        if sum(c for _, c, _ in plan) == 0:
+            self.replay_file, self.replay_bucket = None, -1
+            return
+        rel = f"bucket-{bucket_index + 1:02d}/replay"
+        if _rank_zero_work(trainer):
+            replay = self.generate(trainer, learner, bucket_index, plan)
+            save_tensordict(replay, self._dir(trainer) / rel)
+            if trainer.is_global_zero:
+                print(f"[{self.name}] bucket {bucket_index + 1}: replayed {replay.shape[0]} states "
+                      f"({sum(c for _, c, _ in plan)} trajectories of tasks {[t for t, _, _ in plan]}, "
+                      f"lengths {sorted({n for _, _, n in plan})})", flush=True)
+        _barrier(trainer)
+        self.replay_file, self.replay_bucket = rel, bucket_index
+
+    def on_bucket_end(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+        real = trainer.datamodule.bucket_data(bucket_index)
+        replay = self.replay(trainer) if self.replay_bucket == bucket_index else None
+        if _rank_zero_work(trainer):
+            self.train_models(trainer, learner, bucket_index, real, replay)
+        _barrier(trainer)
+        self.generator_file = f"generator-bucket-{bucket_index + 1:02d}.ckpt"
+        self.generator_bucket = bucket_index
+        for t, n in trajectory_lengths(real).items():
+            self.task_lengths[t] = max(self.task_lengths.get(t, 0), n)
+        self.seen_tasks = sorted(set(self.seen_tasks) | set(self.task_lengths))
+        self.measure_quality(trainer, bucket_index, real[OBS].shape[-1])
+
+    def train_models(self, trainer, learner, k: int, real: TensorDict, replay: TensorDict | None) -> None:
+        """Bucket end: train the generator on real plus replay (subclasses add their own models)."""
+        obs_dim = real[OBS].shape[-1]
+        gen = self.load_generator(trainer, obs_dim) if self.generator_file else \
+            self.new_generator(trainer, learner, obs_dim, real)
+        self._train_generator(trainer, learner, k, gen, self.generator_data(real, replay), tag="generator",
+                              steps=self.train_steps())
+
+    # -- replay -------------------------------------------------------------------------------------------------
+    def plan(self, real: TensorDict) -> list[tuple[int, int, int]]:
+        """``(task, trajectories, length)`` per past task for the current bucket ``real``.
+
+        ``n = r |D| / (1 - r)`` trajectories over the tasks the generator has seen, as evenly as integers allow;
+        ``length`` is ``L``, the longest trajectory seen so far (including this bucket's), or the task's own.
+        """
+        n = replay_count(num_trajectories(real), self.replay_ratio)
+        tasks = sorted(self.seen_tasks)
+        longest = max([*self.task_lengths.values(), *trajectory_lengths(real).values()])
+        if longest > self.max_timestep:
+            raise ValueError(f"{self.name}: a trajectory of {longest} steps exceeds max_timestep={self.max_timestep}")
+        return [(t, c, longest if self.replay_length == "global" else self.task_lengths[t])
+                for t, c in zip(tasks, spread_evenly(n, len(tasks)))]
+
+    def units(self, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
+        """The generator calls a plan needs, one row per unit: task, timestep (window start), trajectory, length.
+
+        With window 1 a unit is one state; with window ``W`` it is a window starting at ``0, W, 2W, ..``.
+        Trajectory ids are numbered over the whole plan.
+        """
+        rows_t, rows_j, rows_k, rows_l = [], [], [], []
+        traj = 0
+        w = self.window
+        for task, count, length in plan:
+            starts = torch.arange(0, length, w)
+            for _ in range(count):
+                rows_t.append(torch.full_like(starts, task))
+                rows_j.append(starts)
+                rows_k.append(torch.full_like(starts, traj))
+                rows_l.append(torch.full_like(starts, length))
+                traj += 1
+        if not rows_t:
+            empty = torch.zeros(0, dtype=torch.long)
+            return TensorDict({GEN_TASK: empty, TIMESTEP: empty, TRAJECTORY: empty, LENGTH: empty}, batch_size=[0])
+        return TensorDict({GEN_TASK: torch.cat(rows_t), TIMESTEP: torch.cat(rows_j), TRAJECTORY: torch.cat(rows_k),
+                           LENGTH: torch.cat(rows_l)}, batch_size=[sum(r.numel() for r in rows_t)])
+
+    def generate(self, trainer, learner: "Learner", k: int, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
+        """Every replayed state of bucket ``k``, labelled by the learner as it stands now (the previous learner).
+
+        Work is split into chunks of :attr:`generation_chunk` units, each seeded from ``(run seed, bucket, chunk)``
+        and written to the bucket's folder; a chunk already on disk (a resumed run) is read back instead.
+        """
+        units = self.units(plan)
+        obs_dim = self.obs_dim(trainer, k)
+        gen = self.load_generator(trainer, obs_dim).to(learner.device)
+        gen.eval()
+        work = self._bucket_dir(trainer, k) / "replay-chunks"
+        work.mkdir(exist_ok=True)
+        signature = {"plan": [list(p) for p in plan], "window": self.window, "chunk": self.generation_chunk,
+                     "generator": self.generator_file}
+        sig_path = work / "plan.json"
+        if not sig_path.is_file() or json.loads(sig_path.read_text()) != signature:
+            shutil.rmtree(work)
+            work.mkdir()
+            _write_json(sig_path, signature)
+        parts = []
+        for c, start in enumerate(range(0, units.shape[0], self.generation_chunk)):
+            path = work / f"chunk-{c:05d}"
+            if path.is_dir():
+                parts.append(load_tensordict(path))
+                continue
+            chunk = units[start : start + self.generation_chunk]
+            with torch.no_grad():
+                states = self.generate_chunk(trainer, learner, gen, chunk, seed=self._seed(trainer, "replay", k, c))
+                states.set(ACTION, learner.act(states[OBS], states[TASK]))
+            save_tensordict(states, path)
+            parts.append(states)
+        out = torch.cat(parts, 0)
+        return out
+
+    def generate_chunk(self, trainer, learner, gen: "Generator", units: TensorDict, *, seed: int) -> TensorDict:
+        """Flat replayed states (observation, task_id, timestep, trajectory) for ``units``, unlabelled."""
+        n = units.shape[0]
+        timestep = units[TIMESTEP] if self.timestep_conditioned else torch.zeros_like(units[TIMESTEP])
+        cond = TensorDict({TIMESTEP: timestep.to(gen.device), GEN_TASK: units[GEN_TASK].to(gen.device)},
+                          batch_size=[n])
+        obs = gen.sample(n, cond, seed=seed)[OBS].float().cpu()
+        return self._flatten(obs, units)
+
+    def _flatten(self, obs: torch.Tensor, units: TensorDict) -> TensorDict:
+        """Generated units -> flat states; windows are cut at their trajectory's length."""
+        if obs.dim() == 2:  # one state per unit
+            return TensorDict({OBS: obs, TASK: units[GEN_TASK].clone(), TIMESTEP: units[TIMESTEP].clone(),
+                               TRAJECTORY: units[TRAJECTORY].clone()}, batch_size=[obs.shape[0]])
+        n, w, d = obs.shape
+        ts = units[TIMESTEP][:, None] + torch.arange(w)[None, :]
+        keep = ts < units[LENGTH][:, None]
+        rep = lambda x: x[:, None].expand(n, w)[keep]  # noqa: E731
+        return TensorDict({OBS: obs[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
+                           TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
+
+    def obs_dim(self, trainer: pl.Trainer, k: int) -> int:
+        return int(trainer.datamodule.bucket_data(k)[OBS].shape[-1])
+
+    def replay(self, trainer: pl.Trainer) -> TensorDict | None:
+        """This bucket's replay buffer (labelled states), read from the artifact folder."""
+        if self.replay_file is None:
+            return None
+        return load_tensordict(self._dir(trainer) / self.replay_file)
+
+    def batch_sources(self, learner: "Learner") -> dict[str, BatchSource]:
+        if self.replay_file is None:
+            return {}
+        if self._source is None or self._source_file != self.replay_file:
+            self._source = BatchSource.from_tensordict(self.replay(learner.trainer), weight=self.replay_ratio)
+            self._source_file = self.replay_file
+        return {f"{self.name}_replay": self._source}
+
+    # -- housekeeping -------------------------------------------------------------------------------------------
+    def _prune(self, trainer: pl.Trainer) -> None:
+        """Delete artifacts older than the last finished bucket's generator (the checkpoint no longer needs them)."""
+        root = self._dir(trainer)
+        if not _rank_zero_work(trainer) or self.generator_bucket < 0:
+            return
+        keep = self.generator_bucket + 1  # 1-based number of the bucket whose files stay
+        for path in root.iterdir():
+            stem = path.name.removesuffix(".ckpt")
+            number = stem.rsplit("-", 1)[-1]
+            if "bucket-" in stem and number.isdigit() and int(number) < keep:
+                shutil.rmtree(path) if path.is_dir() else path.unlink()
+        done = root / f"bucket-{keep:02d}"
+        if done.is_dir():  # the finished bucket's training scratch and replay are done with, too
+            shutil.rmtree(done)
+
+    # -- replay quality (the thesis' generation-quality figure) -------------------------------------------------
+    def _heldout_data(self, trainer: pl.Trainer, task: int) -> TensorDict | None:
+        if self.quality_demos <= 0:
+            return None
+        if task not in self._heldout:
+            from configs import load_yaml
+            from envs.metaworld import collect_demonstrations
+
+            data: dict[str, Any] = {}
+            run = self._run_dir(trainer)
+            if run is not None and (run / "config.yaml").is_file():
+                data = load_yaml(run / "config.yaml").get("data", {}) or {}
+            name = StreamDispatcher.find(trainer).stream.task_names[task]
+            td = collect_demonstrations(name, n=self.quality_demos, max_steps=int(data.get("max_steps", 200)),
+                                        seed=self.quality_seed + int(data.get("seed", 0)), workers=1,
+                                        cache_dir=data.get("cache_dir"), progress=False)
+            td = td.clone()
+            td.set(TASK, torch.full(td.shape, task, dtype=torch.long))
+            self._heldout[task] = td
+        return self._heldout[task]
+
+    def quality_data(self, td: TensorDict) -> TensorDict:
+        """Held-out real data in the form this method's generator models."""
+        return self.to_generator_format(td)
+
+    def measure_quality(self, trainer: pl.Trainer, k: int, obs_dim: int) -> None:
+        """After bucket ``k``: the generator's replay quality on held-out demonstrations of every task seen so far."""
+        if self.quality_demos <= 0 or any(r["bucket"] == k + 1 for r in self.quality):
+            return
+        gen = self.load_generator(trainer, obs_dim)
+        gen.eval()
+        names = StreamDispatcher.find(trainer).stream.task_names
+        logs: dict[str, float] = {}
+        rows = []
+        for t in self.seen_tasks:
+            real = self._heldout_data(trainer, t)
+            with torch.no_grad():
+                q = gen.replay_quality(self.quality_data(real), seed=self._seed(trainer, "quality", k, t))
+            q = {m: float(v) for m, v in q.items()}
+            rows.append({"bucket": k + 1, "task": t, "task_name": names[t], **q})
+            for m, v in q.items():
+                logs[f"replay/{m}/task_{t}"] = v
+        for m in rows[0] if rows else []:
+            if m not in ("bucket", "task", "task_name"):
+                logs[f"replay/{m}/average"] = sum(r[m] for r in rows) / len(rows)
+        self.quality.extend(rows)
+        for logger in trainer.loggers:
+            logger.log_metrics(logs, step=trainer.global_step)
+            logger.save()
+        run = self._run_dir(trainer)
+        if trainer.is_global_zero and run is not None:
+            from callbacks.replay_plots import plot_replay_quality
+
+            _write_json(run / QUALITY_FILE, {"strategy": self.name, "backbone": self.backbone,
+                                             "heldout_demos_per_task": self.quality_demos, "records": self.quality})
+            plot_replay_quality(run / QUALITY_PLOT, self.quality, names, title=f"{self.name} ({self.backbone}): "
+                                "replay quality on held-out demonstrations")
+
+    # -- state ----------------------------------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"seen_tasks": list(self.seen_tasks), "task_lengths": {int(k): int(v) for k, v in self.task_lengths.items()},
+                "generator_file": self.generator_file, "generator_bucket": self.generator_bucket,
+                "replay_file": self.replay_file, "replay_bucket": self.replay_bucket,
+                "quality": [dict(r) for r in self.quality]}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.seen_tasks = [int(t) for t in state["seen_tasks"]]
+        self.task_lengths = {int(k): int(v) for k, v in state["task_lengths"].items()}
+        self.generator_file = state["generator_file"]
+        self.generator_bucket = int(state["generator_bucket"])
+        self.replay_file = state["replay_file"]
+        self.replay_bucket = int(state["replay_bucket"])
+        self.quality = [dict(r) for r in state["quality"]]
+        self._source = None
+
+
+class TDGRStrategy(ReplayStrategy):
+    """t-DGR (thesis chapter 2, Algorithm 1): states generated at every trajectory timestep ``j = 0 .. L-1``.
+
+    Examples:
+        >>> s = TDGRStrategy(replay_ratio=0.9)  # doctest: +SKIP
+    """
+
+    name = "tdgr"
+    timestep_conditioned = True
+
+
+class DGRStrategy(ReplayStrategy):
+    """DGR (Shin et al. 2017, as the thesis' baseline): the same ``n L`` replayed states, sampled i.i.d."""
+
+    name = "dgr"
+    timestep_conditioned = False
+
+
+class CRILStrategy(ReplayStrategy):
+    """CRIL (Gao et al. 2021): a start-state generator plus a dynamics model; replay rolled out with the learner.
+
+    Args:
+        dynamics: sizes of the dynamics model ``(s, a) -> s'``: ``hidden``, ``layers`` (if the model takes it),
+            ``steps_per_task``, ``warmup_steps``, ``batch_size``, ``lr``.
+        **kwargs: as :class:`ReplayStrategy` (the generator is conditioned on the task only, window 1).
+    """
+
+    name = "cril"
+    timestep_conditioned = False
+    DYNAMICS_DEFAULTS: ClassVar[dict[str, Any]] = {"hidden": 512, "steps_per_task": 10_000, "warmup_steps": 50_000,
+                                                    "batch_size": 32, "lr": 1e-4}
+
+    def __init__(self, *, dynamics: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
+        cfg = dict(kwargs.get("generator_config") or {})
+        if cfg.get("window", 1) != 1:
+            raise ConfigError(f"strategy_options.cril.generator_config.window = {cfg['window']!r}: CRIL's generator "
+                              "makes start states only (window 1)")
+        super().__init__(**kwargs)
+        unknown = sorted(set(dynamics or {}) - set(self.DYNAMICS_DEFAULTS))
+        if unknown:
+            raise ConfigError(f"config key 'strategy_options.cril.dynamics.{unknown[0]}' is unknown "
+                              f"(accepted: {', '.join(self.DYNAMICS_DEFAULTS)})")
+        self.dynamics_cfg = {**self.DYNAMICS_DEFAULTS, **(dynamics or {})}
+        self.dynamics_file: str | None = None
+
+    def to_generator_format(self, td: TensorDict) -> TensorDict:
+        first = td[TIMESTEP] == 0
+        return TensorDict({OBS: td[OBS][first].float(), TIMESTEP: torch.zeros(int(first.sum()), dtype=torch.long),
+                           GEN_TASK: td[TASK][first].long()}, batch_size=[int(first.sum())])
+
+    def units(self, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
+        """One unit per replayed trajectory: its task, length and trajectory id (rolled out from a start state)."""
+        tasks = [torch.full((c,), t, dtype=torch.long) for t, c, _ in plan]
+        lengths = [torch.full((c,), n, dtype=torch.long) for _, c, n in plan]
+        total = sum(c for _, c, _ in plan)
+        return TensorDict({GEN_TASK: torch.cat(tasks), TIMESTEP: torch.zeros(total, dtype=torch.long),
+                           TRAJECTORY: torch.arange(total), LENGTH: torch.cat(lengths)}, batch_size=[total])
+
+    def generate_chunk(self, trainer, learner, gen, units: TensorDict, *, seed: int) -> TensorDict:
+        n = units.shape[0]
+        cond = TensorDict({TIMESTEP: torch.zeros(n, dtype=torch.long, device=gen.device),
+                           GEN_TASK: units[GEN_TASK].to(gen.device)}, batch_size=[n])
+        start = gen.sample(n, cond, seed=seed)[OBS].float()
+        dyn = self.load_dynamics(trainer, start.shape[-1], learner).to(learner.device)
+        dyn.eval()
+        task = units[GEN_TASK].to(learner.device)
+        steps = int(units[LENGTH].max())
+
+        def policy(obs: torch.Tensor) -> torch.Tensor:
+            return learner.act(obs, task).to(obs.device)
+
+        traj = self._rollout(dyn, start.to(learner.device), policy, steps)  # [n, steps, obs]
+        ts = torch.arange(steps)[None, :].expand(n, steps)
+        keep = ts < units[LENGTH][:, None]
+        rep = lambda x: x[:, None].expand(n, steps)[keep]  # noqa: E731
+        return TensorDict({OBS: traj.cpu()[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
+                           TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
+
+    @staticmethod
+    def _rollout(dyn, start: torch.Tensor, policy, steps: int) -> torch.Tensor:
+        out = dyn.rollout(start, policy, steps)
+        obs = out[OBS] if isinstance(out, (TensorDict, Mapping)) else out
+        return obs
+
+    # -- the dynamics model ---------------------------------------------------------------------------------------
+    def new_dynamics(self, trainer, obs_dim: int, act_dim: int):
+        from lifelong.generative import DynamicsModel
+
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self._seed(trainer, "dynamics-init"))
+            return DynamicsModel(obs_dim, act_dim, int(self.dynamics_cfg["hidden"]))
+
+    def load_dynamics(self, trainer, obs_dim: int, learner: "Learner"):
+        act_dim = int(learner.hparams.action_dim)
+        model = self.new_dynamics(trainer, obs_dim, act_dim)
+        state = torch.load(self._dir(trainer) / self.dynamics_file, map_location="cpu", weights_only=False)
+        if state.get("meta") != self.meta(trainer, obs_dim):
+            raise ValueError(f"dynamics checkpoint {self.dynamics_file} was trained for {state.get('meta')}, this run "
+                             f"needs {self.meta(trainer, obs_dim)}")
+        model.load_state_dict(state["model"])
+        return model
+
+    def train_models(self, trainer, learner, k: int, real: TensorDict, replay: TensorDict | None) -> None:
+        super().train_models(trainer, learner, k, real, replay)
+        obs_dim = real[OBS].shape[-1]
+        act_dim = int(learner.hparams.action_dim)
+        first = self.dynamics_file is None
+        model = self.load_dynamics(trainer, obs_dim, learner) if not first else \
+            self.new_dynamics(trainer, obs_dim, act_dim)
+        parts = [transitions(real)]
+        if replay is not None and replay.shape[0]:
+            parts.append(transitions(replay))
+        data = torch.cat(parts, 0)
+        c = self.dynamics_cfg
+        steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
+        train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
+                       ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
+                       seed=self._seed(trainer, "dynamics", k), device=learner.device)
+        out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"
+        _save_atomic({"model": model.state_dict(), "meta": self.meta(trainer, obs_dim)}, out)
+
+    def on_bucket_end(self, trainer, learner, bucket_index, bucket) -> None:
+        super().on_bucket_end(trainer, learner, bucket_index, bucket)
+        self.dynamics_file = f"dynamics-bucket-{bucket_index + 1:02d}.pt"
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**super().state_dict(), "dynamics_file": self.dynamics_file}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        super().load_state_dict(state)
+        self.dynamics_file = state["dynamics_file"]
+
+
+def _save_atomic(obj: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batch_size: int, lr: float, ckpt: Path,
+                   seed: int, device: torch.device | str = "cpu", save_every: int = 500) -> torch.nn.Module:
+    """Train a dynamics model on transitions with Adam, resumable from ``ckpt`` (saved every ``save_every`` steps).
+
+    Batches are drawn from a generator seeded by ``seed`` whose state is saved with the weights, so a resumed
+    training draws the batches the uninterrupted one would have.
+    """
+    from lifelong.learner import make_adam
+
+    model.to(device)
+    model.train()
+    opt = make_adam(model.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
+    g = torch.Generator().manual_seed(int(seed))
+    step = 0
+    if ckpt.is_file():
+        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        g.set_state(state["rng"])
+        step = int(state["step"])
+    n = data.shape[0]
+    if n == 0:
+        raise ValueError("the dynamics model has no transitions to train on")
+    data = data.to(device)
+    while step < steps:
+        idx = torch.randint(n, (min(batch_size, n),), generator=g).to(device)
+        loss = model.loss(data[idx])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % save_every == 0 or step == steps:
+            _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": g.get_state(),
+                          "step": step}, ckpt)
+    model.eval()
+    return model
