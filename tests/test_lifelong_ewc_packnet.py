@@ -105,8 +105,8 @@ def test_online_fisher_accumulates_with_decay_and_the_penalty_uses_lambda():
     moved = {k: p.detach().clone() for k, p in learner.named_parameters()}
     f2 = empirical_fisher(learner, data)
     ewc.on_bucket_end(trainer, learner, 1, None)
-    for k in f1:  # F = gamma * F_1 + F_2: accumulated, not replaced
-        assert torch.allclose(ewc.fisher[k], 0.5 * f1[k] + f2[k])
+    for k, first in f1.items():  # F = gamma * F_1 + F_2: accumulated, not replaced
+        assert torch.allclose(ewc.fisher[k], 0.5 * first + f2[k])
         assert torch.equal(ewc.anchor[k], moved[k])  # the anchor moved to the current weights
     with torch.no_grad():
         learner.net[0].weight.add_(torch.tensor([[1.0, 0.0, 0.0]]))
@@ -138,8 +138,6 @@ class FreezeChecker(Strategy):
         self.checked_steps = 0
         self.frozen_seen = 0
         self.trainable_moved = 0
-        self.capacity: list[dict[str, list[int]]] = []
-        self.pruned_are_zero: list[bool] = []
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
         self.before = [p.detach().clone() for p, _, _ in self.packnet._masks]
@@ -156,11 +154,10 @@ class FreezeChecker(Strategy):
             self.trainable_moved += int((p.detach()[trainable] != before[trainable]).sum())
         self.checked_steps += 1
 
-    def on_bucket_end(self, trainer, learner, bucket_index, bucket):
-        pass  # PackNet's end comes after this one; see CapacityRecorder
-
 
 class CapacityRecorder(Strategy):
+    """Listed after PackNet: records its slot counts once each bucket's slot is frozen."""
+
     name = "capacity-recorder"
 
     def __init__(self, packnet: PackNetStrategy) -> None:
@@ -181,7 +178,7 @@ def packnet_run(tmp_path_factory):
     checker, recorder = FreezeChecker(packnet), CapacityRecorder(packnet)
     stream = packnet.adapt_stream(hard_stream([f"t{k}" for k in range(3)], epochs=2))
     cfg = tiny_config()
-    trainer, learner = fit(tmp, "run", stream, [checker, packnet, recorder], cfg=cfg)
+    _, learner = fit(tmp, "run", stream, [checker, packnet, recorder], cfg=cfg)
     return SimpleNamespace(packnet=packnet, checker=checker, recorder=recorder, learner=learner, stream=stream)
 
 
@@ -339,7 +336,8 @@ def test_ewc_smoke_run_logs_its_penalty(tmp_path):
                  "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp_path / 'ref'}",
                  "--set", "trainer.progress_bar=false", "--set", "train.epochs_per_bucket=2",
                  "--set", "eval.episodes=1", "--run-dir", str(run)]) == 0
-    rows = list(csv.DictReader(open(run / "logs" / "csv" / "metrics.csv")))
+    with open(run / "logs" / "csv" / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
     penalties = [float(r["loss/ewc"]) for r in rows if r.get("loss/ewc")]
     assert penalties and max(penalties) > 0  # bucket 2 trains against bucket 1's Fisher
     for r in rows:
