@@ -11,7 +11,6 @@ import io
 import json
 import os
 import re
-import shutil
 import socket
 import subprocess
 import sys
@@ -30,14 +29,10 @@ from memory import tokens
 from memory.annotate import frames
 from memory.annotate.__main__ import main as annotate_main
 from memory.annotate.app import create_app
+from memory.annotate.screenshot import CHROMIUM, CHROMIUM_ARGS
 from memory.annotate.store import TIMES, AnnotationStore
 from memory.data import ANNOTATIONS, DatasetWriter, load_dataset
 
-CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]
 REPO = Path(__file__).resolve().parents[1]
 ENV_KWARGS = {"length": 3}
 SEEDS = (0, 1, 2, 3, 4)

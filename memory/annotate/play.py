@@ -10,8 +10,6 @@ pairs (annotate them afterwards); they get env seeds from :data:`PLAY_SEED_BASE`
 
 from __future__ import annotations
 
-import contextlib
-import importlib
 import secrets
 import threading
 import time
@@ -62,10 +60,6 @@ class PlayMode:
     def available(self) -> str | None:
         """None when the task can be played here, else why not."""
         task = self.store.ds.task
-        if task not in md.TASKS:
-            # Memory Gym registers its tasks when its package is imported; it is optional here
-            with contextlib.suppress(ImportError):
-                importlib.import_module("envs.memorygym")
         if task not in md.TASKS:
             return f"task {task!r} has no registered environment (registered: {', '.join(md.TASKS)})"
         return None
