@@ -7,6 +7,10 @@ The matrix lives in this callback's ``state_dict`` (it survives resume); after e
 success through the Lightning loggers and rewrites ``success_matrix.csv`` and ``success_matrix.png``; after the
 last row it writes ``metrics.json`` with :func:`lifelong.metrics.cw_metrics`.
 
+A strategy may make each stream position a column of its own (``Strategy.eval_columns``: PackNet on CW20, N = 20);
+the matrix then has one column per position, each rolled out inside that strategy's ``eval_position_context``, and
+the metrics treat the positions as the tasks.
+
 Under DDP every rank rolls out its share of the episodes (``shard=(rank, world_size)``) and the shares are
 gathered; only rank 0 writes files.
 """
@@ -27,7 +31,7 @@ from callbacks.plots import plot_success_heatmap, write_success_csv
 from lifelong.data import derive_seed
 from lifelong.learner import Learner
 from lifelong.metrics import cw_metrics
-from lifelong.strategy import StreamCallback, StreamDispatcher
+from lifelong.strategy import EvalColumn, StreamCallback, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
 
 
@@ -74,7 +78,29 @@ class EvaluationCallback(StreamCallback):
         self.before_first = before_first
         self.extra_metrics = dict(extra_metrics or {})
         self.matrix = np.full((stream.num_buckets + 1, stream.num_tasks), np.nan)
+        self.columns: tuple[EvalColumn, ...] | None = None  # set in setup when a strategy evaluates positions
         self._pool = None
+
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        """Take the strategies' position columns, if one defines them (before a checkpoint's matrix is loaded)."""
+        found = [tuple(c) for s in StreamDispatcher.strategies(trainer)
+                 if (c := s.eval_columns(self.stream)) is not None]
+        if len(set(found)) > 1:
+            raise ValueError("two strategies define different evaluation columns")
+        columns = found[0] if found else None
+        if columns is not None and sorted(c.position for c in columns) != list(range(self.stream.num_buckets)):
+            raise ValueError("evaluation columns must stand for every stream position exactly once")
+        if columns != self.columns:
+            self.columns = columns
+            width = len(columns) if columns is not None else self.stream.num_tasks
+            self.matrix = np.full((self.stream.num_buckets + 1, width), np.nan)
+
+    @property
+    def column_names(self) -> list[str]:
+        """The success matrix's column labels (the tasks, or the strategy's position columns)."""
+        if self.columns is not None:
+            return [c.name for c in self.columns]
+        return list(self.stream.task_names)
 
     # -- rollouts ---------------------------------------------------------------------------------------------
     def _get_pool(self, trainer: pl.Trainer):
@@ -94,17 +120,27 @@ class EvaluationCallback(StreamCallback):
         shard = (trainer.global_rank, trainer.world_size) if trainer.world_size > 1 else None
         strategies = StreamDispatcher.strategies(trainer)
         per_task = any(s.task_specific_eval for s in strategies)
-        groups = [[k] for k in range(len(tasks))] if per_task else [list(range(len(tasks)))]
-        result = np.full((len(tasks), self.episodes), np.nan)
+        if self.columns is not None:
+            groups = [[j] for j in range(len(self.columns))]
+        else:
+            groups = [[k] for k in range(len(tasks))] if per_task else [list(range(len(tasks)))]
+        result = np.full((self.matrix.shape[1], self.episodes), np.nan)
         was = learner.training
         learner.eval()
         for group in groups:
             with contextlib.ExitStack() as stack:
-                if per_task:
+                if self.columns is not None:
+                    col = self.columns[group[0]]
+                    ids = [col.task]
                     for s in strategies:
-                        stack.enter_context(s.eval_context(learner, group[0]))
+                        stack.enter_context(s.eval_position_context(learner, col.task, col.position))
+                else:
+                    ids = group
+                    if per_task:
+                        for s in strategies:
+                            stack.enter_context(s.eval_context(learner, group[0]))
                 result[group] = pool.evaluate(
-                    learner.act, tasks=[tasks[k] for k in group], task_ids=group, episodes=self.episodes,
+                    learner.act, tasks=[tasks[k] for k in ids], task_ids=ids, episodes=self.episodes,
                     max_steps=self.max_steps, seed=seed, shard=shard,
                 )
         learner.train(was)
@@ -120,7 +156,7 @@ class EvaluationCallback(StreamCallback):
             return  # already evaluated (an event re-run after resume): keep the recorded row
         self.matrix[row] = self.evaluate_row(trainer, learner, row)
         # Loggers directly: this may run inside train_dataloader, where LightningModule.log is not allowed.
-        logs = {f"success/{name}": float(self.matrix[row, k]) for k, name in enumerate(self.stream.task_names)}
+        logs = {f"success/{name}": float(self.matrix[row, k]) for k, name in enumerate(self.column_names)}
         logs["success/average"] = float(self.matrix[row].mean())
         logs["success/row"] = float(row)
         for logger in trainer.loggers:
@@ -131,9 +167,9 @@ class EvaluationCallback(StreamCallback):
             cells = " ".join(f"{v:.2f}" for v in self.matrix[row])
             print(f"[lifelong] success {label}: average {self.matrix[row].mean():.3f} | {cells}", flush=True)
         if trainer.is_global_zero and self.run_dir is not None:
-            write_success_csv(self.run_dir / "success_matrix.csv", self.matrix, self.stream.task_names)
+            write_success_csv(self.run_dir / "success_matrix.csv", self.matrix, self.column_names)
             plot_success_heatmap(
-                self.run_dir / "success_matrix.png", self.matrix, self.stream.task_names,
+                self.run_dir / "success_matrix.png", self.matrix, self.column_names,
                 title=f"{self.stream.name}: success rate s_i(t)",
             )
         if row == self.stream.num_buckets:
@@ -164,11 +200,16 @@ class EvaluationCallback(StreamCallback):
         m = self.matrix.copy()
         if not self.before_first:
             m[0] = 0.0
-        out = cw_metrics(m, self.stream.bucket_tasks, self.reference, task_names=self.stream.task_names)
+        bucket_tasks, reference = self.stream.bucket_tasks, self.reference
+        if self.columns is not None:  # every position is a task of its own (e.g. PackNet on CW20: N = 20)
+            by_position = {c.position: j for j, c in enumerate(self.columns)}
+            bucket_tasks = [by_position[i] for i in range(self.stream.num_buckets)]
+            reference = [reference[c.task] for c in self.columns] if reference is not None else None
+        out = cw_metrics(m, bucket_tasks, reference, task_names=self.column_names)
         if self.reference is None and self.stream.hard_boundaries:
             out["forward_transfer_reference"] = f"missing: {self.reference_note}" if self.reference_note else "missing"
         out["success_matrix"] = [[float(v) for v in row] for row in self.matrix]
-        out["task_names"] = list(self.stream.task_names)
+        out["task_names"] = self.column_names
         out["episodes_per_task"] = self.episodes
         out.update(self.extra_metrics)
         return out

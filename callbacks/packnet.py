@@ -16,10 +16,11 @@ update exactly zero); and after every optimizer step the frozen entries are writ
 decay, when configured, would otherwise move them even with a zero gradient).
 
 Evaluation, as in the thesis: on hard-boundary streams each task is rolled out with its own mask, the weights of
-the slots up to the one that last trained it (``eval_context``). CW20's second pass therefore gets ten new slots,
-twenty in all (N = 20): the second visit of a task trains new free weights on top of all frozen ones and is
-evaluated with slot 11..20, and its first slot stays frozen. The success matrix keeps one column per unique task
-(its latest slot). On BB10 (blurry boundaries) pruning happens at every bucket end and all tasks are evaluated with
+the slots up to the one that last trained it (``eval_context``). CW20's second pass is ten new tasks, twenty slots
+in all, evaluated with N = 20 as in the thesis: the second visit of a task trains new free weights on top of all
+frozen ones, and the success matrix gets one column per stream position (``eval_columns``, e.g. ``hammer-v3`` and
+``hammer-v3#2``), each rolled out with its own slot's mask, so forgetting and average success run over 20 tasks.
+A position not trained yet is rolled out with the current (last fixed) weights. On BB10 (blurry boundaries) pruning happens at every bucket end and all tasks are evaluated with
 the last fixed set of weights (at a bucket end the network holds exactly that: free weights are zero).
 
 Capacity: slot ``s`` takes a quarter of what is free, so a layer of ``n`` weights has about ``n * 0.75 ** (s-1)``
@@ -45,7 +46,7 @@ import lightning.pytorch as pl
 import torch
 
 from lifelong.learner import Learner
-from lifelong.strategy import Strategy, StreamDispatcher
+from lifelong.strategy import EvalColumn, Strategy, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
 
 
@@ -229,7 +230,30 @@ class PackNetStrategy(Strategy):
     @contextlib.contextmanager
     def eval_context(self, learner: Learner, task: int) -> Iterator[None]:
         """Roll ``task`` out with the weights of the slots up to the one that last trained it."""
-        slot = self.task_slot.get(task)
+        with self._slots_up_to(learner, self.task_slot.get(task)):
+            yield
+
+    def eval_columns(self, stream: Stream) -> list[EvalColumn] | None:
+        """A column per stream position where a hard-boundary stream repeats tasks (CW20: N = 20), else None."""
+        tasks = stream.bucket_tasks
+        if tasks is None or len(set(tasks)) == len(tasks):
+            return None
+        seen: dict[int, int] = {}
+        columns = []
+        for position, task in enumerate(tasks):
+            seen[task] = seen.get(task, 0) + 1
+            name = stream.task_names[task] + ("" if seen[task] == 1 else f"#{seen[task]}")
+            columns.append(EvalColumn(name=name, task=task, position=position))
+        return columns
+
+    @contextlib.contextmanager
+    def eval_position_context(self, learner: Learner, task: int, position: int) -> Iterator[None]:
+        """Roll the task of stream position ``position`` out with the slots up to that position's own slot."""
+        with self._slots_up_to(learner, position + 1 if position < self.pruned_buckets else None):
+            yield
+
+    @contextlib.contextmanager
+    def _slots_up_to(self, learner: Learner, slot: int | None) -> Iterator[None]:
         if slot is None or self.owner is None:
             yield  # not trained yet: the current (last fixed) weights
             return

@@ -13,6 +13,9 @@ set (on_task_start, on_task_end, get_auxiliary_loss, adjust_gradients):
   the epoch in fixed proportions (asked once per epoch, after the bucket events);
 * ``eval_context(learner, task)``: a context manager around the evaluation of one task (PackNet swaps in that
   task's mask); strategies that need it set ``task_specific_eval = True`` so tasks are then rolled out one by one;
+* ``eval_columns(stream)``: by default the success matrix has one column per task; a strategy may instead make
+  each stream position a column of its own (:class:`EvalColumn`; PackNet on CW20, whose second pass is ten new
+  tasks: N = 20), each rolled out inside ``eval_position_context(learner, task, position)``;
 * ``adapt_stream(stream) -> stream``: reshape the stream before training (Multitask merges it into one bucket);
 * ``state_dict``/``load_state_dict`` and ``state_key`` (two instances can coexist); large state (buffers) goes into
   ``artifact_dir(trainer)`` beside the checkpoints (``lifelong.data.save_tensordict``), and only its path goes
@@ -34,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import random
 from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -47,6 +51,21 @@ from lifelong.stream import Stream, StreamBucket
 
 if TYPE_CHECKING:
     from lifelong.learner import Learner
+
+
+@dataclass(frozen=True)
+class EvalColumn:
+    """One column of the success matrix when a strategy evaluates stream positions (see ``Strategy.eval_columns``).
+
+    Args:
+        name: the column label (e.g. ``"hammer-v3#2"`` for a task's second stream position).
+        task: the task rolled out (environment and one-hot).
+        position: the stream position (0-based bucket) the column stands for.
+    """
+
+    name: str
+    task: int
+    position: int
 
 
 class StreamCallback(pl.Callback):
@@ -108,6 +127,16 @@ class Strategy(StreamCallback):
     def eval_context(self, learner: "Learner", task: int) -> Iterator[None]:
         """Wraps the rollouts of ``task``. Default: nothing changes."""
         yield
+
+    def eval_columns(self, stream: Stream) -> Sequence[EvalColumn] | None:
+        """Columns of the success matrix, one per stream position, or None (default: one column per task)."""
+        return None
+
+    @contextlib.contextmanager
+    def eval_position_context(self, learner: "Learner", task: int, position: int) -> Iterator[None]:
+        """Wraps the rollouts of a position column (see :meth:`eval_columns`). Default: ``eval_context(task)``."""
+        with self.eval_context(learner, task):
+            yield
 
     def position(self, trainer: pl.Trainer) -> tuple[int, int]:
         """``(bucket_index, epoch_in_bucket)`` of the epoch being trained (e.g. PackNet's retraining phase)."""

@@ -200,6 +200,7 @@ def test_capacity_accounting_after_each_prune(packnet_run):
             assert counts[name][0] == w.numel() - sum(owned)  # free = total - owned
     assert packnet_run.recorder.pruned_zero == [True, True, True]  # pruned weights are zero at every bucket end
     assert p.task_slot == {0: 1, 1: 2, 2: 3}
+    assert p.eval_columns(packnet_run.stream) is None  # distinct tasks: one column per task, as for every strategy
 
 
 def test_each_task_is_evaluated_with_its_own_mask(packnet_run):
@@ -234,6 +235,36 @@ def test_cw20_packnet_uses_twenty_slots(tmp_path):
     w, own = learner.net[0].weight, packnet.owner["net.0.weight"]
     with packnet.eval_context(learner, 3):  # task 3 last trained in bucket 14: slots 1..14
         assert not w.detach()[own > 14].any() and w.detach()[own == 14].any()
+
+    # Evaluation with N = 20: one success-matrix column per stream position, each rolled out with its own slots.
+    import numpy as np
+
+    from callbacks.evaluation import EvaluationCallback
+
+    seen = []
+
+    class FakePool:
+        def evaluate(self, policy, *, tasks, task_ids, episodes, max_steps, seed, shard):
+            seen.append((list(task_ids), w.detach().clone()))
+            return np.ones((len(tasks), episodes))
+
+    fake_trainer = SimpleNamespace(callbacks=[packnet], global_rank=0, world_size=1)
+    cb = EvaluationCallback(stream=stream, episodes=2, max_steps=5, seed=0)
+    cb.setup(fake_trainer, learner, "fit")
+    assert cb.matrix.shape == (21, 20) and cb.column_names[:2] == ["hammer-v3", "push-wall-v3"]
+    assert cb.column_names[10] == "hammer-v3#2"
+    cb._get_pool = lambda trainer: FakePool()
+    final = w.detach().clone()
+    assert cb.evaluate_row(fake_trainer, learner, 20).tolist() == [1.0] * 20
+    assert [ids for ids, _ in seen] == [[k % 10] for k in range(20)]
+    for position, (_, weights) in enumerate(seen):
+        active = (own >= 1) & (own <= position + 1)
+        assert torch.equal(weights[active], final[active]) and not weights[~active].any(), position
+    assert torch.equal(w.detach(), final)
+    cb.matrix = np.linspace(0, 1, 21 * 20).reshape(21, 20)
+    m = cb.metrics()
+    assert m["num_tasks"] == 20 and len(m["forgetting_per_position"]) == 20
+    assert m["forgetting_per_position"][11] == pytest.approx(cb.matrix[12, 11] - cb.matrix[20, 11])
 
 
 def test_bb10_shaped_runs_complete_for_both_strategies(tmp_path):
