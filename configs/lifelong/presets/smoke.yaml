@@ -20,6 +20,9 @@ strategy_overrides:
     strategy_options:
       packnet:
         retrain_epochs: 1
+    # CW20 needs 20 slots: the 4-action output layer of a 64-wide net (256 weights) holds only 17 at prune 0.75.
+    train:
+      hidden: 128
   # tdgr/dgr/cril: a tiny generator (4-level U-net of width 8, 6-layer GAN of width 32) trained a few dozen steps,
   # DDIM with 4 denoising steps, 2 held-out demonstrations per task for the replay-quality curve.
   tdgr:
