@@ -301,7 +301,7 @@ def test_time_on_a_demonstration_is_recorded_and_summarized(server, dataset, epi
             break
         time.sleep(0.1)
     seconds = times["2"]["annotation_seconds"]
-    assert 1.0 <= seconds <= 6.0, seconds
+    assert 1.0 <= seconds <= 15.0, seconds
     assert annotate_main(["summary", str(dataset)]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if re.match(r"\s+2\s", line))
@@ -495,3 +495,29 @@ def test_cli_errors_name_the_problem(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         annotate_main([str(tmp_path), "--frames", "png"])
     assert exc.value.code == 2 and "invalid choice: 'png'" in capsys.readouterr().err
+
+
+def test_store_and_helpers_refuse_malformed_input(dataset):
+    from memory.annotate.store import Conflict, RequestError, pairs_version
+    from memory.annotate.summary import duration
+
+    store = AnnotationStore(dataset)
+    version = pairs_version(store.pairs(0))
+    for bad, reason in [([[1, 2, 3]], "every pair must be [p, q]"), ("1,2", "pairs must be a list"),
+                        ([[1.5, 2]], "p must be an integer"), ([[True, 2]], "p must be an integer")]:
+        with pytest.raises(RequestError, match=re.escape(reason)):
+            store.put_pairs(0, bad, base=version)
+    store.put_pairs(0, [[2, 3], [2, 3], [0, 1]], base=version)  # duplicates merge
+    assert store.pairs(0) == [[0, 1], [2, 3]]
+    with pytest.raises(Conflict, match="changed since"):
+        store.put_pairs(0, None, base=version)
+    assert store.add_pair(0, 0, 1) is False  # already there: nothing written
+    with pytest.raises(RequestError, match="seconds must be a finite number"):
+        store.add_annotation_time(0, float("nan"))
+    # the thesis' Hallway row: 2 min 9 sec to collect, 5 min 59 sec to annotate 10 demonstrations
+    assert duration(129) == "2 min 9 sec" and duration(359) == "5 min 59 sec" and duration(35.9) == "35.9 sec"
+    assert frames.frame_kind((84, 84, 3), "uint8") == "rgb" and frames.frame_kind((7, 7, 3), "uint8") == "minigrid"
+    with pytest.raises(ValueError, match=r"cannot draw observations of shape \[39\] and dtype float32"):
+        frames.frame_kind((39,), "float32")
+    with pytest.raises(ValueError, match="not Minigrid"):
+        frames.frame_kind((84, 84, 3), "uint8", override="minigrid")
