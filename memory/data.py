@@ -133,6 +133,12 @@ def register_task(task: str, spec: TaskSpec) -> None:
     TASKS[task] = spec
 
 
+# Memory Gym (issue 6): 84x84 RGB frames through the Nature CNN. Registered here, beside LTMB, so that spawned
+# generation and rollout workers know the tasks too; envs.memorygym is only imported when a task is used.
+for _task in ("mortar-mayhem", "mystery-path", "searing-spotlights"):
+    register_task(_task, TaskSpec("envs.memorygym:expert_episode", "envs.memorygym:make_env", _task, "nature"))
+
+
 def _resolve(producer: str) -> Callable[..., Any]:
     module, _, name = producer.partition(":")
     return getattr(importlib.import_module(module), name)

@@ -2,3 +2,8 @@
 # unchanged. About 5 days for Hallway on this machine's CPU: meant for a GPU (--accelerator gpu).
 eval:
   trials: 1000
+per_task:
+  # Memory Gym: each env is a process of its own (pygame keeps one display per process), so waves stay small.
+  mortar-mayhem: {eval: {wave: 16}}
+  mystery-path: {eval: {wave: 16}}
+  searing-spotlights: {eval: {wave: 16}}

@@ -31,3 +31,21 @@ per_task:
   counting:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
     train: {epochs: 40}
+  # Memory Gym (frames are 84x84x3 through the Nature CNN, about 1.5 ms a frame forward and backward on one core,
+  # so frames per epoch set the time). Mortar Mayhem: 4 commands instead of 10, each shown one frame (thesis: 3
+  # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 19 steps an episode
+  # instead of 118; 3,000 demonstrations, 30 epochs for both methods (1,350 steps of 64). Mystery Path and Searing
+  # Spotlights keep the thesis' settings with fewer demonstrations and epochs (not calibrated). eval.wave 16: each
+  # env is a process of its own.
+  mortar-mayhem:
+    data: {n: 3000, env_kwargs: {command_count: [4], command_show_duration: [1], command_show_delay: [0], explosion_delay: [3], explosion_duration: [1]}}
+    train: {epochs: 30}
+    eval: {wave: 16}
+  mystery-path:
+    data: {n: 1500}
+    train: {epochs: 15}
+    eval: {wave: 16}
+  searing-spotlights:
+    data: {n: 2000}
+    train: {epochs: 15}
+    eval: {wave: 16}

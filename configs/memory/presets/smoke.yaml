@@ -24,3 +24,11 @@ per_task:
     data: {env_kwargs: {length: 3}}
   counting:
     data: {env_kwargs: {length: 3, test_room_prob: 0.3, empty_tile_prob: 0.1}}
+  # Memory Gym: Mortar Mayhem with 2 commands shown one frame each and 3 steps to reach each tile (9 steps an
+  # episode); Mystery Path and Searing Spotlights at the thesis' settings.
+  mortar-mayhem:
+    data: {env_kwargs: {command_count: [2], command_show_duration: [1], command_show_delay: [0], explosion_delay: [3], explosion_duration: [1]}}
+  mystery-path:
+    data: {n: 48}
+  searing-spotlights:
+    data: {n: 48}
