@@ -78,7 +78,7 @@ class TunerConfig:
     heads: Literal["one", "all", "split"] = "one"
     head: int = 0
     self_pairs: bool = False  # see memory/tokens.py (self-pairs)
-    normalise: Literal["causal", "square"] = "causal"
+    normalise: Literal["causal", "square"] = "square"  # the thesis scale (memory/loss.py)
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"
 

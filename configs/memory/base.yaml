@@ -21,7 +21,7 @@ tuner:
   head: 0
   self_pairs: false       # no E[o_t, o_t] = 1 (the reference experts added them): they halve the recalled
                           # observation's weight; see memory/tokens.py for the Hallway measurement
-  normalise: causal       # BCE averaged over the valid causal entries (see memory/loss.py)
+  normalise: square       # the thesis/reference scale: BCE summed over valid entries / sum_b (2 T_b)^2 (memory/loss.py)
   rows: all
 train:
   batch_size: 64
