@@ -1028,8 +1028,11 @@ def _init_worker() -> None:
 def _produce(job: tuple[str, str, int, dict]) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, bool]:
     producer, producer_task, seed, env_kwargs = job
     ep = _resolve(producer)(producer_task, seed=seed, env_kwargs=env_kwargs or None)
+    # A producer may say it drew the episode from another env seed (Mystery Path, on the rare layouts its exploring
+    # expert cannot finish in time); seeds.bin then records that one.
+    used = getattr(ep, "seed", None)
     return (
-        seed,
+        seed if used is None else int(used),
         np.asarray(ep.observations),
         np.asarray(ep.actions, dtype=np.int64),
         np.asarray(ep.pairs, dtype=np.int64).reshape(-1, 2),

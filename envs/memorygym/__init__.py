@@ -110,13 +110,20 @@ def rollout_expert(task: str, *, seed: int, env_kwargs: dict | None = None, **ex
     return episode, expert
 
 
+# Mystery Path layouts the exploring expert cannot finish in 128 steps are replaced by the layout of seed
+# ``seed + REDRAW_OFFSET + j`` (j = 0, 1, ...): above every trajectory index of a dataset (n < 500,000) and below
+# the next dataset seed's block, so no two trajectories share a layout.
+REDRAW_OFFSET = 500_000
+
+
 def expert_episode(task: str, *, seed: int, env_kwargs: dict | None = None) -> Episode:
     """Roll out the programmed expert for one seeded episode and annotate its memory dependency pairs.
 
-    Mystery Path's exploring expert runs out of the 128 steps on a few layouts (about 0.3% with its first
-    exploration order, :data:`envs.memorygym.experts.EXPLORATION_ORDERS`); there the episode is run again with the
-    next order, and so on. Each decision still rests only on what the agent has seen, but the set of
-    demonstrations is selected for success, as keeping only successful demonstrations would select it.
+    Mystery Path's exploring expert runs out of the 128 steps on a few layouts: on about 0.25% with its first
+    exploration order (:data:`envs.memorygym.experts.EXPLORATION_ORDERS`), where the episode is run again with the
+    next order, and on about 0.05% with every order, where the layout is replaced (see :data:`REDRAW_OFFSET`) and
+    ``Episode.seed`` says which one was used. Each decision rests only on what the agent has seen, but the
+    demonstrations are selected for success, as keeping only successful demonstrations would select them.
 
     Args:
         task: one of ``TASKS``.
@@ -124,16 +131,19 @@ def expert_episode(task: str, *, seed: int, env_kwargs: dict | None = None) -> E
         env_kwargs: settings overriding the thesis' ones.
 
     Returns:
-        The :class:`Episode`: observations ``[T, 84, 84, 3]`` uint8 (``o_t`` seen before action
-        ``t``), actions ``[T]``, pairs ``[K, 2]`` with ``0 <= p <= q < T``, success, and the resolved settings. Its
-        ``success`` is False only when every variant failed (``memory.data.generate_dataset`` then stops, naming
-        the seed).
+        The :class:`Episode`: observations ``[T, 84, 84, 3]`` uint8 (``o_t`` seen before action ``t``), actions
+        ``[T]``, pairs ``[K, 2]`` with ``0 <= p <= q < T``, success, the resolved settings and the env seed used.
     """
-    variants = EXPLORATION_ORDERS if task == "mystery-path" else [{}]
-    for kwargs in variants:
-        episode, _ = rollout_expert(task, seed=seed, env_kwargs=env_kwargs, **kwargs)
-        if episode.success:
-            break
+    if task != "mystery-path":
+        episode, _ = rollout_expert(task, seed=seed, env_kwargs=env_kwargs)
+        episode.seed = int(seed)
+        return episode
+    for layout in (int(seed), *(int(seed) + REDRAW_OFFSET + j for j in range(8))):
+        for kwargs in EXPLORATION_ORDERS:
+            episode, _ = rollout_expert(task, seed=layout, env_kwargs=env_kwargs, **kwargs)
+            if episode.success:
+                episode.seed = layout
+                return episode
     return episode
 
 
@@ -141,6 +151,7 @@ __all__ = [
     "EXPERTS",
     "FRAME_SHAPE",
     "NUM_ACTIONS",
+    "REDRAW_OFFSET",
     "TASKS",
     "THESIS_SETTINGS",
     "Episode",

@@ -238,6 +238,7 @@ class Episode:
         pairs: int64 ``[K, 2]``, rows ``(p, q)`` with ``0 <= p <= q < T``: observation ``p`` is recalled at ``q``.
         success: whether the episode ended in the task's success.
         env_kwargs: the resolved settings (``make_env(task, **env_kwargs)`` rebuilds the env).
+        seed: the env seed the episode was drawn from (``memory.data`` records it).
     """
 
     observations: np.ndarray
@@ -245,6 +246,7 @@ class Episode:
     pairs: np.ndarray
     success: bool
     env_kwargs: dict = field(default_factory=dict)
+    seed: int | None = None
 
     def __len__(self) -> int:
         return int(self.actions.shape[0])
