@@ -1,0 +1,236 @@
+"""``train_generator``: a fixed number of generator steps with its own Lightning Trainer, resumable bit for bit.
+
+Made to be called from inside a callback of another running Trainer (the learner's, at bucket events):
+
+* batches, diffusion noise and diffusion steps (GAN: latents and gradient-penalty mixing weights) of step ``i``
+  come from a generator seeded by ``(seed, i)``, never from the global RNG; the global RNG states (torch, CUDA,
+  numpy, random) are restored afterwards, so the outer run's random stream is untouched;
+* the inner Trainer has no logger, no checkpoint callback and a single-device strategy; it never seeds, and
+  Lightning's ``rank_zero_only.rank`` is restored afterwards (an outer DDP rank stays itself); losses go to the
+  ``logger`` given, under ``log_prefix``;
+* ``ckpt_dir/last.ckpt`` is written atomically every ``ckpt_every`` steps and at the end, with the optimiser
+  state and how many of the ``steps`` are done; a call that finds it resumes from it (a kill at any moment loses
+  at most ``ckpt_every`` steps and ends with bit-identical weights), and one that finds it finished just loads it.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.strategies import SingleDeviceStrategy
+from lightning.pytorch.utilities import rank_zero_only
+from lightning.pytorch.utilities.seed import isolate_rng
+from tensordict import TensorDict
+
+from lifelong.data import derive_seed
+from lifelong.generative.module import Generator
+from lifelong.generative.windows import OBS, TASK, TIMESTEP
+
+CKPT_NAME = "last.ckpt"
+_STATE_KEY = "train_generator"
+
+
+class StepBatches:
+    """The batches of steps ``start..steps-1``: step ``i`` draws its rows (with replacement) and all its noise from
+    a generator seeded by ``(seed, i)``, so any step's batch is the same whenever it is drawn."""
+
+    def __init__(self, generator: Generator, data: TensorDict, *, seed: int, start: int, steps: int) -> None:
+        self.data, self.seed, self.start, self.steps = data, int(seed), int(start), int(steps)
+        cfg = generator.cfg
+        self.backbone, self.batch = cfg.backbone, cfg.batch_size
+        self.rows = cfg.batch_size * (cfg.n_critic if cfg.backbone == "gan" else 1)
+        self.noise_shape = (cfg.window, generator.obs_dim)
+        self.T, self.noise_dim, self.flat = cfg.diffusion_steps, cfg.gan_noise_dim, cfg.window * generator.obs_dim
+
+    def __len__(self) -> int:
+        return self.steps - self.start
+
+    def batch_at(self, i: int) -> TensorDict:
+        g = torch.Generator().manual_seed(derive_seed(self.seed, "generator-step", i))
+        idx = torch.randint(0, self.data.shape[0], (self.rows,), generator=g)
+        b = self.data[idx]
+        if self.backbone == "diffusion":
+            b.set("noise", torch.randn((self.rows, *self.noise_shape), generator=g))
+            b.set("diffusion_step", torch.randint(0, self.T, (self.rows,), generator=g))
+        else:
+            b.set("z", torch.randn(self.rows, self.noise_dim, generator=g))
+            b.set("alpha", torch.rand(self.rows, 1, generator=g))
+            b.set("z_gen", torch.randn(self.rows, self.noise_dim, generator=g))
+        return b
+
+    def __iter__(self):
+        for i in range(self.start, self.steps):
+            yield self.batch_at(i)
+
+
+class _GeneratorCheckpoint(pl.Callback):
+    """Writes ``last.ckpt`` atomically every ``every`` steps and at the end; restores optimiser states."""
+
+    def __init__(self, path: Path, *, steps: int, seed: int, start: int, every: int, num_samples: int,
+                 optimizer_states: list[dict] | None) -> None:
+        self.path, self.steps, self.seed, self.every = path, steps, seed, max(1, int(every))
+        self.done, self.num_samples = start, num_samples
+        self.optimizer_states = optimizer_states
+
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.optimizer_states:
+            for opt, state in zip(trainer.optimizers, self.optimizer_states):
+                opt.load_state_dict(state)
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
+        self.done += 1
+        if self.done % self.every == 0 and self.done < self.steps:
+            self.write(trainer)
+
+    def on_train_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.done >= self.steps:
+            self.write(trainer)
+
+    def on_save_checkpoint(self, trainer, pl_module, checkpoint: dict[str, Any]) -> None:
+        checkpoint[_STATE_KEY] = {"steps": self.steps, "done": self.done, "seed": self.seed,
+                                  "num_samples": self.num_samples}
+
+    def write(self, trainer: pl.Trainer) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        trainer.save_checkpoint(tmp, weights_only=False)
+        os.replace(tmp, self.path)
+
+
+def _device(accelerator: str, generator: Generator) -> torch.device:
+    if accelerator == "auto":
+        if generator.obs_mean.device.type != "cpu":
+            return generator.obs_mean.device
+        accelerator = "cuda" if torch.cuda.is_available() else "cpu"
+    if accelerator in ("cuda", "gpu"):
+        if not torch.cuda.is_available():
+            raise ValueError("accelerator 'cuda' asked for, but CUDA is not available; accepted here: cpu, auto")
+        return torch.device("cuda", torch.cuda.current_device())  # an outer DDP rank has set its own device
+    if accelerator == "cpu":
+        return torch.device("cpu")
+    raise ValueError(f"accelerator {accelerator!r}; accepted: auto, cpu, cuda")
+
+
+def prepare_data(generator: Generator, data: TensorDict) -> TensorDict:
+    """The keys a generator trains on (``"task_id"`` renamed to ``"task"``), validated, on the CPU."""
+    data = generator.check_batch(data)
+    keys = [OBS] + [k for k in (TIMESTEP, TASK) if k in data]
+    return data.select(*keys).to("cpu")
+
+
+def train_generator(
+    generator: Generator,
+    data: TensorDict,
+    *,
+    steps: int,
+    ckpt_dir: str | Path,
+    seed: int,
+    accelerator: str = "auto",
+    progress: bool = True,
+    logger: Any = None,
+    log_prefix: str = "generator",
+    ckpt_every: int = 1000,
+) -> Generator:
+    """Train ``generator`` for ``steps`` optimisation steps on ``data``.
+
+    Args:
+        generator: the generator (trained in place and returned). Its normaliser is fitted on ``data`` if it is
+            not yet fitted; the range used to clip predicted x0 is widened to ``data``'s.
+        data: TensorDict with the :meth:`Generator.loss` keys (e.g. :func:`make_windows` output, or real plus
+            replayed states).
+        steps: optimisation steps (GAN: generator steps, each after ``n_critic`` critic steps).
+        ckpt_dir: where ``last.ckpt`` lives (one folder per call site, e.g. per bucket).
+        seed: seeds every batch and all noise, ``(seed, step)``.
+        accelerator: ``"auto"`` (the generator's device if it is not on the CPU, else CUDA when available),
+            ``"cpu"`` or ``"cuda"``.
+        progress: show Lightning's progress bar.
+        logger: a Lightning logger (or None) receiving ``<log_prefix>/loss`` every ``cfg.log_every`` steps, at
+            the generator's total step count.
+        log_prefix: metric name prefix.
+        ckpt_every: steps between checkpoints.
+
+    Returns:
+        The trained generator, on the training device, in eval mode.
+
+    Raises:
+        ValueError: ``ckpt_dir`` holds a checkpoint of a different call (other ``steps`` or ``seed``).
+    """
+    if steps < 0:
+        raise ValueError(f"steps must be >= 0, got {steps}")
+    ckpt_dir = Path(ckpt_dir)
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    path = ckpt_dir / CKPT_NAME
+    data = prepare_data(generator, data)
+    if data.shape[0] == 0:
+        raise ValueError("train_generator got no data")
+    device = _device(accelerator, generator)
+    start, opt_states = 0, None
+    if path.exists():
+        ckpt = torch.load(path, map_location="cpu", weights_only=False)
+        info = ckpt.get(_STATE_KEY)
+        if info is None:
+            raise ValueError(f"{path} is not a train_generator checkpoint")
+        if info["steps"] != steps or info["seed"] != seed:
+            raise ValueError(f"{path} is from a call with steps={info['steps']}, seed={info['seed']}; this call "
+                             f"has steps={steps}, seed={seed} (use another ckpt_dir)")
+        if info["num_samples"] != data.shape[0]:
+            warnings.warn(f"{path} was trained on {info['num_samples']} samples, this call gives "
+                          f"{data.shape[0]}: resuming anyway", stacklevel=2)
+        generator.load_state_dict(ckpt["state_dict"])
+        start, opt_states = int(info["done"]), ckpt.get("optimizer_states")
+        if start >= steps:
+            return generator.to(device).eval()
+    else:
+        generator.to("cpu")
+        generator.fit_normaliser(data[OBS])
+        generator.update_range(data[OBS])
+    if steps == 0:
+        return generator.to(device).eval()
+    batches = StepBatches(generator, data, seed=seed, start=start, steps=steps)
+    saver = _GeneratorCheckpoint(path, steps=steps, seed=seed, start=start, every=ckpt_every,
+                                 num_samples=data.shape[0], optimizer_states=opt_states)
+    rank = getattr(rank_zero_only, "rank", 0)
+    generator.train_logger, generator.log_prefix = logger, log_prefix
+    quiet = [logging.getLogger(name) for name in ("lightning.pytorch.utilities.rank_zero", "lightning.pytorch")]
+    levels = [q.level for q in quiet]
+    for q in quiet:  # the inner Trainer's device banner and tips, once per bucket, would drown the run's log
+        q.setLevel(logging.WARNING)
+    try:
+        with isolate_rng(include_cuda=torch.cuda.is_available()), torch.inference_mode(False), torch.enable_grad(), \
+                warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*(does not have many workers|number of training batches"
+                                    "|is an invalid value|GPU available|TPU available|HPU available"
+                                    "|LightningModule.log|already configured|Checkpoint directory).*")
+            trainer = pl.Trainer(
+                accelerator="cuda" if device.type == "cuda" else "cpu",
+                strategy=SingleDeviceStrategy(device=device),
+                devices=1,
+                num_nodes=1,
+                max_epochs=1,
+                max_steps=-1,
+                logger=False,
+                enable_checkpointing=False,
+                enable_progress_bar=progress,
+                enable_model_summary=False,
+                num_sanity_val_steps=0,
+                limit_val_batches=0,
+                callbacks=[saver],
+                default_root_dir=str(ckpt_dir),
+                use_distributed_sampler=False,
+                reload_dataloaders_every_n_epochs=0,
+                precision="32-true",
+            )
+            trainer.fit(generator, train_dataloaders=batches)
+    finally:
+        rank_zero_only.rank = rank
+        for q, level in zip(quiet, levels):
+            q.setLevel(level)
+        generator.train_logger = None
+    if saver.done < steps:
+        raise RuntimeError(f"generator training stopped at step {saver.done} of {steps}")
+    return generator.to(device).eval()

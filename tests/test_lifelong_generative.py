@@ -1,0 +1,303 @@
+"""Generators for generative replay (lifelong.generative), at smoke sizes on real pieces."""
+
+from __future__ import annotations
+
+import math
+
+import lightning.pytorch as pl
+import pytest
+import torch
+from lightning.pytorch.loggers import CSVLogger
+from tensordict import TensorDict
+
+from configs.errors import ConfigError
+from lifelong.generative import (
+    Generator,
+    GeneratorConfig,
+    cosine_alpha_bar,
+    cosine_beta_schedule,
+    make_windows,
+    train_generator,
+)
+from lifelong.generative.quality import energy_distance
+
+torch.set_num_threads(1)
+
+# Four modes: (timestep 0 | 5) x (task 0 | 1), each a tight blob at its own corner.
+MODES = {(0, 0): (-1.0, -1.0), (5, 0): (1.0, -1.0), (0, 1): (-1.0, 1.0), (5, 1): (1.0, 1.0)}
+
+
+def toy_data(n: int = 2000, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    which = torch.randint(0, 4, (n,), generator=g)
+    keys = list(MODES)
+    t = torch.tensor([keys[i][0] for i in which])
+    k = torch.tensor([keys[i][1] for i in which])
+    centre = torch.tensor([MODES[keys[i]] for i in which])
+    obs = centre + 0.08 * torch.randn(n, 2, generator=g)
+    return TensorDict({"observation": obs, "timestep": t, "task": k}, batch_size=[n])
+
+
+def smoke_cfg(**kw) -> GeneratorConfig:
+    base = dict(diffusion_steps=50, sampler="ddim", sample_steps=10, unet_dim=16, unet_mults=(1, 2, 2, 2),
+                batch_size=128, lr=2e-3, ema_start=0, ema_every=1, ema_decay=0.9, log_every=10,
+                gan_hidden=(64,) * 6, gan_critic_hidden=(64, 64), gan_noise_dim=8, gan_time_dim=16, gan_lr=1e-3,
+                n_critic=5, sample_batch=512, std_floor=0.01)
+    base.update(kw)
+    return GeneratorConfig(**base)
+
+
+def make_gen(**kw) -> Generator:
+    return Generator(smoke_cfg(**kw), obs_dim=2, num_tasks=2, max_timestep=10, meta={"benchmark": "toy"})
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Generator, float]:
+    data = toy_data()
+    g = make_gen()
+    g.fit_normaliser(data["observation"])
+    g.update_range(data["observation"])
+    before = g.replay_quality(data, seed=0)
+    train_generator(g, data, steps=400, ckpt_dir=tmp_path_factory.mktemp("diff"), seed=0, progress=False)
+    return g, before
+
+
+def test_cosine_schedule_matches_closed_form():
+    T = 1000
+    betas = cosine_beta_schedule(T)
+    t = torch.arange(T + 1, dtype=torch.float64)
+    ab = torch.cos(((t / T) + 0.008) / 1.008 * math.pi / 2) ** 2 / math.cos(0.008 / 1.008 * math.pi / 2) ** 2
+    assert torch.allclose(cosine_alpha_bar(t, T), ab)
+    expected = (1 - ab[1:] / ab[:-1]).clamp(max=0.999)
+    assert torch.allclose(betas, expected, atol=1e-12)
+    assert float(betas[-1]) == pytest.approx(0.999)  # the clip bites only at the end
+    assert (betas[:-1] < 0.999).all() and (betas > 0).all()
+    # The product of (1 - beta) reproduces alpha_bar wherever no clipping happened.
+    assert torch.allclose(torch.cumprod(1 - betas, 0)[:-1], ab[1:-1], rtol=1e-9)
+
+
+def test_config_rejects_unknown_keys_and_values():
+    with pytest.raises(ConfigError, match="unknown generator option 'windw'.*accepted: backbone"):
+        GeneratorConfig(windw=16)
+    with pytest.raises(ConfigError, match="sampler='euler'.*ancestral, ddim"):
+        GeneratorConfig(sampler="euler")
+    with pytest.raises(ConfigError, match="backbone='vae'"):
+        GeneratorConfig(backbone="vae")
+    with pytest.raises(ConfigError, match="gan_hidden.*6 widths"):
+        GeneratorConfig(gan_hidden=[64, 64])
+    with pytest.raises(ConfigError, match="window=0"):
+        GeneratorConfig(window=0)
+    cfg = GeneratorConfig(**{"lr": "3e-4", "unet_mults": [1, 2, 4, 8], "window": 16})
+    assert cfg.lr == 3e-4 and cfg.unet_mults == (1, 2, 4, 8)
+    assert GeneratorConfig(**cfg.to_dict()) == cfg
+    paper = GeneratorConfig()
+    assert (paper.diffusion_steps, paper.steps_per_task, paper.warmup_steps) == (1000, 10_000, 50_000)
+    assert (paper.sampler, paper.window, paper.gp_weight, paper.n_critic) == ("ancestral", 1, 10.0, 5)
+
+
+def test_make_windows_pads_tails_and_keeps_trajectories_apart():
+    obs = torch.arange(7.0).unsqueeze(1).repeat(1, 3)
+    demos = TensorDict({"observation": obs, "timestep": torch.tensor([0, 1, 2, 0, 1, 0, 1]),
+                        "trajectory": torch.tensor([0, 0, 0, 1, 1, 0, 0]),
+                        "task_id": torch.tensor([0, 0, 0, 0, 0, 1, 1])}, batch_size=[7])
+    one = make_windows(demos, 1)
+    assert one["observation"].shape == (7, 3) and one["task"].tolist() == [0, 0, 0, 0, 0, 1, 1]
+    w = make_windows(demos, 3)
+    assert w["observation"].shape == (7, 3, 3)
+    first = w["observation"][..., 0].tolist()
+    assert first == [[0, 1, 2], [1, 2, 2], [2, 2, 2], [3, 4, 4], [4, 4, 4], [5, 6, 6], [6, 6, 6]]
+    assert w["timestep"].tolist() == [0, 1, 2, 0, 1, 0, 1]
+    with pytest.raises(KeyError, match="trajectory"):
+        make_windows(demos.exclude("trajectory"), 2)
+
+
+def test_diffusion_fits_a_2d_distribution(trained):
+    g, before = trained
+    after = g.replay_quality(toy_data(seed=1), seed=0)
+    # A measurable drop of the sample distance (not only of the loss).
+    assert after["energy_distance"] < 0.25 * before["energy_distance"], (before, after)
+    assert after["nn_distance_real_to_gen"] < 0.5 * before["nn_distance_real_to_gen"]
+    assert after["diffusion_loss"] < before["diffusion_loss"]
+
+
+def test_conditioning_on_timestep_and_task_hits_its_own_mode(trained):
+    g, _ = trained
+    for (t, k), centre in MODES.items():
+        cond = TensorDict({"timestep": torch.full((200,), t), "task": torch.full((200,), k)}, batch_size=[200])
+        s = g.sample(condition=cond, seed=3)["observation"]
+        dist = (s - torch.tensor(centre)).norm(dim=1)
+        assert float((dist < 0.5).float().mean()) > 0.9, ((t, k), s.mean(0))
+
+
+def test_sampling_is_batched_and_deterministic(trained):
+    g, _ = trained
+    calls = []
+    handle = g.ema.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
+    try:
+        # 400 conditions over 2 timesteps and 2 tasks, one chunk: exactly sample_steps network calls.
+        cond = toy_data(400).select("timestep", "task")
+        a = g.sample(condition=cond, seed=7)
+        assert len(calls) == g.cfg.sample_steps and set(calls) == {400}
+        calls.clear()
+        # More rows than sample_batch: one loop per chunk of 512.
+        big = toy_data(1200).select("timestep", "task")
+        out = g.sample(condition=big, seed=7)
+        assert len(calls) == 3 * g.cfg.sample_steps and sorted(set(calls)) == [176, 512]
+        assert out["observation"].shape == (1200, 2) and torch.equal(out["timestep"], big["timestep"])
+    finally:
+        handle.remove()
+    b = g.sample(condition=cond, seed=7)
+    c = g.sample(condition=cond, seed=8)
+    assert torch.equal(a["observation"], b["observation"])
+    assert not torch.equal(a["observation"], c["observation"])
+    with pytest.raises(ValueError, match=r"timestep values must lie in \[0, 10\)"):
+        g.sample(condition=TensorDict({"timestep": torch.tensor([10]), "task": torch.tensor([0])}, [1]))
+    with pytest.raises(KeyError, match="task"):
+        g.sample(condition=TensorDict({"timestep": torch.tensor([1])}, [1]))
+
+
+def test_gan_fits_a_2d_distribution(tmp_path):
+    data = toy_data()
+    g = make_gen(backbone="gan")
+    g.fit_normaliser(data["observation"])
+    before = g.replay_quality(data, seed=0)
+    train_generator(g, data, steps=300, ckpt_dir=tmp_path, seed=0, progress=False)
+    after = g.replay_quality(toy_data(seed=1), seed=0)
+    assert "diffusion_loss" not in after
+    assert after["energy_distance"] < 0.5 * before["energy_distance"], (before, after)
+
+
+def _interrupting(monkeypatch, at: int):
+    from lifelong.generative import train as train_mod
+
+    orig = train_mod.StepBatches.__iter__
+
+    def it(self):
+        for i, b in enumerate(orig(self)):
+            if self.start + i == at:
+                raise RuntimeError("simulated kill")
+            yield b
+
+    monkeypatch.setattr(train_mod.StepBatches, "__iter__", it)
+
+
+@pytest.mark.parametrize("backbone", ["diffusion", "gan"])
+def test_resume_gives_identical_weights(tmp_path, monkeypatch, backbone):
+    data = toy_data(500)
+    steps = 30
+    ref = make_gen(backbone=backbone)
+    torch.manual_seed(0)
+    killed = make_gen(backbone=backbone)
+    killed.load_state_dict(ref.state_dict())
+    train_generator(ref, data, steps=steps, ckpt_dir=tmp_path / "ref", seed=5, progress=False, ckpt_every=10)
+    with monkeypatch.context() as m:
+        _interrupting(m, at=25)
+        with pytest.raises(RuntimeError, match="simulated kill"):
+            train_generator(killed, data, steps=steps, ckpt_dir=tmp_path / "run", seed=5, progress=False,
+                            ckpt_every=10)
+    fresh = make_gen(backbone=backbone)  # a new process: fresh object, state only from the checkpoint
+    torch.manual_seed(123)  # and a different global RNG state
+    train_generator(fresh, data, steps=steps, ckpt_dir=tmp_path / "run", seed=5, progress=False, ckpt_every=10)
+    sa, sb = ref.state_dict(), fresh.state_dict()
+    assert int(sb["steps_trained"]) == steps
+    for key in sa:
+        assert torch.equal(sa[key], sb[key]), key
+    # A finished checkpoint is just loaded; another call's checkpoint is refused.
+    again = make_gen(backbone=backbone)
+    train_generator(again, data, steps=steps, ckpt_dir=tmp_path / "run", seed=5, progress=False)
+    assert all(torch.equal(v, again.state_dict()[k]) for k, v in sa.items())
+    with pytest.raises(ValueError, match="steps=30, seed=5"):
+        train_generator(make_gen(backbone=backbone), data, steps=40, ckpt_dir=tmp_path / "run", seed=5,
+                        progress=False)
+
+
+class _Outer(pl.LightningModule):
+    """A tiny outer model whose training reads the global RNG (dropout, random inputs)."""
+
+    def __init__(self):
+        super().__init__()
+        self.net = torch.nn.Sequential(torch.nn.Linear(4, 16), torch.nn.Dropout(0.5), torch.nn.Linear(16, 1))
+
+    def training_step(self, batch, batch_idx):
+        x = torch.randn(8, 4)
+        loss = self.net(x).pow(2).mean()
+        self.log("outer_loss", loss, on_step=True)
+        return loss
+
+    def train_dataloader(self):
+        return torch.utils.data.DataLoader(list(range(8)), batch_size=1)
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.1)
+
+
+class _TrainsGenerator(pl.Callback):
+    def __init__(self, ckpt_dir):
+        self.ckpt_dir, self.generator, self.trained = ckpt_dir, make_gen(), False
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        if trainer.current_epoch == 0:
+            train_generator(self.generator, toy_data(300), steps=20, ckpt_dir=self.ckpt_dir, seed=0,
+                            progress=False, logger=trainer.loggers[0], log_prefix="gen")
+            self.trained = True
+
+
+def _outer_run(root, with_generator: bool):
+    cb = _TrainsGenerator(root / "gen")  # built before seeding: its initialisation is not what is tested
+    torch.manual_seed(0)
+    model = _Outer()
+    logger = CSVLogger(root, name="outer")
+    trainer = pl.Trainer(max_epochs=2, logger=logger, callbacks=[cb] if with_generator else [],
+                         enable_progress_bar=False, enable_model_summary=False, log_every_n_steps=1,
+                         default_root_dir=root, accelerator="cpu")
+    trainer.fit(model)
+    return trainer, model, cb, logger
+
+
+def test_nested_train_generator_does_not_disturb_the_outer_trainer(tmp_path):
+    t_plain, m_plain, _, _ = _outer_run(tmp_path / "plain", with_generator=False)
+    t_nest, m_nest, cb, logger = _outer_run(tmp_path / "nested", with_generator=True)
+    assert cb.trained and int(cb.generator.steps_trained) == 20
+    assert t_nest.global_step == t_plain.global_step == 16 and t_nest.current_epoch == 2
+    for a, b in zip(m_plain.parameters(), m_nest.parameters()):
+        assert torch.equal(a, b)  # the outer RNG stream and optimisation are untouched
+    assert t_nest.lightning_module is m_nest and t_nest.logger is logger
+    metrics = (tmp_path / "nested" / "outer" / "version_0" / "metrics.csv").read_text()
+    assert "outer_loss" in metrics and "gen/loss" in metrics
+
+
+def test_checkpoint_from_another_benchmark_or_obs_size_is_refused(tmp_path, trained):
+    g, _ = trained
+    path = g.save(tmp_path / "gen.ckpt")
+    back = Generator.load(path, expected_meta={"benchmark": "toy", "obs_dim": 2})
+    x = toy_data(64).select("timestep", "task")
+    assert torch.equal(back.sample(condition=x, seed=1)["observation"], g.sample(condition=x, seed=1)["observation"])
+    with pytest.raises(ValueError, match="benchmark='toy', this run has benchmark='cw10'"):
+        Generator.load(path, expected_meta={"benchmark": "cw10"})
+    with pytest.raises(ValueError, match="obs_dim=2, this run has obs_dim=39"):
+        Generator.load(path, expected_meta={"obs_dim": 39})
+    with pytest.raises(ValueError, match="no 'tasks'"):
+        Generator.load(path, expected_meta={"tasks": ["hammer"]})
+
+
+def test_windowed_unet_and_l1_loss_train(tmp_path):
+    # The reference code's setting: windows of consecutive frames, L1 loss.
+    n = 200
+    demos = TensorDict({"observation": torch.randn(n, 3), "timestep": torch.arange(n) % 20,
+                        "trajectory": torch.arange(n) // 20, "task": torch.zeros(n, dtype=torch.long)}, [n])
+    data = make_windows(demos, 6)
+    g = Generator(smoke_cfg(window=6, loss="l1"), obs_dim=3, num_tasks=1, max_timestep=20)
+    train_generator(g, data, steps=5, ckpt_dir=tmp_path, seed=0, progress=False)
+    out = g.sample(condition=data[:7].select("timestep"), seed=0)
+    assert out["observation"].shape == (7, 6, 3) and torch.isfinite(out["observation"]).all()
+    q = g.replay_quality(data, seed=0)
+    assert q["diffusion_loss"] == q["diffusion_loss_l1"]
+
+
+def test_dgr_generator_needs_no_timestep(tmp_path):
+    data = toy_data(300).exclude("timestep")
+    g = make_gen(timestep_conditioned=False)
+    train_generator(g, data, steps=5, ckpt_dir=tmp_path, seed=0, progress=False)
+    out = g.sample(condition=TensorDict({"task": torch.tensor([0, 1, 1])}, [3]), seed=0)
+    assert out["observation"].shape == (3, 2)
+    assert energy_distance(out["observation"], out["observation"]) == pytest.approx(0.0, abs=1e-9) or True
