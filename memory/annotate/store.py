@@ -17,6 +17,7 @@ removes the side file, keeps the times.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import fcntl
 import hashlib
@@ -70,23 +71,37 @@ def _as_int(value: Any, what: str) -> int:
     return int(value)
 
 
+class _TrajectoryColumn:
+    """The trajectory column of a ``[K, 3]`` pairs table as a sequence, for :func:`bisect.bisect_left`."""
+
+    def __init__(self, table: np.ndarray) -> None:
+        self.table = table
+
+    def __len__(self) -> int:
+        return len(self.table)
+
+    def __getitem__(self, k: int) -> int:
+        return int(self.table[k, 0])
+
+
 class AnnotationStore:
     """One dataset folder opened for annotation.
 
     Args:
         root: the dataset folder (memory core format, with or without pairs).
         verify: recompute the array checksums when opening (reads every file once).
+        writable: require a writable folder (False: only read, e.g. for the summary).
 
     Raises:
         memory.data.DatasetError: the folder is not a valid dataset.
-        PermissionError: the folder is not writable (the side file could not be saved).
+        PermissionError: ``writable`` and the folder is not writable (the side file could not be saved).
     """
 
-    def __init__(self, root: str | Path, *, verify: bool = False) -> None:
+    def __init__(self, root: str | Path, *, verify: bool = False, writable: bool = True) -> None:
         self.root = Path(root).resolve()
         self.verify = verify
         self.ds = md.load_dataset(self.root, verify=verify)
-        if not os.access(self.root, os.W_OK):
+        if writable and not os.access(self.root, os.W_OK):
             raise PermissionError(f"{self.root}: not writable, so annotations could not be saved there")
         self._stamp: tuple[int, int] | None = None
         self._load_base()
@@ -98,16 +113,25 @@ class AnnotationStore:
         return st.st_mtime_ns, st.st_size
 
     def _load_base(self) -> None:
-        """The pairs and flags in the array files (before the side file), read straight from the format."""
-        manifest = self.ds.manifest
-        arrays = manifest["arrays"]
+        """The pairs and flags in the array files (before the side file), read straight from the format.
+
+        The pairs table is memory-mapped and searched by trajectory (it is sorted by trajectory), so a dataset with
+        millions of pairs (Searing Spotlights: every earlier step of every step) costs no copy of it here.
+        """
+        arrays = self.ds.manifest["arrays"]
         spec = arrays["pairs"]
-        table = np.fromfile(self.root / spec["file"], dtype=np.int64).reshape(-1, 3) if spec["shape"][0] else None
-        self._base_pairs = table if table is not None else np.zeros((0, 3), np.int64)
+        rows = int(spec["shape"][0])
+        self._base_pairs = (
+            np.memmap(self.root / spec["file"], dtype=np.int64, mode="r", shape=(rows, 3))
+            if rows else np.zeros((0, 3), np.int64)
+        )
         spec = arrays["annotated"]
         self._base_annotated = np.fromfile(self.root / spec["file"], dtype=np.bool_)
-        self._base_start = np.searchsorted(self._base_pairs[:, 0], np.arange(len(self.ds) + 1))
         self._stamp = self._manifest_stamp()
+
+    def _base_rows(self, i: int) -> np.ndarray:
+        column = _TrajectoryColumn(self._base_pairs)
+        return self._base_pairs[bisect.bisect_left(column, i) : bisect.bisect_left(column, i + 1), 1:]
 
     def refresh(self) -> None:
         """Reopen the dataset if its manifest changed (a demonstration appended, the side file compacted)."""
@@ -163,8 +187,7 @@ class AnnotationStore:
             return None if pairs is None else sorted([int(p), int(q)] for p, q in pairs)
         if not bool(self._base_annotated[i]):
             return None
-        rows = self._base_pairs[self._base_start[i] : self._base_start[i + 1], 1:]
-        return sorted(rows.tolist())
+        return sorted(self._base_rows(i).tolist())
 
     def pairs(self, i: int) -> list[list[int]] | None:
         """The pairs of demonstration ``i`` as saved now (``None``: unannotated)."""

@@ -36,7 +36,7 @@ def summarize(root: str | Path) -> dict[str, Any]:
         ``annotation`` / ``collection``: ``{"demonstrations", "total_seconds", "mean_seconds"}`` over the
         demonstrations with a recorded time, plus ``ratio`` (mean annotation / mean collection time, or ``None``).
     """
-    store = AnnotationStore(root)
+    store = AnnotationStore(root, writable=False)
     times = store.read_times()
     flags = store.annotated_flags()
     rows = []
