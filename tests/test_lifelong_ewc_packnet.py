@@ -306,21 +306,22 @@ def test_a_run_killed_after_task_3_resumes_to_the_same_state_and_metrics(tmp_pat
 
     base = hard_stream(REAL_TASKS, epochs=2 if which == "packnet" else 3)
     demos = synthetic_demos(4)
-    results = {}
+    results, weights = {}, {}
     for name, cut in (("ref", None), ("cut", cut_epoch)):
         strategy = make()
         stream = strategy.adapt_stream(base)
+        learner = None
         with contextlib.suppress(KeyboardInterrupt, SystemExit):
-            fit(tmp_path, name, stream, [Interrupt(cut), strategy], demos=demos,
-                callbacks=[_evaluation(stream, tmp_path / name)])
+            _, learner = fit(tmp_path, name, stream, [Interrupt(cut), strategy], demos=demos,
+                             callbacks=[_evaluation(stream, tmp_path / name)])
         if cut is not None:
             assert not (tmp_path / name / "metrics.json").exists()
             ckpt = RunFolder(tmp_path / name).last_checkpoint()
             strategy = make()
             stream = strategy.adapt_stream(base)
-            fit(tmp_path, name, stream, [Interrupt(None), strategy], demos=demos, ckpt=ckpt,
-                callbacks=[_evaluation(stream, tmp_path / name)])
-        results[name] = strategy.state_dict()
+            _, learner = fit(tmp_path, name, stream, [Interrupt(None), strategy], demos=demos, ckpt=ckpt,
+                             callbacks=[_evaluation(stream, tmp_path / name)])
+        results[name], weights[name] = strategy.state_dict(), learner.state_dict()
     ref, cut = results["ref"], results["cut"]
     tensors = ("owner",) if which == "packnet" else ("fisher", "anchor")
     for key in tensors:
@@ -329,6 +330,24 @@ def test_a_run_killed_after_task_3_resumes_to_the_same_state_and_metrics(tmp_pat
     assert {k: v for k, v in ref.items() if k not in tensors} == {k: v for k, v in cut.items() if k not in tensors}
     m_ref, m_cut = (json.loads((tmp_path / n / "metrics.json").read_text()) for n in ("ref", "cut"))
     assert m_ref == m_cut and len(m_ref["success_matrix"]) == 5
+    assert all(torch.equal(weights["ref"][k], weights["cut"][k]) for k in weights["ref"])
+
+
+def test_position_context_defaults_to_the_task_context():
+    entered = []
+
+    class Masked(Strategy):
+        name = "masked"
+
+        @contextlib.contextmanager
+        def eval_context(self, learner, task):
+            entered.append(task)
+            yield
+
+    with Masked().eval_position_context(None, 3, 13):
+        pass
+    assert entered == [3]
+    assert Masked().eval_columns(Stream.from_benchmark(get_benchmark("cw20"), epochs_per_bucket=1)) is None
 
 
 # -- composition and the front door ----------------------------------------------------------------------------
