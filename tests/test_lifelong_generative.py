@@ -301,3 +301,31 @@ def test_dgr_generator_needs_no_timestep(tmp_path):
     out = g.sample(condition=TensorDict({"task": torch.tensor([0, 1, 1])}, [3]), seed=0)
     assert out["observation"].shape == (3, 2)
     assert energy_distance(out["observation"], out["observation"]) == pytest.approx(0.0, abs=1e-9) or True
+
+
+def test_dynamics_model_learns_and_rolls_out():
+    from lifelong.generative import DynamicsModel, transitions
+
+    g = torch.Generator().manual_seed(0)
+    # 50 trajectories of 20 steps of s' = s + 0.1 a, a = -s (a contraction toward 0).
+    s = torch.randn(50, 2, generator=g)
+    rows = []
+    for j in range(20):
+        a = -s + 0.05 * torch.randn(50, 2, generator=g)
+        rows.append((s.clone(), a, j))
+        s = s + 0.1 * a
+    demos = TensorDict({"observation": torch.stack([r[0] for r in rows], 1).reshape(-1, 2),
+                        "action": torch.stack([r[1] for r in rows], 1).reshape(-1, 2),
+                        "timestep": torch.arange(20).repeat(50), "trajectory": torch.arange(50).repeat_interleave(20)},
+                       batch_size=[1000])
+    tr = transitions(demos)
+    assert tr.shape[0] == 50 * 19
+    assert torch.allclose(tr["next_observation"], tr["observation"] + 0.1 * tr["action"], atol=1e-6)
+    model = DynamicsModel(2, 2, 64)
+    model.fit_normaliser(tr)
+    untrained = float(model.loss(tr))
+    losses = model.fit(tr, steps=300, batch_size=128, lr=3e-3, seed=0)
+    assert losses[-1] < 0.05 * untrained
+    out = model.rollout(torch.ones(3, 2), lambda x: -x, steps=10)
+    truth = torch.ones(3, 2) * 0.9 ** 9
+    assert out["observation"].shape == (3, 10, 2) and torch.allclose(out["observation"][:, -1], truth, atol=0.05)

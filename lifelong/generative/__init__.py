@@ -11,12 +11,14 @@ samples), ``DynamicsModel`` (CRIL's (s, a) -> s' model).
 
 from lifelong.generative.config import GeneratorConfig
 from lifelong.generative.diffusion import GaussianDiffusion
+from lifelong.generative.dynamics import DynamicsModel, transitions
 from lifelong.generative.module import Generator
 from lifelong.generative.schedule import cosine_alpha_bar, cosine_beta_schedule
 from lifelong.generative.train import train_generator
 from lifelong.generative.windows import make_windows
 
 __all__ = [
+    "DynamicsModel",
     "GaussianDiffusion",
     "Generator",
     "GeneratorConfig",
@@ -24,4 +26,5 @@ __all__ = [
     "cosine_beta_schedule",
     "make_windows",
     "train_generator",
+    "transitions",
 ]

@@ -1,0 +1,155 @@
+"""CRIL's dynamics model (Gao et al. 2021): an MLP ``(s, a) -> s'`` predicting the change ``s' - s``.
+
+CRIL replays trajectories by sampling start states from a generator and rolling them out autoregressively with
+the previous learner and this model. Interface used by the ``cril`` strategy:
+
+* ``DynamicsModel(obs_dim, act_dim, hidden, *, layers=3, num_tasks=0)``;
+* ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task"`` when
+  ``num_tasks > 0``): MSE of the normalised delta;
+* ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: a seeded training loop (batches from
+  ``(seed, step)``, global RNG untouched), normaliser fitted on the first data it sees;
+* ``.rollout(start_states, policy, steps, task=None)``: ``policy(obs [n, obs_dim]) -> actions [n, act_dim]``;
+  returns a TensorDict ``[n, steps]`` with ``"observation"`` (the first is the start state), ``"action"``,
+  ``"timestep"``.
+
+:func:`transitions` builds ``(s, a, s')`` from flat demonstrations (consecutive steps of one trajectory).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torch import nn
+
+from lifelong.data import derive_seed
+from lifelong.generative.windows import task_column
+
+
+def transitions(demos: TensorDict) -> TensorDict:
+    """``(observation, action, next_observation, task)`` of every step that has a successor in its trajectory.
+
+    ``demos`` are flat steps (``"observation"``, ``"action"``, ``"timestep"``, ``"trajectory"``, optionally
+    ``"task"``/``"task_id"``), in trajectory order as ``envs.metaworld.collect_demonstrations`` writes them.
+    """
+    traj = demos["trajectory"]
+    task = task_column(demos)
+    task = torch.zeros_like(traj) if task is None else task
+    same = (traj[1:] == traj[:-1]) & (task[1:] == task[:-1]) & (demos["timestep"][1:] == demos["timestep"][:-1] + 1)
+    idx = torch.nonzero(same).squeeze(1)
+    return TensorDict({"observation": demos["observation"][idx], "action": demos["action"][idx],
+                       "next_observation": demos["observation"][idx + 1], "task": task[idx].long()},
+                      batch_size=[idx.numel()])
+
+
+class DynamicsModel(nn.Module):
+    """``s' = s + std_delta * MLP([norm(s), a, task one-hot])``.
+
+    Args:
+        obs_dim: state size.
+        act_dim: action size.
+        hidden: hidden width.
+        layers: hidden layers.
+        num_tasks: task one-hot size (0: unconditioned).
+
+    Examples:
+        >>> m = DynamicsModel(3, 2, 16)
+        >>> out = m.rollout(torch.zeros(4, 3), lambda s: torch.ones(s.shape[0], 2), steps=5)
+        >>> out["observation"].shape, out["action"].shape
+        (torch.Size([4, 5, 3]), torch.Size([4, 5, 2]))
+    """
+
+    def __init__(self, obs_dim: int, act_dim: int, hidden: int = 256, *, layers: int = 3, num_tasks: int = 0) -> None:
+        super().__init__()
+        self.obs_dim, self.act_dim, self.num_tasks = int(obs_dim), int(act_dim), int(num_tasks)
+        mods: list[nn.Module] = []
+        d = self.obs_dim + self.act_dim + self.num_tasks
+        for _ in range(layers):
+            mods += [nn.Linear(d, hidden), nn.ReLU()]
+            d = hidden
+        mods.append(nn.Linear(d, self.obs_dim))
+        self.net = nn.Sequential(*mods)
+        self.register_buffer("obs_mean", torch.zeros(self.obs_dim))
+        self.register_buffer("obs_std", torch.ones(self.obs_dim))
+        self.register_buffer("delta_std", torch.ones(self.obs_dim))
+        self.register_buffer("norm_fitted", torch.tensor(False))
+        self.register_buffer("steps_trained", torch.tensor(0, dtype=torch.long))
+
+    def fit_normaliser(self, batch: TensorDict, *, force: bool = False) -> None:
+        """State mean/std (floored at 1e-2) and delta std (floored at 1e-4), frozen once fitted."""
+        if bool(self.norm_fitted) and not force:
+            return
+        s, s2 = batch["observation"].float(), batch["next_observation"].float()
+        self.obs_mean.copy_(s.mean(0))
+        self.obs_std.copy_(s.std(0, unbiased=False).clamp_min(1e-2))
+        self.delta_std.copy_((s2 - s).std(0, unbiased=False).clamp_min(1e-4))
+        self.norm_fitted.fill_(True)
+
+    def _inputs(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+        parts = [(obs - self.obs_mean) / self.obs_std, action]
+        if self.num_tasks:
+            if task is None:
+                raise KeyError(f"a task-conditioned dynamics model ({self.num_tasks} tasks) needs 'task'")
+            parts.append(F.one_hot(task.long(), self.num_tasks).to(obs.dtype))
+        return torch.cat(parts, dim=-1)
+
+    def forward(self, obs: torch.Tensor, action: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """The predicted next state."""
+        return obs + self.delta_std * self.net(self._inputs(obs, action, task))
+
+    def loss(self, batch: TensorDict) -> torch.Tensor:
+        """MSE between predicted and true normalised deltas."""
+        s, a, s2 = batch["observation"].float(), batch["action"].float(), batch["next_observation"].float()
+        pred = self.net(self._inputs(s, a, task_column(batch)))
+        return F.mse_loss(pred, (s2 - s) / self.delta_std)
+
+    def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3, seed: int = 0) -> list[float]:
+        """Train ``steps`` Adam steps on ``data`` (batches drawn from ``(seed, step)``); returns the losses."""
+        from lifelong.learner import make_adam
+
+        dev = self.obs_mean.device
+        self.fit_normaliser(data.to(dev))
+        opt = make_adam(self.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
+        losses = []
+        self.train()
+        for i in range(int(steps)):
+            g = torch.Generator().manual_seed(derive_seed(seed, "dynamics-step", i))
+            b = data[torch.randint(0, data.shape[0], (batch_size,), generator=g)].to(dev)
+            loss = self.loss(b)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            self.steps_trained += 1
+            losses.append(float(loss.detach()))
+        self.eval()
+        return losses
+
+    @torch.no_grad()
+    def rollout(
+        self,
+        start_states: torch.Tensor,
+        policy: Callable[[torch.Tensor], torch.Tensor],
+        steps: int,
+        task: torch.Tensor | None = None,
+    ) -> TensorDict:
+        """Roll ``steps`` states out from ``start_states`` autoregressively (all rows in one batch per step).
+
+        Returns:
+            TensorDict ``[n, steps]``: ``"observation"`` (index 0 = the start state), ``"action"`` (the policy's
+            action at each state), ``"timestep"`` (0..steps-1).
+        """
+        dev = self.obs_mean.device
+        s = start_states.to(dev).float()
+        n = s.shape[0]
+        obs, acts = [], []
+        for j in range(int(steps)):
+            a = torch.as_tensor(policy(s), dtype=torch.float32).to(dev)
+            obs.append(s)
+            acts.append(a)
+            if j + 1 < steps:
+                s = self(s, a, None if task is None else task.to(dev))
+        return TensorDict({"observation": torch.stack(obs, 1), "action": torch.stack(acts, 1),
+                           "timestep": torch.arange(int(steps), device=dev).expand(n, int(steps))},
+                          batch_size=[n, int(steps)])
