@@ -7,6 +7,7 @@ Without it these tests fail, they do not skip.
 
 from __future__ import annotations
 
+import http.client
 import io
 import json
 import os
@@ -448,6 +449,39 @@ def test_concurrent_writers_from_two_servers_lose_nothing(dataset, episodes):
         assert sorted(codes) == [200] + [409] * 5
         pairs, annotated = saved_pairs(dataset, 2)
         assert annotated and len(pairs) == 1 and pairs[0][0] == 0
+
+        # the CLI server killed (SIGKILL) in the middle of a stream of edits: the dataset loads, and holds the state
+        # after the last acknowledged edit (or after the one in flight)
+        n1 = len(episodes[1])
+        ops = [("POST" if (k // n1) % 2 == 0 else "DELETE", k % n1) for k in range(600)]
+        expected, state = [], set()
+        for method, q in ops:
+            state = state | {(0, q)} if method == "POST" else state - {(0, q)}
+            expected.append(sorted(state))
+        acked = []
+
+        def stream() -> None:
+            for method, q in ops:
+                url = f"{urls[0]}/api/demo/1/pairs" + ("" if method == "POST" else f"/0/{q}")
+                try:
+                    status, _ = call(url, method, {"p": 0, "q": q} if method == "POST" else None)
+                except (OSError, http.client.HTTPException):
+                    return
+                if status != 200:
+                    return
+                acked.append(q)
+
+        streamer = threading.Thread(target=stream)
+        streamer.start()
+        deadline = time.monotonic() + 60
+        while len(acked) < 25 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        proc.kill()
+        streamer.join(30)
+        assert 25 <= len(acked) < len(ops), len(acked)
+        pairs, _ = saved_pairs(dataset, 1)
+        assert [tuple(x) for x in pairs] in (expected[len(acked) - 1], expected[len(acked)])
+        json.loads((dataset / ANNOTATIONS).read_text())
     finally:
         local.stop()
         proc.terminate()
