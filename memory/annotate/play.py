@@ -73,7 +73,10 @@ class PlayMode:
             seed = PLAY_SEED_BASE + secrets.randbelow(10**9)
         elif isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise RequestError(f"seed must be a non-negative integer, got {seed!r}")
-        env = md.make_task_env(self.store.ds.task, **self.store.ds.env_kwargs)
+        try:
+            env = md.make_task_env(self.store.ds.task, **self.store.ds.env_kwargs)
+        except (ImportError, TypeError, ValueError) as err:  # e.g. the task's simulator package is not installed
+            raise RequestError(f"play mode cannot build the {self.store.ds.task!r} environment: {err}") from None
         obs, _ = env.reset(seed=int(seed))
         obs = np.asarray(obs)
         if tuple(obs.shape) != tuple(self.store.ds.obs_shape):
