@@ -38,6 +38,7 @@ from envs.memorygym.common import (
     resolve_settings,
 )
 from envs.memorygym.experts import (
+    AVOIDANCE_SETTINGS,
     EXPERTS,
     EXPLORATION_ORDERS,
     MortarMayhemExpert,
@@ -106,24 +107,29 @@ def rollout_expert(task: str, *, seed: int, env_kwargs: dict | None = None, **ex
         pairs=expert.pairs_array(),
         success=bool(info.get("success", False)),
         env_kwargs=settings,
+        seed=int(seed),
     )
     return episode, expert
 
 
-# Mystery Path layouts the exploring expert cannot finish in 128 steps are replaced by the layout of seed
-# ``seed + REDRAW_OFFSET + j`` (j = 0, 1, ...): above every trajectory index of a dataset (n < 500,000) and below
-# the next dataset seed's block, so no two trajectories share a layout.
+# Layouts an expert cannot finish (Mystery Path: not explored within 128 steps; Searing Spotlights: cornered by the
+# spotlights) with any of its variants are replaced by the layout of seed ``seed + REDRAW_OFFSET + j`` (j = 0, 1,
+# ...): above every trajectory index of a dataset (n < 500,000) and below the next dataset seed's block, so no two
+# trajectories share a layout.
 REDRAW_OFFSET = 500_000
+VARIANTS: dict[str, list[dict]] = {"mystery-path": EXPLORATION_ORDERS, "searing-spotlights": AVOIDANCE_SETTINGS}
 
 
 def expert_episode(task: str, *, seed: int, env_kwargs: dict | None = None) -> Episode:
     """Roll out the programmed expert for one seeded episode and annotate its memory dependency pairs.
 
-    Mystery Path's exploring expert runs out of the 128 steps on a few layouts: on about 0.25% with its first
-    exploration order (:data:`envs.memorygym.experts.EXPLORATION_ORDERS`), where the episode is run again with the
-    next order, and on about 0.05% with every order, where the layout is replaced (see :data:`REDRAW_OFFSET`) and
-    ``Episode.seed`` says which one was used. Each decision rests only on what the agent has seen, but the
-    demonstrations are selected for success, as keeping only successful demonstrations would select them.
+    Mystery Path's exploring expert runs out of the 128 steps on a few layouts (about 0.25% with its first
+    exploration order, :data:`envs.memorygym.experts.EXPLORATION_ORDERS`), and Searing Spotlights' expert is
+    sometimes cornered by the spotlights (a few percent with its first settings,
+    :data:`envs.memorygym.experts.AVOIDANCE_SETTINGS`). There the episode is run again with the task's next variant,
+    and where every variant fails (about 0.05% of Mystery Path layouts) the layout is replaced (see
+    :data:`REDRAW_OFFSET`); ``Episode.seed`` says which layout was used. Each decision rests only on what the agent
+    has seen, but the demonstrations are selected for success, as keeping only successful ones would select them.
 
     Args:
         task: one of ``TASKS``.
@@ -134,15 +140,11 @@ def expert_episode(task: str, *, seed: int, env_kwargs: dict | None = None) -> E
         The :class:`Episode`: observations ``[T, 84, 84, 3]`` uint8 (``o_t`` seen before action ``t``), actions
         ``[T]``, pairs ``[K, 2]`` with ``0 <= p <= q < T``, success, the resolved settings and the env seed used.
     """
-    if task != "mystery-path":
-        episode, _ = rollout_expert(task, seed=seed, env_kwargs=env_kwargs)
-        episode.seed = int(seed)
-        return episode
+    variants = VARIANTS.get(task, [{}])
     for layout in (int(seed), *(int(seed) + REDRAW_OFFSET + j for j in range(8))):
-        for kwargs in EXPLORATION_ORDERS:
+        for kwargs in variants:
             episode, _ = rollout_expert(task, seed=layout, env_kwargs=env_kwargs, **kwargs)
             if episode.success:
-                episode.seed = layout
                 return episode
     return episode
 
@@ -154,6 +156,7 @@ __all__ = [
     "REDRAW_OFFSET",
     "TASKS",
     "THESIS_SETTINGS",
+    "VARIANTS",
     "Episode",
     "LocalMemoryGymEnv",
     "MortarMayhemExpert",

@@ -219,18 +219,22 @@ class SearingSpotlightsExpert(_Expert):
     """Searing Spotlights: to the coin, then to the open exit, keeping out of the spotlights.
 
     Each step it predicts where every spotlight will be when the env checks for hits (Memory Gym moves the agent,
-    then moves each spotlight by its speed and checks) and scores the 9 moves: moves that end within ``margin`` pixels
-    of a spotlight's edge are unsafe; among the safe ones it takes the one ending nearest the target (staying put
-    when that is safest); when no move is safe it takes the one with the most clearance.
+    then moves each spotlight by its speed and checks), and where it will be ``lookahead`` steps later, and scores
+    the 9 moves: a move is safe when it ends more than ``margin`` pixels from every spotlight's edge now and clear of
+    them later; among the safe ones it takes the one that ends nearest the target, counting up to ``room`` pixels of
+    later clearance in its favour (so it backs off from an approaching spotlight before it is cornered); when no
+    move is safe it takes the one with the most clearance.
 
     Args:
         env: the local env.
         margin: pixels of clearance kept between the agent's disc and a spotlight's.
+        lookahead: how many steps ahead the spotlights are also checked.
+        room: the most clearance that counts against the distance to the target.
     """
 
-    def __init__(self, env: LocalMemoryGymEnv, *, margin: float = 4.0) -> None:
+    def __init__(self, env: LocalMemoryGymEnv, *, margin: float = 2.0, lookahead: int = 2, room: float = 5.0) -> None:
         super().__init__(env)
-        self.margin = float(margin)
+        self.margin, self.lookahead, self.room = float(margin), int(lookahead), float(room)
         self.hits = 0
 
     def _moved(self, action: int) -> tuple[float, float]:
@@ -248,15 +252,15 @@ class SearingSpotlightsExpert(_Expert):
         y = min(max(y, bound.topleft[1] + r), bound.bottomright[1] - r)
         return float(x), float(y)
 
-    def _spots(self) -> list[tuple[float, float, float]]:
-        """``(x, y, radius)`` of every spotlight where the coming step's hit check will find it."""
+    def _spots(self, ahead: int = 0) -> list[tuple[float, float, float]]:
+        """``(x, y, radius)`` of every spotlight at the coming step's hit check, or ``ahead`` steps after it."""
         out = []
         for spot in self.raw.spotlights:
             if spot.done:
                 continue
-            lerp_target = spot.target_location.lerp(spot.offset_location, spot.t)
-            loc = spot.spawn_location.lerp(lerp_target, spot.t)
-            out.append((float(int(loc.x)), float(int(loc.y)), float(spot.radius)))
+            t = min(1.0, spot.t + ahead * spot.speed)
+            loc = spot.spawn_location.lerp(spot.target_location.lerp(spot.offset_location, t), t)
+            out.append((float(loc.x), float(loc.y), float(spot.radius)))
         return out
 
     def _target(self) -> tuple[float, float]:
@@ -266,18 +270,22 @@ class SearingSpotlightsExpert(_Expert):
 
     def act(self) -> int:
         self.pairs.extend((p, self.t) for p in range(self.t))
-        spots = self._spots()
+        now, later = self._spots(), self._spots(self.lookahead)
         agent_r = float(self.raw.agent.radius)
         tx, ty = self._target()
         scored = []
         for action in range(9):
             x, y = self._moved(action)
-            clearance = min((math.hypot(x - sx, y - sy) - r - agent_r for sx, sy, r in spots), default=math.inf)
-            scored.append((clearance, math.hypot(x - tx, y - ty), action))
-        safe = [s for s in scored if s[0] > self.margin]
+            clear_now = min((math.hypot(x - sx, y - sy) - r - agent_r for sx, sy, r in now), default=math.inf)
+            clear_later = min((math.hypot(x - sx, y - sy) - r - agent_r for sx, sy, r in later), default=math.inf)
+            # Keep away from spotlights coming closer before they corner the agent: up to ``room`` pixels of
+            # clearance in a few steps count against the distance to the target.
+            score = math.hypot(x - tx, y - ty) - 0.5 * min(clear_later, self.room)
+            scored.append((min(clear_now, clear_later), clear_now, score, action))
+        safe = [s for s in scored if s[1] > self.margin and s[0] > 0]
         if safe:
-            return min(safe, key=lambda s: (s[1], s[2]))[2]
-        return max(scored, key=lambda s: (s[0], -s[1]))[2]
+            return min(safe, key=lambda s: (s[2], s[3]))[3]
+        return max(scored, key=lambda s: (s[0], -s[2]))[3]
 
     def observe(self) -> None:
         before = self.hits
@@ -301,10 +309,18 @@ EXPLORATION_ORDERS: list[dict] = [
     {"goal_weight": 0.5, "depth_first": False},
 ]
 
+# Searing Spotlights: the avoidance settings expert_episode tries in turn (a spotlight sometimes corners the agent).
+AVOIDANCE_SETTINGS: list[dict] = [
+    {"margin": 2.0, "lookahead": 2, "room": 5.0},
+    {"margin": 3.0, "lookahead": 6, "room": 20.0},
+    {"margin": 4.0, "lookahead": 0, "room": 0.0},
+    {"margin": 6.0, "lookahead": 8, "room": 15.0},
+]
+
 EXPERTS = {
     "mortar-mayhem": MortarMayhemExpert,
     "mystery-path": MysteryPathExpert,
     "searing-spotlights": SearingSpotlightsExpert,
 }
 
-__all__ = ["EXPERTS", "EXPLORATION_ORDERS", "MortarMayhemExpert", "MysteryPathExpert", "SearingSpotlightsExpert", "turn_towards"]
+__all__ = ["AVOIDANCE_SETTINGS", "EXPERTS", "EXPLORATION_ORDERS", "MortarMayhemExpert", "MysteryPathExpert", "SearingSpotlightsExpert", "turn_towards"]
