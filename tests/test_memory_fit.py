@@ -56,7 +56,8 @@ def test_presets_resolve_to_the_thesis_settings():
 @pytest.mark.parametrize(
     "argv, message",
     [
-        (["--task", "maze", "--method", "vanilla"], "unknown task 'maze'; accepted: counting, hallway, mortar-mayhem, mystery-path, ordering, searing-spotlights"),
+        (["--task", "maze", "--method", "vanilla"],
+         "unknown task 'maze'; accepted: counting, hallway, mortar-mayhem, mystery-path, ordering, searing-spotlights"),
         (["--task", "hallway", "--method", "rnn"], "unknown method 'rnn'; accepted: attention-tuner, vanilla"),
         (["--task", "hallway", "--method", "vanilla", "--preset", "huge"], "unknown preset 'huge'; accepted: paper, small, smoke"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.lrr=1"], "unknown config key 'train.lrr'"),
