@@ -1,0 +1,129 @@
+"""Generator speed: states per second of the batched sampler, and training steps per second of
+``train_generator`` (its own Lightning Trainer, seeded batches, checkpoints) against a raw PyTorch loop on the
+same network, loss, batch size and fused Adam. Ratios are measured in one run, so shared-machine load affects
+both sides alike.
+
+    python benchmarks/generator_speed.py [--backbone diffusion] [--unet-dim 32] [--steps 300] [--states 16384]
+                                         [--sample-steps 20] [--threads 1] [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+import warnings
+
+import torch
+from tensordict import TensorDict
+
+from lifelong.generative import Generator, GeneratorConfig, train_generator
+from lifelong.learner import make_adam
+
+
+def synthetic(n: int, obs_dim: int, num_tasks: int, max_timestep: int) -> TensorDict:
+    """Meta-World-shaped states (39-d, in [-0.3, 1]) with timesteps and task ids."""
+    g = torch.Generator().manual_seed(0)
+    return TensorDict({"observation": torch.rand(n, obs_dim, generator=g) * 1.3 - 0.3,
+                       "timestep": torch.randint(0, max_timestep, (n,), generator=g),
+                       "task": torch.randint(0, num_tasks, (n,), generator=g)}, batch_size=[n])
+
+
+def make(cfg: GeneratorConfig, args) -> Generator:
+    torch.manual_seed(0)
+    return Generator(cfg, obs_dim=args.obs_dim, num_tasks=args.num_tasks, max_timestep=args.max_timestep)
+
+
+def raw_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
+    """The same network and diffusion loss in a plain loop (random batches, fused Adam); steps per second."""
+    g = make(cfg, args)
+    g.fit_normaliser(data["observation"])
+    opt = make_adam(g.denoiser.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps, weight_decay=0.0)
+    n = data.shape[0]
+
+    def step():
+        b = data[torch.randint(0, n, (cfg.batch_size,))]
+        loss = g.loss(b)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    for _ in range(10):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(args.steps):
+        step()
+    return args.steps / (time.perf_counter() - t0)
+
+
+def lightning_path(cfg: GeneratorConfig, data: TensorDict, args) -> float:
+    g = make(cfg, args)
+    with tempfile.TemporaryDirectory() as d:
+        train_generator(g, data, steps=10, ckpt_dir=f"{d}/warm", seed=0, progress=False)  # warm-up, as raw
+        t0 = time.perf_counter()
+        train_generator(g, data, steps=args.steps, ckpt_dir=f"{d}/run", seed=1, progress=False,
+                        ckpt_every=args.ckpt_every)
+        return args.steps / (time.perf_counter() - t0)
+
+
+def sampling(cfg: GeneratorConfig, data: TensorDict, args) -> float:
+    g = make(cfg, args)
+    g.fit_normaliser(data["observation"])
+    g.update_range(data["observation"])
+    cond = data[: args.states].select("timestep", "task")
+    g.sample(condition=cond[: min(256, len(cond))], seed=0)
+    t0 = time.perf_counter()
+    g.sample(condition=cond, seed=0)
+    return cond.shape[0] / (time.perf_counter() - t0)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--backbone", default="diffusion", choices=["diffusion", "gan"])
+    p.add_argument("--unet-dim", type=int, default=32)
+    p.add_argument("--unet-mults", default="1,2,4,8")
+    p.add_argument("--window", type=int, default=1)
+    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--steps", type=int, default=300, help="timed training steps per path")
+    p.add_argument("--ckpt-every", type=int, default=1000)
+    p.add_argument("--states", type=int, default=16384, help="states generated in the sampling measurement")
+    p.add_argument("--sampler", default="ddim", choices=["ddim", "ancestral"])
+    p.add_argument("--sample-steps", type=int, default=20)
+    p.add_argument("--diffusion-steps", type=int, default=1000)
+    p.add_argument("--sample-batch", type=int, default=4096)
+    p.add_argument("--obs-dim", type=int, default=39)
+    p.add_argument("--num-tasks", type=int, default=10)
+    p.add_argument("--max-timestep", type=int, default=200)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--device", default="cpu", help="cpu or cuda")
+    p.add_argument("--json", default=None, help="also write the results here")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore")
+    cfg = GeneratorConfig(backbone=args.backbone, window=args.window, unet_dim=args.unet_dim,
+                          unet_mults=tuple(int(m) for m in args.unet_mults.split(",")), batch_size=args.batch_size,
+                          sampler=args.sampler, sample_steps=args.sample_steps, diffusion_steps=args.diffusion_steps,
+                          sample_batch=args.sample_batch, log_every=10**9)
+    data = synthetic(max(args.states, 20000), args.obs_dim, args.num_tasks, args.max_timestep)
+    if args.device != "cpu":
+        data = data.to(args.device)
+    n_params = sum(p.numel() for p in make(cfg, args).parameters() if p.requires_grad)
+    out = {"backbone": args.backbone, "unet_dim": args.unet_dim, "unet_mults": args.unet_mults,
+           "window": args.window, "trainable_parameters": n_params, "batch_size": args.batch_size,
+           "threads": args.threads, "sampler": args.sampler,
+           "sample_steps": args.sample_steps if args.sampler == "ddim" else args.diffusion_steps}
+    out["states_per_s"] = sampling(cfg, data, args)
+    out["train_steps_per_s_lightning"] = lightning_path(cfg, data.cpu(), args)
+    if args.backbone == "diffusion":
+        out["train_steps_per_s_raw"] = raw_loop(cfg, data.cpu(), args)
+        out["lightning_over_raw"] = out["train_steps_per_s_lightning"] / out["train_steps_per_s_raw"]
+    print(json.dumps(out, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(out, f, indent=2)
+    return out
+
+
+if __name__ == "__main__":
+    main()
