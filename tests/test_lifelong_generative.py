@@ -19,7 +19,6 @@ from lifelong.generative import (
     make_windows,
     train_generator,
 )
-from lifelong.generative.quality import energy_distance
 
 torch.set_num_threads(1)
 
@@ -39,10 +38,10 @@ def toy_data(n: int = 2000, seed: int = 0) -> TensorDict:
 
 
 def smoke_cfg(**kw) -> GeneratorConfig:
-    base = dict(diffusion_steps=50, sampler="ddim", sample_steps=10, unet_dim=16, unet_mults=(1, 2, 2, 2),
-                batch_size=128, lr=2e-3, ema_start=0, ema_every=1, ema_decay=0.9, log_every=10,
-                gan_hidden=(64,) * 6, gan_critic_hidden=(64, 64), gan_noise_dim=8, gan_time_dim=16, gan_lr=1e-3,
-                n_critic=5, sample_batch=512, std_floor=0.01)
+    base = {"diffusion_steps": 50, "sampler": "ddim", "sample_steps": 10, "unet_dim": 16, "unet_mults": (1, 2, 2, 2),
+                "batch_size": 128, "lr": 2e-3, "ema_start": 0, "ema_every": 1, "ema_decay": 0.9, "log_every": 10,
+                "gan_hidden": (64,) * 6, "gan_critic_hidden": (64, 64), "gan_noise_dim": 8, "gan_time_dim": 16, "gan_lr": 1e-3,
+                "n_critic": 5, "sample_batch": 512, "std_floor": 0.01}
     base.update(kw)
     return GeneratorConfig(**base)
 
@@ -87,7 +86,7 @@ def test_config_rejects_unknown_keys_and_values():
         GeneratorConfig(gan_hidden=[64, 64])
     with pytest.raises(ConfigError, match="window=0"):
         GeneratorConfig(window=0)
-    cfg = GeneratorConfig(**{"lr": "3e-4", "unet_mults": [1, 2, 4, 8], "window": 16})
+    cfg = GeneratorConfig(lr="3e-4", unet_mults=[1, 2, 4, 8], window=16)
     assert cfg.lr == 3e-4 and cfg.unet_mults == (1, 2, 4, 8)
     assert GeneratorConfig(**cfg.to_dict()) == cfg
     paper = GeneratorConfig()
@@ -299,8 +298,8 @@ def test_dgr_generator_needs_no_timestep(tmp_path):
     g = make_gen(timestep_conditioned=False)
     train_generator(g, data, steps=5, ckpt_dir=tmp_path, seed=0, progress=False)
     out = g.sample(condition=TensorDict({"task": torch.tensor([0, 1, 1])}, [3]), seed=0)
-    assert out["observation"].shape == (3, 2)
-    assert energy_distance(out["observation"], out["observation"]) == pytest.approx(0.0, abs=1e-9) or True
+    assert out["observation"].shape == (3, 2) and "timestep" not in out
+    assert g.denoiser.time_mlp is None  # DGR: no timestep path at all
 
 
 def test_dynamics_model_learns_and_rolls_out():
@@ -329,3 +328,20 @@ def test_dynamics_model_learns_and_rolls_out():
     out = model.rollout(torch.ones(3, 2), lambda x: -x, steps=10)
     truth = torch.ones(3, 2) * 0.9 ** 9
     assert out["observation"].shape == (3, 10, 2) and torch.allclose(out["observation"][:, -1], truth, atol=0.05)
+
+
+def test_toy_metrics_separate_order_from_coverage():
+    from lifelong.toy import coverage, demonstrations, per_timestep_distance, true_path
+
+    path = true_path()
+    exact = path.unsqueeze(0).repeat(3, 1, 1)
+    shuffled = path[torch.randperm(path.shape[0], generator=torch.Generator().manual_seed(0))].unsqueeze(0)
+    assert float(per_timestep_distance(exact, path).max()) == 0.0 and coverage(exact, path) == 1.0
+    # DGR-like: every point present but out of order -> full coverage, large per-timestep distance.
+    assert coverage(shuffled, path) == 1.0 and float(per_timestep_distance(shuffled, path).mean()) > 0.5
+    # CRIL-like drift after the first turn -> low coverage.
+    drifted = exact[:1].clone()
+    drifted[0, 20:] += torch.tensor([0.0, 0.5])
+    assert coverage(drifted, path) < 0.7
+    demos = demonstrations(4, path, seed=0)
+    assert demos.shape[0] == 4 * path.shape[0] and int(demos["timestep"].max()) == path.shape[0] - 1
