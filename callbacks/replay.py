@@ -32,7 +32,9 @@ the artifact folder); buffers and generator checkpoints live beside the run's ch
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import math
 import shutil
 from collections.abc import Mapping, Sequence
@@ -44,7 +46,7 @@ import lightning.pytorch as pl
 import torch
 from tensordict import TensorDict
 
-from configs import ConfigError, check_choice
+from configs import ConfigError, UsageError, check_choice
 from lifelong.data import (
     ACTION,
     LENGTH,
@@ -81,7 +83,7 @@ def replay_count(num_trajectories: int, ratio: float) -> int:
         (900, 3, 0)
     """
     check_ratio(ratio)
-    return int(round(ratio * num_trajectories / (1.0 - ratio)))
+    return round(ratio * num_trajectories / (1.0 - ratio))
 
 
 def check_ratio(ratio: float) -> float:
@@ -125,7 +127,7 @@ def trajectory_lengths(td: TensorDict) -> dict[int, int]:
     for key, count in zip(uniq.tolist(), counts.tolist()):
         t = key // 1_000_000
         out[t] = max(out.get(t, 0), int(count))
-    if LENGTH in td.keys():
+    if LENGTH in td:
         for t in list(out):
             out[t] = max(out[t], int(td[LENGTH][td[TASK] == t].max()))
     return out
@@ -136,21 +138,17 @@ def num_trajectories(td: TensorDict) -> int:
     return int(torch.unique(trajectory_keys(td)).numel()) if td.shape[0] else 0
 
 
-def transitions(td: TensorDict, *, clip: bool = True) -> TensorDict:
-    """``(observation, action, next_observation, task)`` of every step whose successor is in the same trajectory.
+def clipped_transitions(td: TensorDict) -> TensorDict:
+    """``(observation, action, next_observation, task)`` of consecutive steps, actions clipped to [-1, 1].
 
-    Actions are clipped to [-1, 1] (``clip``), what the environment executes, so the dynamics model learns the
-    effect of the actions the learner will label replay with.
+    The environment clips every action it executes, and the learner labels replay with clipped actions, so the
+    dynamics model learns the effect of the actions it will be rolled out with.
     """
-    keys = trajectory_keys(td)
-    ts = td[TIMESTEP]
-    ok = (keys[:-1] == keys[1:]) & (ts[1:] == ts[:-1] + 1)
-    idx = torch.nonzero(ok).squeeze(-1)
-    act = td[ACTION][idx]
-    if clip:
-        act = act.clamp(-1.0, 1.0)
-    return TensorDict({OBS: td[OBS][idx], ACTION: act, NEXT_OBS: td[OBS][idx + 1], GEN_TASK: td[TASK][idx].long()},
-                      batch_size=[idx.numel()])
+    from lifelong.generative.dynamics import transitions
+
+    out = transitions(td)
+    out.set(ACTION, out[ACTION].clamp(-1.0, 1.0))
+    return out
 
 
 def _rank_zero_work(trainer: pl.Trainer) -> bool:
@@ -162,14 +160,22 @@ def _barrier(trainer: pl.Trainer) -> None:
         trainer.strategy.barrier()
 
 
-def _accelerator(learner: "Learner") -> str:
+def _accelerator(learner: Learner) -> str:
     return "gpu" if learner.device.type == "cuda" else "cpu"
 
 
-def _atomic_copy(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    shutil.copyfile(src, tmp)
-    tmp.replace(dst)
+@contextlib.contextmanager
+def _quiet_lightning():
+    """Silence the nested generator Trainer's start-up notices (GPU/TPU available, tips) in the run's output."""
+    loggers = [logging.getLogger(n) for n in ("lightning.pytorch", "lightning.fabric", "lightning")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -288,10 +294,27 @@ class ReplayStrategy(Strategy):
     def meta(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
         """What a generator checkpoint must match to be reused: benchmark, tasks and observation size."""
         stream = StreamDispatcher.find(trainer).stream
-        return {"benchmark": stream.name, "tasks": list(stream.task_names), "obs_dim": int(obs_dim)}
+        return {"benchmark": stream.name, "tasks": list(stream.task_names), "obs_dim": int(obs_dim),
+                "strategy": self.name}
+
+    # -- set-up: refuse an incompatible starting generator before any training --------------------------------
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        if not self.generator_checkpoint:
+            return
+        from lifelong.generative import Generator
+
+        obs_dim = self.obs_dim(trainer, 0)
+        path = Path(self.generator_checkpoint)
+        if not path.is_file():
+            raise UsageError(f"strategy_options.{self.name}.generator_checkpoint: no file at {str(path)!r}")
+        try:
+            Generator.load(path, expected_meta=self.meta(trainer, obs_dim))
+        except (ValueError, RuntimeError, KeyError) as err:
+            raise UsageError(f"strategy_options.{self.name}.generator_checkpoint {str(path)!r} cannot be used in "
+                             f"this run: {err}") from None
 
     # -- generators -------------------------------------------------------------------------------------------
-    def new_generator(self, trainer: pl.Trainer, learner: "Learner", obs_dim: int, first: TensorDict) -> "Generator":
+    def new_generator(self, trainer: pl.Trainer, learner: Learner, obs_dim: int) -> Generator:
         """A fresh generator (seeded from the run seed) or the configured ``generator_checkpoint``."""
         from lifelong.generative import Generator
 
@@ -300,12 +323,11 @@ class ReplayStrategy(Strategy):
             return Generator.load(self.generator_checkpoint, expected_meta=meta)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self._seed(trainer, "init"))
-            gen = Generator(self.generator_cfg, obs_dim=obs_dim, num_tasks=learner.num_tasks,
-                            max_timestep=self.max_timestep, meta=meta)
-        gen.fit_normaliser(first[OBS])
-        return gen
+            # train_generator fits the normaliser on the first data it trains on (this bucket's real states)
+            return Generator(self.generator_cfg, obs_dim=obs_dim, num_tasks=learner.num_tasks,
+                             max_timestep=self.max_timestep, meta=meta)
 
-    def load_generator(self, trainer: pl.Trainer, obs_dim: int) -> "Generator":
+    def load_generator(self, trainer: pl.Trainer, obs_dim: int) -> Generator:
         """The generator of the last finished bucket, from its checkpoint in the artifact folder."""
         from lifelong.generative import Generator
 
@@ -322,12 +344,10 @@ class ReplayStrategy(Strategy):
 
     def to_generator_format(self, td: TensorDict) -> TensorDict:
         """Flat steps (observation, timestep, task_id, trajectory) -> the generator's batch keys (windows if W > 1)."""
-        steps = TensorDict({OBS: td[OBS].float(), TIMESTEP: td[TIMESTEP].long(), GEN_TASK: td[TASK].long(),
-                            TRAJECTORY: trajectory_keys(td)}, batch_size=td.shape)
-        if self.window == 1:
-            return steps.select(OBS, TIMESTEP, GEN_TASK)
         from lifelong.generative import make_windows
 
+        steps = TensorDict({OBS: td[OBS].float(), TIMESTEP: td[TIMESTEP].long(), GEN_TASK: td[TASK].long(),
+                            TRAJECTORY: td[TRAJECTORY].long()}, batch_size=td.shape)
         return make_windows(steps, self.window)
 
     def train_steps(self) -> int:
@@ -340,18 +360,13 @@ class ReplayStrategy(Strategy):
         from lifelong.generative import train_generator
 
         work = self._bucket_dir(trainer, k) / f"{tag}-train"
-        gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
-                              accelerator=_accelerator(learner), progress=False)
-        out = self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt"
-        last = work / "last.ckpt"
-        if last.is_file():
-            _atomic_copy(last, out)
-        else:  # a library that keeps no last.ckpt: save the returned module's weights ourselves
-            gen.save(out)
-        return out
+        with _quiet_lightning():
+            gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
+                                  accelerator=_accelerator(learner), progress=False)
+        return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- bucket events ------------------------------------------------------------------------------------------
-    def on_bucket_start(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+    def on_bucket_start(self, trainer: pl.Trainer, learner: Learner, bucket_index: int, bucket: StreamBucket) -> None:
         self._source, self._source_file = None, None
         self._prune(trainer)
         if self.generator_file is None or self.replay_ratio == 0.0:
@@ -365,7 +380,6 @@ class ReplayStrategy(Strategy):
         rel = f"bucket-{bucket_index + 1:02d}/replay"
         if _rank_zero_work(trainer):
             replay = self.generate(trainer, learner, bucket_index, plan)
-            save_tensordict(replay, self._dir(trainer) / rel)
             if trainer.is_global_zero:
                 print(f"[{self.name}] bucket {bucket_index + 1}: replayed {replay.shape[0]} states "
                       f"({sum(c for _, c, _ in plan)} trajectories of tasks {[t for t, _, _ in plan]}, "
@@ -373,7 +387,7 @@ class ReplayStrategy(Strategy):
         _barrier(trainer)
         self.replay_file, self.replay_bucket = rel, bucket_index
 
-    def on_bucket_end(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+    def on_bucket_end(self, trainer: pl.Trainer, learner: Learner, bucket_index: int, bucket: StreamBucket) -> None:
         real = trainer.datamodule.bucket_data(bucket_index)
         replay = self.replay(trainer) if self.replay_bucket == bucket_index else None
         if _rank_zero_work(trainer):
@@ -390,7 +404,7 @@ class ReplayStrategy(Strategy):
         """Bucket end: train the generator on real plus replay (subclasses add their own models)."""
         obs_dim = real[OBS].shape[-1]
         gen = self.load_generator(trainer, obs_dim) if self.generator_file else \
-            self.new_generator(trainer, learner, obs_dim, real)
+            self.new_generator(trainer, learner, obs_dim)
         self._train_generator(trainer, learner, k, gen, self.generator_data(real, replay), tag="generator",
                               steps=self.train_steps())
 
@@ -432,20 +446,24 @@ class ReplayStrategy(Strategy):
         return TensorDict({GEN_TASK: torch.cat(rows_t), TIMESTEP: torch.cat(rows_j), TRAJECTORY: torch.cat(rows_k),
                            LENGTH: torch.cat(rows_l)}, batch_size=[sum(r.numel() for r in rows_t)])
 
-    def generate(self, trainer, learner: "Learner", k: int, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
+    def generate(self, trainer, learner: Learner, k: int, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
         """Every replayed state of bucket ``k``, labelled by the learner as it stands now (the previous learner).
 
         Work is split into chunks of :attr:`generation_chunk` units, each seeded from ``(run seed, bucket, chunk)``
         and written to the bucket's folder; a chunk already on disk (a resumed run) is read back instead.
         """
+        signature = {"plan": [list(p) for p in plan], "window": self.window, "chunk": self.generation_chunk,
+                     "generator": self.generator_file}
+        folder = self._bucket_dir(trainer, k)
+        done, done_sig = folder / "replay", folder / "replay.json"
+        if done.is_dir() and done_sig.is_file() and json.loads(done_sig.read_text()) == signature:
+            return load_tensordict(done)  # a resumed run re-firing this bucket start: the replay is already made
         units = self.units(plan)
         obs_dim = self.obs_dim(trainer, k)
         gen = self.load_generator(trainer, obs_dim).to(learner.device)
         gen.eval()
-        work = self._bucket_dir(trainer, k) / "replay-chunks"
+        work = folder / "replay-chunks"
         work.mkdir(exist_ok=True)
-        signature = {"plan": [list(p) for p in plan], "window": self.window, "chunk": self.generation_chunk,
-                     "generator": self.generator_file}
         sig_path = work / "plan.json"
         if not sig_path.is_file() or json.loads(sig_path.read_text()) != signature:
             shutil.rmtree(work)
@@ -464,9 +482,12 @@ class ReplayStrategy(Strategy):
             save_tensordict(states, path)
             parts.append(states)
         out = torch.cat(parts, 0)
+        save_tensordict(out, done)
+        _write_json(done_sig, signature)
+        shutil.rmtree(work)  # the chunks are in the replay now
         return out
 
-    def generate_chunk(self, trainer, learner, gen: "Generator", units: TensorDict, *, seed: int) -> TensorDict:
+    def generate_chunk(self, trainer, learner, gen: Generator, units: TensorDict, *, seed: int) -> TensorDict:
         """Flat replayed states (observation, task_id, timestep, trajectory) for ``units``, unlabelled."""
         n = units.shape[0]
         timestep = units[TIMESTEP] if self.timestep_conditioned else torch.zeros_like(units[TIMESTEP])
@@ -480,10 +501,10 @@ class ReplayStrategy(Strategy):
         if obs.dim() == 2:  # one state per unit
             return TensorDict({OBS: obs, TASK: units[GEN_TASK].clone(), TIMESTEP: units[TIMESTEP].clone(),
                                TRAJECTORY: units[TRAJECTORY].clone()}, batch_size=[obs.shape[0]])
-        n, w, d = obs.shape
+        n, w, _ = obs.shape
         ts = units[TIMESTEP][:, None] + torch.arange(w)[None, :]
         keep = ts < units[LENGTH][:, None]
-        rep = lambda x: x[:, None].expand(n, w)[keep]  # noqa: E731
+        rep = lambda x: x[:, None].expand(n, w)[keep]
         return TensorDict({OBS: obs[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
                            TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 
@@ -496,7 +517,7 @@ class ReplayStrategy(Strategy):
             return None
         return load_tensordict(self._dir(trainer) / self.replay_file)
 
-    def batch_sources(self, learner: "Learner") -> dict[str, BatchSource]:
+    def batch_sources(self, learner: Learner) -> dict[str, BatchSource]:
         if self.replay_file is None:
             return {}
         if self._source is None or self._source_file != self.replay_file:
@@ -558,7 +579,7 @@ class ReplayStrategy(Strategy):
             real = self._heldout_data(trainer, t)
             with torch.no_grad():
                 q = gen.replay_quality(self.quality_data(real), seed=self._seed(trainer, "quality", k, t))
-            q = {m: float(v) for m, v in q.items()}
+            q = {m: float(v) for m, v in q.items() if m != "num_samples"}
             rows.append({"bucket": k + 1, "task": t, "task_name": names[t], **q})
             for m, v in q.items():
                 logs[f"replay/{m}/task_{t}"] = v
@@ -625,8 +646,8 @@ class CRILStrategy(ReplayStrategy):
 
     name = "cril"
     timestep_conditioned = False
-    DYNAMICS_DEFAULTS: ClassVar[dict[str, Any]] = {"hidden": 512, "steps_per_task": 10_000, "warmup_steps": 50_000,
-                                                    "batch_size": 32, "lr": 1e-4}
+    DYNAMICS_DEFAULTS: ClassVar[dict[str, Any]] = {"hidden": 512, "layers": 3, "steps_per_task": 10_000,
+                                                    "warmup_steps": 50_000, "batch_size": 32, "lr": 1e-4}
 
     def __init__(self, *, dynamics: Mapping[str, Any] | None = None, **kwargs: Any) -> None:
         cfg = dict(kwargs.get("generator_config") or {})
@@ -640,6 +661,7 @@ class CRILStrategy(ReplayStrategy):
                               f"(accepted: {', '.join(self.DYNAMICS_DEFAULTS)})")
         self.dynamics_cfg = {**self.DYNAMICS_DEFAULTS, **(dynamics or {})}
         self.dynamics_file: str | None = None
+        self._dynamics = None
 
     def to_generator_format(self, td: TensorDict) -> TensorDict:
         first = td[TIMESTEP] == 0
@@ -655,40 +677,44 @@ class CRILStrategy(ReplayStrategy):
                            TRAJECTORY: torch.arange(total), LENGTH: torch.cat(lengths)}, batch_size=[total])
 
     def generate_chunk(self, trainer, learner, gen, units: TensorDict, *, seed: int) -> TensorDict:
+        """Start states from the generator, then ``L`` steps rolled out with the learner and the dynamics model."""
         n = units.shape[0]
         cond = TensorDict({TIMESTEP: torch.zeros(n, dtype=torch.long, device=gen.device),
                            GEN_TASK: units[GEN_TASK].to(gen.device)}, batch_size=[n])
         start = gen.sample(n, cond, seed=seed)[OBS].float()
-        dyn = self.load_dynamics(trainer, start.shape[-1], learner).to(learner.device)
-        dyn.eval()
+        if self._dynamics is None:
+            self._dynamics = self.load_dynamics(trainer, start.shape[-1], learner).to(learner.device).eval()
         task = units[GEN_TASK].to(learner.device)
         steps = int(units[LENGTH].max())
 
         def policy(obs: torch.Tensor) -> torch.Tensor:
             return learner.act(obs, task).to(obs.device)
 
-        traj = self._rollout(dyn, start.to(learner.device), policy, steps)  # [n, steps, obs]
+        traj = self._dynamics.rollout(start.to(learner.device), policy, steps, task=task)[OBS].cpu()
         ts = torch.arange(steps)[None, :].expand(n, steps)
         keep = ts < units[LENGTH][:, None]
-        rep = lambda x: x[:, None].expand(n, steps)[keep]  # noqa: E731
-        return TensorDict({OBS: traj.cpu()[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
+        rep = lambda x: x[:, None].expand(n, steps)[keep]
+        return TensorDict({OBS: traj[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
                            TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 
-    @staticmethod
-    def _rollout(dyn, start: torch.Tensor, policy, steps: int) -> torch.Tensor:
-        out = dyn.rollout(start, policy, steps)
-        obs = out[OBS] if isinstance(out, (TensorDict, Mapping)) else out
-        return obs
+    def generate(self, trainer, learner, k, plan):
+        self._dynamics = None  # the model of the last finished bucket, loaded once per generation
+        try:
+            return super().generate(trainer, learner, k, plan)
+        finally:
+            self._dynamics = None
 
     # -- the dynamics model ---------------------------------------------------------------------------------------
-    def new_dynamics(self, trainer, obs_dim: int, act_dim: int):
-        from lifelong.generative import DynamicsModel
+    def new_dynamics(self, trainer, learner: Learner, obs_dim: int):
+        """A fresh dynamics model ``(s, a, task) -> s'`` (seeded from the run seed)."""
+        from lifelong.generative.dynamics import DynamicsModel
 
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self._seed(trainer, "dynamics-init"))
-            return DynamicsModel(obs_dim, act_dim, int(self.dynamics_cfg["hidden"]))
+            return DynamicsModel(obs_dim, int(learner.hparams.action_dim), int(self.dynamics_cfg["hidden"]),
+                                 layers=int(self.dynamics_cfg["layers"]), num_tasks=learner.num_tasks)
 
-    def load_dynamics(self, trainer, obs_dim: int, learner: "Learner"):
+    def load_dynamics(self, trainer, obs_dim: int, learner: Learner):
         act_dim = int(learner.hparams.action_dim)
         model = self.new_dynamics(trainer, obs_dim, act_dim)
         state = torch.load(self._dir(trainer) / self.dynamics_file, map_location="cpu", weights_only=False)
@@ -701,13 +727,12 @@ class CRILStrategy(ReplayStrategy):
     def train_models(self, trainer, learner, k: int, real: TensorDict, replay: TensorDict | None) -> None:
         super().train_models(trainer, learner, k, real, replay)
         obs_dim = real[OBS].shape[-1]
-        act_dim = int(learner.hparams.action_dim)
         first = self.dynamics_file is None
         model = self.load_dynamics(trainer, obs_dim, learner) if not first else \
-            self.new_dynamics(trainer, obs_dim, act_dim)
-        parts = [transitions(real)]
+            self.new_dynamics(trainer, learner, obs_dim)
+        parts = [clipped_transitions(real)]
         if replay is not None and replay.shape[0]:
-            parts.append(transitions(replay))
+            parts.append(clipped_transitions(replay))
         data = torch.cat(parts, 0)
         c = self.dynamics_cfg
         steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
@@ -759,6 +784,8 @@ def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batc
     if n == 0:
         raise ValueError("the dynamics model has no transitions to train on")
     data = data.to(device)
+    if hasattr(model, "fit_normaliser"):
+        model.fit_normaliser(data)  # on the first bucket's transitions; frozen afterwards
     while step < steps:
         idx = torch.randint(n, (min(batch_size, n),), generator=g).to(device)
         loss = model.loss(data[idx])

@@ -23,3 +23,30 @@ strategy_overrides:
     strategy_options:
       ewc:
         max_samples: 2048
+  # tdgr/dgr/cril: the thesis' U-net at a quarter of its width (unet_dim 32) trained 5,000 steps per bucket at
+  # batch 256 and lr 1e-3 (plus 5,000 warm-up steps on the first), sampled with 10 deterministic DDIM steps; the
+  # learner keeps the preset's 30 epochs at lr 1e-3. Calibration on this machine: 3,000 generator steps were
+  # too few (a throwaway prototype).
+  tdgr:
+    strategy_options:
+      tdgr:
+        generator_config: &small_generator
+          unet_dim: 32
+          batch_size: 256
+          lr: 1.0e-3
+          steps_per_task: 5000
+          warmup_steps: 5000
+          sampler: ddim
+          sample_steps: 10
+          quality_samples: 1024
+          gan_hidden: [128, 256, 256, 256, 256, 128]
+          gan_critic_hidden: [256, 128]
+  dgr:
+    strategy_options:
+      dgr:
+        generator_config: *small_generator
+  cril:
+    strategy_options:
+      cril:
+        generator_config: *small_generator
+        dynamics: {hidden: 256, steps_per_task: 5000, warmup_steps: 5000, batch_size: 256, lr: 1.0e-3}

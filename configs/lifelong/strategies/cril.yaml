@@ -13,6 +13,7 @@ strategy_options:
       loss: l2
     dynamics:
       hidden: 512
+      layers: 3
       steps_per_task: 10000
       warmup_steps: 50000
       batch_size: 32

@@ -1,0 +1,288 @@
+"""Generative replay (t-DGR, DGR, CRIL) on real Meta-World demonstrations at smoke sizes: the replay budget and its
+timestep coverage, labels from the previous learner, the batch mix, every strategy end to end through
+``lifelong.fit.main`` on a two-task and on a BB10-shaped blurry stream, kill -9 and resume, refused generators."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+from tensordict import TensorDict
+
+from callbacks.replay import (
+    DGRStrategy,
+    TDGRStrategy,
+    check_ratio,
+    num_trajectories,
+    replay_count,
+    spread_evenly,
+    trajectory_lengths,
+)
+from configs import ConfigError, RunFolder, to_dict
+from envs.metaworld import Benchmark, BucketPart, collect_demonstrations
+from envs.metaworld.benchmarks import Bucket
+from lifelong import fit
+from lifelong.config import load_config
+from lifelong.data import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY, load_tensordict
+from lifelong.learner import Learner
+
+TASKS = ("hammer", "push-wall", "faucet-close")
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    """Smoke demonstrations (3 per task) and the 2 held-out ones per task of the replay-quality curve."""
+    root = tmp_path_factory.mktemp("demos")
+    for task in TASKS:
+        collect_demonstrations(task, n=3, max_steps=200, seed=0, cache_dir=root, workers=1, progress=False)
+        collect_demonstrations(task, n=2, max_steps=200, seed=1000, cache_dir=root, workers=1, progress=False)
+    return root
+
+
+def args(cache: Path, tmp: Path, strategy: str, *extra: str, tasks: str | None = "hammer,push-wall") -> list[str]:
+    out = ["--strategy", strategy, "--preset", "smoke", "--accelerator", "cpu",
+           "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp / 'reference'}",
+           "--set", "trainer.progress_bar=false", "--set", "eval.workers=1", "--set", "eval.episodes=1",
+           "--set", "eval.max_steps=20", *extra]
+    return ["--tasks", tasks, *out] if tasks else out
+
+
+def strategy_dir(run: Path) -> Path:
+    (d,) = list((run / "strategy_state").iterdir())
+    return d
+
+
+def learner_from(ckpt: Path) -> Learner:
+    state = torch.load(ckpt, map_location="cpu", weights_only=False)
+    learner = Learner(**state["hyper_parameters"])
+    learner.load_state_dict(state["state_dict"])
+    return learner
+
+
+def blurry_benchmark() -> Benchmark:
+    """BB10's rule on its first three tasks: task i's demonstrations split evenly over buckets i-1, i, i+1."""
+    spread = {0: (0, 1), 1: (0, 1, 2), 2: (1, 2)}
+    buckets = [[] for _ in range(3)]
+    for t, bs in spread.items():
+        for m, b in enumerate(bs):
+            buckets[b].append(BucketPart(task=t, start=m / len(bs), stop=(m + 1) / len(bs)))
+    return Benchmark(name="bb10", tasks=tuple(f"{t}-v3" for t in TASKS), buckets=tuple(Bucket(parts=tuple(p))
+                                                                                     for p in buckets))
+
+
+# -- the replay budget, without a generator ------------------------------------------------------------------
+def test_replay_count_and_ratio_validation():
+    assert [replay_count(100, r) for r in (0.5, 0.75, 0.9)] == [100, 300, 900]
+    assert replay_count(3, 0.9) == 27 and replay_count(7, 0.0) == 0
+    assert spread_evenly(10, 3) == [4, 3, 3] and sum(spread_evenly(901, 7)) == 901
+    for bad in (1.0, -0.1, 1.5, "x"):
+        with pytest.raises(ConfigError, match=r"\[0, 1\)"):
+            check_ratio(bad)
+
+
+def test_replay_ratio_flag_is_validated(cache, tmp_path, capsys):
+    assert fit.main(args(cache, tmp_path, "tdgr", "--replay-ratio", "1.0", "--run-dir", str(tmp_path / "r"))) == 2
+    err = capsys.readouterr().err
+    assert "replay ratio must be in [0, 1)" in err and "1.0" in err
+
+
+def _steps(lengths: dict[int, list[int]]) -> TensorDict:
+    rows = []
+    for task, ls in lengths.items():
+        for k, n in enumerate(ls):
+            rows.append(TensorDict({OBS: torch.zeros(n, 39), ACTION: torch.zeros(n, 4),
+                                    TASK: torch.full((n,), task), TIMESTEP: torch.arange(n),
+                                    TRAJECTORY: torch.full((n,), k)}, batch_size=[n]))
+    return torch.cat(rows, 0)
+
+
+@pytest.mark.parametrize("replay_length", ["global", "per_task"])
+def test_plan_covers_every_timestep_of_every_past_task_evenly(replay_length):
+    s = TDGRStrategy(replay_ratio=0.75, replay_length=replay_length, generator_config={"window": 1})
+    s.seen_tasks, s.task_lengths = [0, 1, 2], {0: 40, 1: 25, 2: 33}
+    current = _steps({3: [20, 50, 30, 10, 45]})  # |D| = 5 trajectories, the longest 50
+    assert num_trajectories(current) == 5 and trajectory_lengths(current) == {3: 50}
+    plan = s.plan(current)
+    n = replay_count(5, 0.75)
+    assert n == 15 and [c for _, c, _ in plan] == [5, 5, 5] and [t for t, _, _ in plan] == [0, 1, 2]
+    expect = {0: 50, 1: 50, 2: 50} if replay_length == "global" else s.task_lengths
+    assert {t: L for t, _, L in plan} == expect
+    units = s.units(plan)
+    for task, count, length in plan:
+        ts = units[TIMESTEP][units["task"] == task]
+        # every timestep 0..L-1 exactly `count` times: once per replayed trajectory
+        assert torch.equal(torch.bincount(ts, minlength=length), torch.full((length,), count))
+    assert torch.unique(units[TRAJECTORY]).numel() == n
+
+
+def test_windowed_plan_concatenates_windows_to_whole_trajectories():
+    s = TDGRStrategy(replay_ratio=0.5, generator_config={"window": 16})
+    s.seen_tasks, s.task_lengths = [0], {0: 37}
+    plan = s.plan(_steps({1: [10, 37]}))
+    units = s.units(plan)
+    assert units[TIMESTEP].tolist() == [0, 16, 32] * 2  # window starts 0, 16, 32 of each of the 2 trajectories
+    fake = torch.randn(units.shape[0], 16, 39)
+    flat = s._flatten(fake, units)
+    for k in range(2):
+        ts = flat[TIMESTEP][flat[TRAJECTORY] == k]
+        assert ts.tolist() == list(range(37))  # concatenated and cut at L
+    assert torch.equal(flat[OBS][:16], fake[0])
+
+
+def test_dgr_and_tdgr_budgets_match_and_dgr_is_unconditioned():
+    t, d = TDGRStrategy(), DGRStrategy()
+    assert t.generator_cfg.timestep_conditioned and not d.generator_cfg.timestep_conditioned
+    for s in (t, d):
+        s.seen_tasks, s.task_lengths = [0, 1], {0: 30, 1: 20}
+    cur = _steps({2: [25] * 4})
+    assert t.units(t.plan(cur)).shape == d.units(d.plan(cur)).shape
+    with pytest.raises(ConfigError, match="contradicts"):
+        DGRStrategy(generator_config={"timestep_conditioned": True})
+
+
+# -- end to end ------------------------------------------------------------------------------------------------
+CHUNK = ("--set", "strategy_options.tdgr.generation_chunk=20")  # bucket 2's generation in ~100 chunks
+
+
+@pytest.fixture(scope="module")
+def tdgr_run(cache, tmp_path_factory) -> Path:
+    """One uninterrupted two-task t-DGR run, shared by the checks below (and the kill-and-resume reference)."""
+    tmp = tmp_path_factory.mktemp("tdgr")
+    run = tmp / "run"
+    assert fit.main(args(cache, tmp, "tdgr", *CHUNK, "--run-dir", str(run))) == 0
+    return run
+
+
+@pytest.mark.parametrize("strategy", ["tdgr", "dgr", "cril"])
+def test_two_task_smoke_run(strategy, cache, tmp_path, request):
+    if strategy == "tdgr":
+        run = request.getfixturevalue("tdgr_run")
+    else:
+        run = tmp_path / "run"
+        assert fit.main(args(cache, tmp_path, strategy, "--run-dir", str(run))) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["strategies"] == [strategy] and len(m["success_matrix"]) == 3
+    q = json.loads((run / "replay_quality.json").read_text())
+    assert [(r["bucket"], r["task"]) for r in q["records"]] == [(1, 0), (2, 0), (2, 1)]
+    assert all(np.isfinite(v) for r in q["records"] for k, v in r.items() if k not in ("bucket", "task", "task_name"))
+    assert (run / "replay_quality.png").stat().st_size > 0
+    header = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert "replay/" in header and "task_1" in header
+    # bucket 2's replay: n = r|D|/(1-r) = 0.9 * 3 / 0.1 = 27 trajectories of the one past task, L steps each
+    replay = load_tensordict(strategy_dir(run) / "bucket-02" / "replay")
+    demos = [collect_demonstrations(t, n=3, max_steps=200, seed=0, cache_dir=cache, progress=False) for t in TASKS[:2]]
+    L = max(int(d["length"].max()) for d in demos)
+    assert (replay[TASK] == 0).all() and torch.unique(replay[TRAJECTORY]).numel() == 27
+    if strategy != "dgr":  # t-DGR's and CRIL's trajectories hold every timestep 0..L-1 once
+        assert torch.equal(torch.bincount(replay[TIMESTEP], minlength=L), torch.full((L,), 27))
+    assert replay.shape[0] == 27 * L
+    # labels come from the learner at the bucket start (bucket-01.ckpt), not the one trained on bucket 2
+    before, after = learner_from(run / "checkpoints" / "bucket-01.ckpt"), learner_from(run / "checkpoints" / "last.ckpt")
+    labels = replay[ACTION]
+    assert torch.allclose(before.act(replay[OBS], replay[TASK]), labels, atol=1e-6)
+    assert (after.act(replay[OBS], replay[TASK]) - labels).abs().max() > 1e-3
+
+
+@pytest.mark.parametrize("strategy", ["tdgr", "dgr", "cril"])
+def test_blurry_smoke_run_replays_the_true_tasks_seen(strategy, cache, tmp_path, monkeypatch):
+    monkeypatch.setattr(fit, "benchmark_of", lambda cfg: blurry_benchmark())
+    run = tmp_path / "bb"
+    assert fit.main(args(cache, tmp_path, strategy, "--benchmark", "bb10", "--run-dir", str(run), tasks=None)) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert m["num_buckets"] == 3 and "forgetting" not in m  # blurry: no task boundaries, success only
+    # bucket 3 holds the last third of task 1 and the second half of task 2 (|D| = 2, n = 18); the generator had
+    # seen tasks 0, 1 and 2 in buckets 1-2, so each gets 6 replayed trajectories
+    replay = load_tensordict(strategy_dir(run) / "bucket-03" / "replay")
+    per_task = {t: torch.unique(replay[TRAJECTORY][replay[TASK] == t]).numel() for t in range(3)}
+    assert per_task == {0: 6, 1: 6, 2: 6}
+    q = json.loads((run / "replay_quality.json").read_text())
+    assert sorted({r["task"] for r in q["records"] if r["bucket"] == 1}) == [0, 1]
+    assert sorted({r["task"] for r in q["records"] if r["bucket"] == 3}) == [0, 1, 2]
+
+
+class BatchMix(pl.Callback):
+    """Counts, per epoch, the batch rows that are replayed states (they match a row of the strategy's replay)."""
+
+    def __init__(self, strategy) -> None:
+        self.strategy, self.counts = strategy, {}
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        replay = self.strategy.replay(trainer) if self.strategy.replay_file else None
+        known = set() if replay is None else {r.numpy().tobytes() for r in replay[OBS]}
+        hits = sum(r.numpy().tobytes() in known for r in batch[OBS])
+        got, total = self.counts.get(trainer.current_epoch, (0, 0))
+        self.counts[trainer.current_epoch] = (got + hits, total + batch.shape[0])
+
+
+def test_batches_hold_fraction_r_of_replay(cache, tmp_path):
+    cfg = load_config(preset="smoke", strategies=["tdgr"], overrides=[
+        f"data.cache_dir={cache}", "trainer.progress_bar=false", "trainer.accelerator=cpu",
+        "train.epochs_per_bucket=2", "strategy_options.tdgr.replay_ratio=0.75"])
+    cfg.tasks, cfg.benchmark = ["hammer-v3", "push-wall-v3"], "custom"
+    run = RunFolder.create(tmp_path / "mix", prefix="")
+    run.save_config(to_dict(cfg))
+    strategies = fit.build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = fit.build_stream(cfg, strategies)
+    mix = BatchMix(strategies[0])
+    fit.fit_stream(cfg, run=run, stream=stream, strategies=strategies, callbacks=[mix])
+    assert mix.counts[0][0] == 0 and mix.counts[1][0] == 0  # bucket 1: nothing to replay yet
+    for epoch in (2, 3):  # bucket 2: a quarter real, three quarters replay in every epoch
+        got, total = mix.counts[epoch]
+        assert abs(got / total - 0.75) < 0.01, (got, total)
+
+
+# -- resume and refusal -----------------------------------------------------------------------------------------
+def _kill_when(cmd: list[str], path_fn, timeout: float = 300) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "lifelong.fit", *cmd], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + timeout
+        while not path_fn():
+            assert proc.poll() is None, "the run ended before the kill point"
+            assert time.time() < deadline
+            time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+
+
+def test_kill_mid_generation_and_resume_ends_with_the_same_results(cache, tmp_path, tdgr_run):
+    ref, cut = tdgr_run, tmp_path / "cut"
+    chunks = cut / "strategy_state"
+    _kill_when([*args(cache, tmp_path, "tdgr", *CHUNK, "--run-dir", str(cut))],
+               lambda: any(chunks.glob("*/bucket-02/replay-chunks/chunk-00005")))
+    assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
+    folders = list(chunks.glob("*/bucket-02/replay-chunks"))
+    assert folders, "the kill came after bucket 2's generation had finished"
+    done = list(folders[0].glob("chunk-*"))
+    assert 6 <= len(done) < 111  # killed in the middle of bucket 2's generation (27 x 82 states in 20s)
+    assert fit.main(["--resume", str(cut)]) == 0
+    a, b = (json.loads((r / "metrics.json").read_text()) for r in (ref, cut))
+    assert a == b
+    qa, qb = (json.loads((r / "replay_quality.json").read_text()) for r in (ref, cut))
+    assert qa == qb
+    wa = torch.load(ref / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    wb = torch.load(cut / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    ra, rb = (load_tensordict(strategy_dir(r) / "bucket-02" / "replay") for r in (ref, cut))
+    assert torch.equal(ra[OBS], rb[OBS]) and torch.equal(ra[ACTION], rb[ACTION])
+
+
+def test_generator_from_another_benchmark_is_refused(cache, tmp_path, capsys, tdgr_run):
+    (ckpt,) = list(strategy_dir(tdgr_run).glob("generator-bucket-02.ckpt"))
+    # refused, before any training, by a run on other tasks
+    code = fit.main(args(cache, tmp_path, "tdgr", "--set", f"strategy_options.tdgr.generator_checkpoint={ckpt}",
+                         "--run-dir", str(tmp_path / "other"), tasks="hammer,faucet-close"))
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "generator_checkpoint" in err and "faucet-close" in err
+    assert not (tmp_path / "other" / "checkpoints" / "last.ckpt").exists()
