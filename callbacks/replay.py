@@ -568,8 +568,8 @@ class ReplayStrategy(Strategy):
 
     def measure_quality(self, trainer: pl.Trainer, k: int, obs_dim: int) -> None:
         """After bucket ``k``: the generator's replay quality on held-out demonstrations of every task seen so far."""
-        if self.quality_demos <= 0 or any(r["bucket"] == k + 1 for r in self.quality):
-            return
+        if self.quality_demos <= 0 or any(r["bucket"] == k + 1 for r in self.quality) or not trainer.is_global_zero:
+            return  # (rank 0 measures: its state is the one checkpointed)
         gen = self.load_generator(trainer, obs_dim)
         gen.eval()
         names = StreamDispatcher.find(trainer).stream.task_names
@@ -715,8 +715,8 @@ class CRILStrategy(ReplayStrategy):
                                  layers=int(self.dynamics_cfg["layers"]), num_tasks=learner.num_tasks)
 
     def load_dynamics(self, trainer, obs_dim: int, learner: Learner):
-        act_dim = int(learner.hparams.action_dim)
-        model = self.new_dynamics(trainer, obs_dim, act_dim)
+        """The dynamics model of the last finished bucket (refused if it was trained for another run's data)."""
+        model = self.new_dynamics(trainer, learner, obs_dim)
         state = torch.load(self._dir(trainer) / self.dynamics_file, map_location="cpu", weights_only=False)
         if state.get("meta") != self.meta(trainer, obs_dim):
             raise ValueError(f"dynamics checkpoint {self.dynamics_file} was trained for {state.get('meta')}, this run "

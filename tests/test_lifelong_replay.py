@@ -52,7 +52,7 @@ def args(cache: Path, tmp: Path, strategy: str, *extra: str, tasks: str | None =
     out = ["--strategy", strategy, "--preset", "smoke", "--accelerator", "cpu",
            "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp / 'reference'}",
            "--set", "trainer.progress_bar=false", "--set", "eval.workers=1", "--set", "eval.episodes=1",
-           "--set", "eval.max_steps=20", *extra]
+           "--set", "eval.max_steps=20", "--set", "trainer.threads=1", *extra]
     return ["--tasks", tasks, *out] if tasks else out
 
 
@@ -267,6 +267,8 @@ def test_kill_mid_generation_and_resume_ends_with_the_same_results(cache, tmp_pa
     assert 6 <= len(done) < 111  # killed in the middle of bucket 2's generation (27 x 82 states in 20s)
     assert fit.main(["--resume", str(cut)]) == 0
     a, b = (json.loads((r / "metrics.json").read_text()) for r in (ref, cut))
+    for m in (a, b):
+        m.pop("forward_transfer_reference")  # names each run's own (temporary) reference folder
     assert a == b
     qa, qb = (json.loads((r / "replay_quality.json").read_text()) for r in (ref, cut))
     assert qa == qb
