@@ -490,6 +490,8 @@ class ReplayStrategy(Strategy):
     def generate_chunk(self, trainer, learner, gen: Generator, units: TensorDict, *, seed: int) -> TensorDict:
         """Flat replayed states (observation, task_id, timestep, trajectory) for ``units``, unlabelled."""
         n = units.shape[0]
+        # DGR's generator ignores the timestep (its states are i.i.d.); the stored timestep is only the state's slot
+        # in the plan, which keeps the budget (n L states) and the buffer layout identical to t-DGR's.
         timestep = units[TIMESTEP] if self.timestep_conditioned else torch.zeros_like(units[TIMESTEP])
         cond = TensorDict({TIMESTEP: timestep.to(gen.device), GEN_TASK: units[GEN_TASK].to(gen.device)},
                           batch_size=[n])
