@@ -205,6 +205,7 @@ class ReplayStrategy(Strategy):
             written to disk, so a run killed mid-generation resumes from the chunks it finished.
         generator_checkpoint: start from this generator checkpoint instead of a fresh one (refused when it was
             trained on another benchmark or observation size).
+        generator_ckpt_every: generator (and dynamics) training steps between resumable checkpoints.
     """
 
     name: ClassVar[str] = "replay"
@@ -223,6 +224,7 @@ class ReplayStrategy(Strategy):
         quality_seed: int = 1000,
         generation_chunk: int = 8192,
         generator_checkpoint: str | None = None,
+        generator_ckpt_every: int = 1000,
     ) -> None:
         from lifelong.generative import GeneratorConfig
 
@@ -238,6 +240,9 @@ class ReplayStrategy(Strategy):
             raise ConfigError(f"generation_chunk must be positive, got {generation_chunk!r}")
         self.generation_chunk = int(generation_chunk)
         self.generator_checkpoint = generator_checkpoint
+        if int(generator_ckpt_every) < 1:
+            raise ConfigError(f"generator_ckpt_every must be positive, got {generator_ckpt_every!r}")
+        self.ckpt_every = int(generator_ckpt_every)
         self.generator_cfg = self._make_config(GeneratorConfig, generator_config, "generator_config")
         # -- checkpointed state (small): what the generator has seen, where its files are ------------------------
         self.seen_tasks: list[int] = []
@@ -362,7 +367,7 @@ class ReplayStrategy(Strategy):
         work = self._bucket_dir(trainer, k) / f"{tag}-train"
         with _quiet_lightning():
             gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
-                                  accelerator=_accelerator(learner), progress=False)
+                                  accelerator=_accelerator(learner), progress=False, ckpt_every=self.ckpt_every)
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- bucket events ------------------------------------------------------------------------------------------
@@ -740,7 +745,7 @@ class CRILStrategy(ReplayStrategy):
         steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
         train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
                        ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
-                       seed=self._seed(trainer, "dynamics", k), device=learner.device)
+                       seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every)
         out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"
         _save_atomic({"model": model.state_dict(), "meta": self.meta(trainer, obs_dim)}, out)
 

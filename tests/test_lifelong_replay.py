@@ -150,7 +150,10 @@ def test_dgr_and_tdgr_budgets_match_and_dgr_is_unconditioned():
 
 
 # -- end to end ------------------------------------------------------------------------------------------------
-CHUNK = ("--set", "strategy_options.tdgr.generation_chunk=20")  # bucket 2's generation in ~100 chunks
+# Bucket 2's generation in ~100 chunks, its generator training in 200 steps checkpointed every 10: room for kills.
+CHUNK = ("--set", "strategy_options.tdgr.generation_chunk=20",
+         "--set", "strategy_options.tdgr.generator_config.steps_per_task=200",
+         "--set", "strategy_options.tdgr.generator_ckpt_every=10")
 
 
 @pytest.fixture(scope="module")
@@ -255,16 +258,22 @@ def _kill_when(cmd: list[str], path_fn, timeout: float = 300) -> None:
         proc.wait()
 
 
-def test_kill_mid_generation_and_resume_ends_with_the_same_results(cache, tmp_path, tdgr_run):
+def test_kills_mid_generation_and_mid_generator_training_resume_to_the_same_results(cache, tmp_path, tdgr_run):
     ref, cut = tdgr_run, tmp_path / "cut"
-    chunks = cut / "strategy_state"
+    state = cut / "strategy_state"
+    # kill 1: in the middle of bucket 2's generation
     _kill_when([*args(cache, tmp_path, "tdgr", *CHUNK, "--run-dir", str(cut))],
-               lambda: any(chunks.glob("*/bucket-02/replay-chunks/chunk-00005")))
-    assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
-    folders = list(chunks.glob("*/bucket-02/replay-chunks"))
+               lambda: any(state.glob("*/bucket-02/replay-chunks/chunk-00005")))
+    folders = list(state.glob("*/bucket-02/replay-chunks"))
     assert folders, "the kill came after bucket 2's generation had finished"
     done = list(folders[0].glob("chunk-*"))
-    assert 6 <= len(done) < 111  # killed in the middle of bucket 2's generation (27 x 82 states in 20s)
+    assert 6 <= len(done) < 111  # 27 x 82 states in chunks of 20
+    # kill 2: the resumed run, in the middle of bucket 2's generator training
+    train = lambda: next(state.glob("*/bucket-02/generator-train/last.ckpt"), None)
+    _kill_when(["--resume", str(cut)], lambda: train() is not None)
+    assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
+    progress = torch.load(train(), weights_only=False)["train_generator"]
+    assert 0 < progress["done"] < progress["steps"], progress
     assert fit.main(["--resume", str(cut)]) == 0
     a, b = (json.loads((r / "metrics.json").read_text()) for r in (ref, cut))
     for m in (a, b):
