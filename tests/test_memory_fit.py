@@ -43,7 +43,7 @@ def test_presets_resolve_to_the_thesis_settings():
     assert counting.data.n == 10000 and counting.epochs() == 600
     assert build_config(task="ordering", method="attention-tuner", preset="paper").data.n == 5000
     small = build_config(task="hallway", method="vanilla", preset="small")
-    assert small.data.env_kwargs == {"length": 5} and small.data.n == 6000 and small.model.d_model == 128
+    assert small.data.env_kwargs == {"length": 10} and small.data.n == 6000 and small.model.d_model == 128
     assert small.epochs() == build_config(task="hallway", method="attention-tuner", preset="small").epochs()
     # small's deviations from the thesis (see presets/small.yaml); the paper preset keeps dropout and no clipping
     assert (small.model.dropout, small.train.gradient_clip_val) == (0.0, 1.0)

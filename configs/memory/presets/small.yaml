@@ -23,8 +23,10 @@ eval:
   trials_during_training: 200
 per_task:
   hallway:
-    data: {n: 6000, env_kwargs: {length: 5}}
-    train: {epochs: 40}       # 3,600 steps; AttentionTuner seed 1: off the plateau at ~1,650, 97.9% at the end
+    data: {n: 6000, env_kwargs: {length: 10}}
+    train: {epochs: 40}       # 3,600 steps. Length 10, seed 1: AttentionTuner off the chance plateau by step 1,799
+                              # (43%), 94% at 2,249; vanilla still at chance (4.5%) at 2,249. At length 5 vanilla
+                              # also solved it (100% at 3,600, seed 1): too short a hall to need the memory loss.
   ordering:
     data: {n: 3000, env_kwargs: {length: 10}}
     train: {epochs: 40}
