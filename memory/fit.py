@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, RunFolder, UsageError, check_choice, compose, from_dict, load_yaml, to_dict
+from configs import CONFIG_ROOT, RunFolder, UsageError, check_choice, compose, load_yaml, to_dict
 from configs.errors import ConfigError
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
