@@ -13,7 +13,7 @@ tokens per second (2 tokens per real step) and as the ratio lightning / raw (1.0
 
 Usage::
 
-    python benchmarks/memory_train_speed.py                   # small preset sizes, 1 thread
+    python benchmarks/memory_train_speed.py                   # small preset sizes (Hallway length 10), 1 thread
     python benchmarks/memory_train_speed.py --method vanilla --batches 40 --threads 2
 """
 
@@ -75,7 +75,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--size", choices=sorted(SIZES), default="small", help="model size (default small)")
     p.add_argument("--method", choices=["attention-tuner", "vanilla"], default="attention-tuner")
-    p.add_argument("--length", type=int, default=5, help="Hallway length (default 5, as in the small preset)")
+    p.add_argument("--length", type=int, default=10, help="Hallway length (default 10, as in the small preset)")
     p.add_argument("--demos", type=int, default=640, help="demonstrations generated for the benchmark")
     p.add_argument("--batch-size", type=int, default=64)
     p.add_argument("--batches", type=int, default=30, help="optimiser steps timed per path and repeat")
