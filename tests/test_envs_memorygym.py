@@ -311,3 +311,13 @@ def test_fit_smoke_runs_end_to_end(tmp_path):
     assert metrics["settings"]["model"]["kind"] == "nature"
     assert metrics["settings"]["env_kwargs"]["command_count"] == [2] and metrics["settings"]["max_length"] == 9
     assert (run / "attention.png").stat().st_size > 1000
+
+
+def test_missing_memory_gym_names_the_install_command(monkeypatch):
+    from envs.memorygym.common import _env_class
+
+    for mod in [m for m in sys.modules if m == "memory_gym" or m.startswith("memory_gym.")]:
+        monkeypatch.delitem(sys.modules, mod)
+    monkeypatch.setitem(sys.modules, "memory_gym", None)  # import memory_gym now raises ModuleNotFoundError
+    with pytest.raises(ModuleNotFoundError, match=r"pip install --no-deps memory-gym==1\.0\.2"):
+        _env_class("mortar-mayhem")

@@ -65,7 +65,16 @@ def _env_class(task: str) -> type:
     import importlib
 
     module, _, name = ENV_CLASSES[task].partition(":")
-    return getattr(importlib.import_module(module), name)
+    try:
+        return getattr(importlib.import_module(module), name)
+    except ModuleNotFoundError as err:
+        if (err.name or "").split(".")[0] != "memory_gym":
+            raise
+        raise ModuleNotFoundError(
+            f"Memory Gym task {task!r} needs the memory-gym package: pip install --no-deps memory-gym==1.0.2 "
+            "(without its pinned gymnasium 0.29 and pygame; it runs on gymnasium 1.4 with pygame-ce)",
+            name="memory_gym",
+        ) from None
 
 
 def default_settings(task: str) -> dict[str, Any]:
