@@ -50,8 +50,15 @@ def plot_success_heatmap(path: str | Path, matrix: np.ndarray, task_names: Seque
         ax.set_title(title, fontsize=9)
     fig.colorbar(im, ax=ax, fraction=0.04, label="success rate")
     fig.tight_layout()
+    save_figure_atomic(fig, path)
+
+
+def save_figure_atomic(fig, path: str | Path, *, dpi: int = 120) -> None:
+    """Write ``fig`` as a PNG through a temporary file and a rename (a kill never leaves half an image), then close it."""
+    import matplotlib.pyplot as plt
+
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
+    fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     os.replace(tmp, path)

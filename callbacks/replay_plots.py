@@ -7,10 +7,11 @@ buckets, so a rising line shows how much generative replay has degraded the gene
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+from callbacks.plots import save_figure_atomic
 
 NON_METRICS = ("bucket", "task", "task_name")
 
@@ -60,8 +61,4 @@ def plot_replay_quality(path: str | Path, records: Sequence[Mapping[str, Any]], 
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    os.replace(tmp, path)
+    save_figure_atomic(fig, path)

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 from tensordict import TensorDict
+from test_lifelong_contract import synthetic_demos  # tests/ is on sys.path under pytest
 
 from callbacks.ewc import EWCStrategy, empirical_fisher
 from callbacks.l2 import L2Strategy
@@ -20,25 +21,13 @@ from callbacks.packnet import PackNetStrategy, capacity_plan
 from configs import RunFolder, UsageError
 from envs.metaworld import BucketPart, get_benchmark
 from lifelong.config import load_config
-from lifelong.data import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
+from lifelong.data import ACTION, OBS, TASK
 from lifelong.fit import build_strategies, fit_stream, main
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy, check_composition
 from lifelong.stream import Stream, StreamBucket
 
 REAL_TASKS = ("hammer-v3", "push-wall-v3", "faucet-close-v3", "push-v3")
-
-
-def synthetic_demos(num_tasks: int, *, n_traj: int = 4, length: int = 10) -> dict[int, TensorDict]:
-    out = {}
-    for k in range(num_tasks):
-        g = torch.Generator().manual_seed(k)
-        n = n_traj * length
-        out[k] = TensorDict({
-            OBS: torch.randn(n, 39, generator=g), ACTION: torch.rand(n, 4, generator=g) * 2 - 1,
-            TIMESTEP: torch.arange(n) % length, TRAJECTORY: torch.arange(n) // length,
-        }, batch_size=[n])
-    return out
 
 
 def hard_stream(names, epochs: int) -> Stream:
