@@ -297,19 +297,40 @@ def test_searing_spotlights_pairs_and_avoidance(episodes):
     assert detours > 0 and hits < straight_hits, (hits, straight_hits, detours)
 
 
-def test_fit_smoke_runs_end_to_end(tmp_path):
-    env = {**os.environ, "LONGHORIZON_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(REPO)}
+@pytest.fixture(scope="module")
+def fit_env(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")  # one dataset per task, shared by both methods
+    return {**os.environ, "LONGHORIZON_CACHE": str(cache), "PYTHONPATH": str(REPO)}
+
+
+# Searing Spotlights' AttentionTuner run uses the thesis' split loss: 4 heads, the pairs spread across them.
+SPLIT = ["--set", "model.n_heads=4", "--set", "tuner.heads=split"]
+
+
+@pytest.mark.parametrize("method", ["attention-tuner", "vanilla"])
+@pytest.mark.parametrize("task", TASKS)
+def test_fit_smoke_runs_end_to_end(task, method, fit_env, tmp_path):
     run = tmp_path / "run"
+    extra = SPLIT if (task, method) == ("searing-spotlights", "attention-tuner") else []
     out = subprocess.run(
-        [sys.executable, "-m", "memory.fit", "--task", "mortar-mayhem", "--method", "attention-tuner", "--preset",
-         "smoke", "--run-dir", str(run), "--set", "data.workers=0"],
-        env=env, cwd=REPO, capture_output=True, text=True, timeout=600, check=False,
+        [sys.executable, "-m", "memory.fit", "--task", task, "--method", method, "--preset", "smoke",
+         "--run-dir", str(run), "--set", "data.workers=0", *extra],
+        env=fit_env, cwd=REPO, capture_output=True, text=True, timeout=600, check=False,
     )
     assert out.returncode == 0, out.stderr[-3000:]
     metrics = json.loads((run / "metrics.json").read_text())
+    settings = metrics["settings"]
     assert metrics["eval"]["trials"] == 16 and 0.0 <= metrics["success_rate"] <= 1.0
-    assert metrics["settings"]["model"]["kind"] == "nature"
-    assert metrics["settings"]["env_kwargs"]["command_count"] == [2] and metrics["settings"]["max_length"] == 9
+    assert settings["model"]["kind"] == "nature" and settings["model"]["num_actions"] == (9 if task == "searing-spotlights" else 4)
+    assert settings["method"] == method and settings["lam"] == (10.0 if method == "attention-tuner" else 0.0)
+    if task == "mortar-mayhem":
+        assert settings["env_kwargs"]["command_count"] == [2] and settings["max_length"] == 9
+    if extra:
+        assert settings["model"]["n_heads"] == 4
+        config = (run / "config.yaml").read_text()
+        assert "heads: split" in config
+    logged = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert "loss/memory" in logged and "val/acc" in logged
     assert (run / "attention.png").stat().st_size > 1000
 
 
