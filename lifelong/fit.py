@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -271,6 +272,9 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
     strategies = [s.strip() for s in (args.strategy or "finetune").split(",") if s.strip()]
     for s in strategies:
         check_choice(s, STRATEGIES, what="strategy")
+    if "multitask" in strategies and len(strategies) > 1:
+        raise UsageError(f"strategy 'multitask' trains on every task at once (one bucket) and composes with no "
+                         f"other strategy; got the composition {','.join(strategies)}")
     layer: dict[str, Any] = {}
     if args.tasks:
         try:
@@ -312,10 +316,15 @@ def _seeds(text: str | None) -> list[int | None]:
         raise UsageError(f"--seed must be an integer or comma-separated integers, got {text!r}") from None
 
 
+def _natural_key(path: Path) -> list[Any]:
+    """Sort key that orders seed-2 before seed-10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
 def _resume(path: str) -> list[tuple[LifelongConfig, RunFolder]]:
     root = Path(path)
     if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
-        subs = sorted(p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file())
+        subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=_natural_key)
         if subs:  # a multi-seed parent folder: resume every seed
             return [pair for s in subs for pair in _resume(str(s))]
     run = RunFolder.open(path)

@@ -86,6 +86,7 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     (["--tasks", "hammer,not-a-task"], "hammer-v3"),
     (["--set", "train.lrr=1"], "train.lrr"),
     (["--set", "train.batch_size=big"], "train.batch_size"),
+    (["--strategy", "finetune,multitask"], "composes with no other strategy; got the composition finetune,multitask"),
 ])
 def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2
@@ -114,3 +115,11 @@ def test_ddp_two_processes_complete_a_smoke_stream(demo_cache, tmp_path):
     assert out.returncode == 0, out.stderr[-3000:]
     m = json.loads((run / "metrics.json").read_text())
     assert m["num_buckets"] == 2 and len(m["success_matrix"]) == 3
+
+
+def test_multi_seed_resume_takes_seeds_in_numeric_order(tmp_path):
+    from lifelong.fit import _natural_key
+
+    names = ["seed-10", "seed-2", "seed-1", "seed-3"]
+    assert [p.name for p in sorted((tmp_path / n for n in names), key=_natural_key)] == [
+        "seed-1", "seed-2", "seed-3", "seed-10"]
