@@ -394,6 +394,9 @@ def test_forged_requests_are_refused_with_a_reason_and_touch_nothing(server, dat
     assert status == 415 and "application/json" in reply["detail"]
     status, _ = call(f"{u}/api/dataset", headers={"Host": "evil.test"})
     assert status == 400
+    for loopback in ("[::1]:8000", "localhost:8000", "127.0.0.1"):  # an IPv6 loopback Host is one of ours
+        assert call(f"{u}/api/dataset", headers={"Host": loopback})[0] == 200, loopback
+    assert call(f"{u}/api/dataset", headers={"Host": "[::2]:8000"})[0] == 400
     assert not side.exists() and not times.exists()  # nothing was written
     ds = load_dataset(dataset)
     assert ds.pairs_of(0).tolist() == sorted(episodes[0].pairs.tolist())

@@ -29,10 +29,9 @@ from typing import Any, Literal
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.responses import FileResponse, JSONResponse, PlainTextResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt
-from starlette.middleware.trustedhost import TrustedHostMiddleware
 
 from memory.annotate import frames
 from memory.annotate.play import PlayMode, PlaySession
@@ -76,6 +75,17 @@ def _validation_message(err: RequestValidationError) -> str:
     return "; ".join(parts)
 
 
+LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+
+
+def host_name(header: str) -> str:
+    """The host part of a ``Host`` header: ``"[::1]:8000"`` -> ``"::1"``, ``"localhost:80"`` -> ``"localhost"``."""
+    header = header.strip().lower()
+    if header.startswith("["):
+        return header[1:].split("]", 1)[0]
+    return header.split(":", 1)[0]
+
+
 def create_app(store: AnnotationStore, *, frame_kind: str | None = None, allowed_hosts: list[str] | None = None) -> FastAPI:
     """The web application serving ``store``'s dataset.
 
@@ -99,7 +109,15 @@ def create_app(store: AnnotationStore, *, frame_kind: str | None = None, allowed
 
     app = FastAPI(title="memory.annotate", docs_url=None, redoc_url=None, openapi_url=None, lifespan=lifespan)
     app.state.store, app.state.play = store, play
-    app.add_middleware(TrustedHostMiddleware, allowed_hosts=allowed_hosts or ["127.0.0.1", "localhost", "[::1]", "::1"])
+    hosts = {h.strip("[]").lower() for h in (allowed_hosts or LOOPBACK_NAMES)}
+
+    @app.middleware("http")
+    async def trusted_host(request: Request, call_next):
+        # Starlette's TrustedHostMiddleware cuts "[::1]:8000" at the first colon; parse IPv6 brackets here.
+        name = host_name(request.headers.get("host", ""))
+        if "*" not in hosts and name not in hosts:
+            return PlainTextResponse(f"Invalid host header {name!r}", status_code=400)
+        return await call_next(request)
 
     @app.middleware("http")
     async def same_origin_json_writes(request: Request, call_next):
