@@ -6,7 +6,8 @@ Presets are composed in order: ``configs/memory/base.yaml`` (the thesis' setting
 config is saved in the run folder, and ``--resume RUN_DIR`` continues from it after a kill with the same results.
 
 Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic), ``logs/`` (CSV, TensorBoard when
-installed), ``metrics.json`` (success rate, held-out accuracy, settings) and ``attention.png`` (every head's learned
+installed), ``metrics.json`` (success rate, held-out accuracy, settings), ``curves.png`` (success during training,
+losses and held-out accuracy against the step) and ``attention.png`` (every head's learned
 attention beside the expert matrix E, for a held-out trajectory).
 """
 
@@ -400,9 +401,13 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
                       seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers, wave=cfg.eval.wave,
                       progress=interactive, model=model)
     eval_seconds = time.time() - eval_started
-    plot_path = None
+    plot_path = curves_path = None
     if cfg.plots:
+        from memory.plots import plot_curves
+
         plot_path = plot_sample(module, original, val_idx if len(val_idx) else train_idx, cfg, run_dir.path)
+        curves_path = plot_curves({cfg.method: run_dir.path}, run_dir.path / "curves.png",
+                                  title=f"{cfg.task}, {cfg.method}, {cfg.preset} preset, seed {cfg.seed}")
     metrics = {
         "success_rate": result["success_rate"],
         "eval": result,
@@ -420,6 +425,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         "timing": {"train_seconds": train_seconds, "eval_seconds": eval_seconds,
                    "total_seconds": time.time() - started, "resumed": bool(resume and ckpt is not None)},
         "attention_plot": str(plot_path) if plot_path else None,
+        "curves_plot": str(curves_path) if curves_path else None,
     }
     run_dir.write_metrics(metrics)
     return metrics

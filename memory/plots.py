@@ -1,19 +1,29 @@
-"""Heatmaps of the learned attention of every head beside the expert matrix E (thesis appendix figures).
+"""Heatmaps of the learned attention of every head beside the expert matrix E (thesis appendix figures), and
+learning curves of one or more runs (the thesis' success and loss curves).
 
 The maps are exactly what :class:`memory.attention.AttentionCapture` records (softmax probabilities, query rows,
 key columns, tokens ``o_0, a_0, o_1, ...``), cut to the trajectory's real ``2T`` tokens.
 
 Examples:
     >>> plot_attention(maps, expert, length=20, path="attention.png", title="hallway, attention-tuner")  # doctest: +SKIP
+    >>> plot_curves({"AttentionTuner": "runs/at", "vanilla": "runs/v"}, "curves.png")  # doctest: +SKIP
+
+From the shell: ``python -m memory.plots RUN_DIR [RUN_DIR ...] --out curves.png``.
 """
 
 from __future__ import annotations
 
+import argparse
+import csv
+import math
+import sys
 from collections.abc import Mapping
 from pathlib import Path
 
 import torch
 from torch import Tensor
+
+from callbacks.plots import save_figure_atomic
 
 
 def plot_attention(
@@ -71,11 +81,108 @@ def plot_attention(
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    save_figure_atomic(fig, path, dpi=110)
     return path
+
+
+# (column in logs/csv/metrics.csv, panel title); the step-level losses are logged every log_every_n_steps.
+CURVES = (
+    ("eval/success", "success rate (rollouts during training)"),
+    ("loss/il_step", "imitation loss (NLL)"),
+    ("loss/memory_step", "memory loss (BCE against E)"),
+    ("val/acc", "held-out action accuracy"),
+)
+
+
+def read_curves(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
+    """The logged curves of one run: ``{column: [(global step, value), ...]}`` from its ``logs/csv/metrics.csv``.
+
+    Raises:
+        FileNotFoundError: the run folder has no CSV log.
+    """
+    path = Path(run_dir) / "logs" / "csv" / "metrics.csv"
+    if not path.is_file():
+        raise FileNotFoundError(f"{run_dir} has no logs/csv/metrics.csv (is it a memory.fit run folder?)")
+    curves: dict[str, dict[int, float]] = {column: {} for column, _ in CURVES}
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            for column in curves:
+                value = row.get(column)
+                if value not in (None, "") and row.get("step") not in (None, ""):
+                    curves[column][int(float(row["step"]))] = float(value)  # a resumed run rewrites a step: keep the last
+    return {column: sorted(points.items()) for column, points in curves.items()}
+
+
+def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str = "") -> Path:
+    """Success rate, imitation loss, memory loss and held-out accuracy against the training step, one line per run.
+
+    Args:
+        runs: ``{label: run folder}``; e.g. AttentionTuner and vanilla runs of one task and seed.
+        path: the PNG to write.
+        title: figure title.
+
+    Returns:
+        ``path``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(CURVES), figsize=(4.0 * len(CURVES), 3.2), squeeze=False)
+    for label, run_dir in runs.items():
+        curves = read_curves(run_dir)
+        for ax, (column, _) in zip(axes[0], CURVES):
+            points = [(s, v) for s, v in curves[column] if math.isfinite(v)]
+            if points:
+                ax.plot(*zip(*points), label=label, lw=1.2, marker="o" if column == "eval/success" else None, ms=3)
+    for ax, (column, name) in zip(axes[0], CURVES):
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("training step", fontsize=8)
+        ax.tick_params(which="both", labelsize=7)
+        if column.startswith("loss/") and ax.lines:
+            ax.set_yscale("log")
+        if column in ("eval/success", "val/acc"):
+            ax.set_ylim(-0.02, 1.02)
+    with_lines = [ax for ax in axes[0] if ax.lines]
+    if len(runs) > 1 and with_lines:
+        with_lines[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    save_figure_atomic(fig, path)
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m memory.plots RUN_DIR [RUN_DIR ...] --out curves.png``: the learning curves of runs side by side."""
+    p = argparse.ArgumentParser(
+        prog="python -m memory.plots",
+        description="Learning curves (success during training, losses, held-out accuracy) of memory.fit runs.",
+        epilog="example: python -m memory.plots runs/hallway-at runs/hallway-vanilla --out hallway.png",
+    )
+    p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="memory.fit run folders")
+    p.add_argument("--labels", default=None, help="comma-separated line labels (default: the folder names)")
+    p.add_argument("--out", default="curves.png", help="PNG to write (default: curves.png)")
+    p.add_argument("--title", default="", help="figure title")
+    args = p.parse_args(argv)
+    labels = args.labels.split(",") if args.labels else [Path(r).name for r in args.runs]
+    if len(labels) != len(args.runs):
+        print(f"error: {len(labels)} labels for {len(args.runs)} run folders", file=sys.stderr)
+        return 2
+    try:
+        out = plot_curves(dict(zip(labels, args.runs)), args.out, title=args.title)
+    except FileNotFoundError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
 
 
 def expert_of(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:

@@ -107,6 +107,7 @@ def test_smoke_run_writes_every_output(method, env, uninterrupted, tmp_path):
         assert out.returncode == 0, out.stderr[-3000:]
     assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.ckpt").is_file()
     assert (run / "attention.png").stat().st_size > 1000
+    assert (run / "curves.png").stat().st_size > 1000
     assert (run / "logs" / "csv" / "metrics.csv").is_file()
     logged = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
     for key in ("loss/il", "loss/memory", "train/acc", "val/acc"):
@@ -170,3 +171,24 @@ def test_rollouts_in_workers_match_in_process(tmp_path):
     local = evaluate(spec, model.state_dict(), workers=0, model=model, **kwargs)
     remote = evaluate(spec, model.state_dict(), workers=2, **kwargs)
     assert local == remote and local["trials"] == 12
+
+
+def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_path, capsys):
+    from memory.plots import main as plots_main
+    from memory.plots import read_curves
+
+    curves = read_curves(uninterrupted)
+    steps = [s for s, _ in curves["loss/il_step"]]
+    assert steps == sorted(steps) and len(steps) >= 4  # smoke logs every step
+    rows = (uninterrupted / "logs" / "csv" / "metrics.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    first = next(r.split(",") for r in rows[1:] if r.split(",")[header.index("loss/il_step")])
+    assert curves["loss/il_step"][0] == (int(float(first[header.index("step")])),
+                                          float(first[header.index("loss/il_step")]))
+    assert all(0.0 <= v <= 1.0 for _, v in curves["val/acc"]) and curves["val/acc"]
+    out = tmp_path / "both.png"
+    assert plots_main([str(uninterrupted), str(uninterrupted), "--labels", "a,b", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert plots_main([str(tmp_path / "nothing"), "--out", str(out)]) == 2
+    assert "has no logs/csv/metrics.csv" in capsys.readouterr().err
+    assert plots_main([str(uninterrupted), "--labels", "a,b"]) == 2
