@@ -117,7 +117,8 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
     """Success rate, imitation loss, memory loss and held-out accuracy against the training step, one line per run.
 
     Args:
-        runs: ``{label: run folder}``; e.g. AttentionTuner and vanilla runs of one task and seed.
+        runs: ``{label: run folder}``; e.g. AttentionTuner and vanilla runs of one task. Labels that differ only in
+            their last word (``"vanilla s1"``, ``"vanilla s2"``) share a colour and differ in line style.
         path: the PNG to write.
         title: figure title.
 
@@ -130,12 +131,21 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, len(CURVES), figsize=(4.0 * len(CURVES), 3.2), squeeze=False)
-    for label, run_dir in runs.items():
+    # Labels "<method> <seed>" that share everything before their last word share a colour (one per method).
+    groups = list(dict.fromkeys(label.rsplit(" ", 1)[0] for label in runs))
+    by_group = len(groups) < len(runs)
+    seen: dict[str, int] = {}
+    for i, (label, run_dir) in enumerate(runs.items()):
         curves = read_curves(run_dir)
+        group = label.rsplit(" ", 1)[0]
+        style = {"color": f"C{groups.index(group) if by_group else i}",
+                 "linestyle": ("-", "--", ":", "-.")[seen.get(group, 0) % 4] if by_group else "-"}
+        seen[group] = seen.get(group, 0) + 1
         for ax, (column, _) in zip(axes[0], CURVES):
             points = [(s, v) for s, v in curves[column] if math.isfinite(v)]
             if points:
-                ax.plot(*zip(*points), label=label, lw=1.2, marker="o" if column == "eval/success" else None, ms=3)
+                ax.plot(*zip(*points), label=label, lw=1.1, marker="o" if column == "eval/success" else None, ms=3,
+                        alpha=0.85, **style)
     for ax, (column, name) in zip(axes[0], CURVES):
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("training step", fontsize=8)
