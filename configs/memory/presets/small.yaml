@@ -29,19 +29,21 @@ per_task:
                               # also solved it (100% at 3,600, seed 1): too short a hall to need the memory loss.
   ordering:
     data: {n: 3000, env_kwargs: {length: 10}}
-    train: {epochs: 40}
+    train: {epochs: 100}      # 4,500 steps. Length 10 (28 steps an episode), seed 1, AttentionTuner: 14% at step 899,
+                              # 41.5% at 1,349, 57.8% (1,000 trials) at 1,800 (40 epochs, 8.4 min): still rising.
   counting:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
     train: {epochs: 40}
   # Memory Gym (frames are 84x84x3 through the Nature CNN, about 1.5 ms a frame forward and backward on one core,
-  # so frames per epoch set the time). Mortar Mayhem: 4 commands instead of 10, each shown one frame (thesis: 3
-  # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 19 steps an episode
-  # instead of 118; 3,000 demonstrations, 30 epochs for both methods (1,350 steps of 64). Mystery Path and Searing
+  # so frames per epoch set the time). Mortar Mayhem: the thesis' 10 commands, each shown one frame (thesis: 3
+  # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 50 steps an episode
+  # instead of 118; 3,000 demonstrations, 15 epochs for both methods (705 steps of 64). With 4 commands (19 steps)
+  # both methods reached 100% (seed 1), so 4 commands did not show the effect. Mystery Path and Searing
   # Spotlights keep the thesis' settings with fewer demonstrations and epochs (not calibrated). eval.wave 16: each
   # env is a process of its own.
   mortar-mayhem:
-    data: {n: 3000, env_kwargs: {command_count: [4], command_show_duration: [1], command_show_delay: [0], explosion_delay: [3], explosion_duration: [1]}}
-    train: {epochs: 30}
+    data: {n: 3000, env_kwargs: {command_count: [10], command_show_duration: [1], command_show_delay: [0], explosion_delay: [3], explosion_duration: [1]}}
+    train: {epochs: 15}
     eval: {wave: 16}
   mystery-path:
     data: {n: 1500}
