@@ -17,8 +17,9 @@ class MultitaskStrategy(Strategy):
     """Train on every task's data at once."""
 
     name = "multitask"
-    # Methods whose point is to cope with a sequential stream are meaningless on one bucket.
-    conflicts_with = frozenset({"packnet", "ewc", "l2", "tdgr", "dgr", "cril"})
+    # Every task at once in one bucket: the strategies made for a sequential stream
+    # mean nothing beside it, and finetune is its opposite.
+    conflicts_with = frozenset({"finetune", "packnet", "ewc", "l2", "tdgr", "dgr", "cril"})
 
     def adapt_stream(self, stream: Stream) -> Stream:
         parts = tuple(BucketPart(task=k, start=0.0, stop=1.0) for k in range(stream.num_tasks))

@@ -272,9 +272,6 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
     strategies = [s.strip() for s in (args.strategy or "finetune").split(",") if s.strip()]
     for s in strategies:
         check_choice(s, STRATEGIES, what="strategy")
-    if "multitask" in strategies and len(strategies) > 1:
-        raise UsageError(f"strategy 'multitask' trains on every task at once (one bucket) and composes with no "
-                         f"other strategy; got the composition {','.join(strategies)}")
     layer: dict[str, Any] = {}
     if args.tasks:
         try:

@@ -86,7 +86,7 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     (["--tasks", "hammer,not-a-task"], "hammer-v3"),
     (["--set", "train.lrr=1"], "train.lrr"),
     (["--set", "train.batch_size=big"], "train.batch_size"),
-    (["--strategy", "finetune,multitask"], "composes with no other strategy; got the composition finetune,multitask"),
+    (["--strategy", "finetune,multitask"], "'finetune' and 'multitask' cannot be composed"),
 ])
 def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2
