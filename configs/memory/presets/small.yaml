@@ -30,10 +30,11 @@ per_task:
   ordering:
     data: {n: 3000, env_kwargs: {length: 10}}
     train: {epochs: 100}      # 4,500 steps. Length 10 (28 steps an episode), seed 1, AttentionTuner: 14% at step 899,
-                              # 41.5% at 1,349, 57.8% (1,000 trials) at 1,800 (40 epochs, 8.4 min): still rising.
+                              # 57.8% (1,000 trials) at 1,800 (40 epochs, 8.4 min on the idle machine), 90.1% at 4,500.
   counting:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
-    train: {epochs: 40}
+    train: {epochs: 40}       # 2,400 steps, 10.4 min. Seed 1, AttentionTuner: 55.8% where guessing every test room
+                              # succeeds 52.2% of the time (0.85^4); the thesis' models do not solve Counting either.
   # Memory Gym (frames are 84x84x3 through the Nature CNN, about 1.5 ms a frame forward and backward on one core,
   # so frames per epoch set the time). Mortar Mayhem: the thesis' 10 commands, each shown one frame (thesis: 3
   # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 50 steps an episode
