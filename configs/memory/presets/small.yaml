@@ -38,7 +38,7 @@ per_task:
   # Memory Gym (frames are 84x84x3 through the Nature CNN, about 1.5 ms a frame forward and backward on one core,
   # so frames per epoch set the time). Mortar Mayhem: the thesis' 10 commands, each shown one frame (thesis: 3
   # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 50 steps an episode
-  # instead of 118; 3,000 demonstrations, 15 epochs for both methods (705 steps of 64). With 4 commands (19 steps)
+  # instead of 118; 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). With 4 commands (19 steps)
   # both methods reached 100% (seed 1), so 4 commands did not show the effect. Mystery Path and Searing
   # Spotlights keep the thesis' settings with fewer demonstrations and epochs (not calibrated). eval.wave 16: each
   # env is a process of its own.
