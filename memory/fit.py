@@ -453,14 +453,15 @@ def plot_sample(module, ds, indices, cfg: MemoryConfig, folder: Path) -> Path:
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m memory.fit",
-        description="Train a causal Transformer by imitation on an LTMB task, with the AttentionTuner memory loss "
+        description="Train a causal Transformer by imitation on a memory task (LTMB: hallway, ordering, counting; "
+        "Memory Gym: mortar-mayhem, mystery-path, searing-spotlights), with the AttentionTuner memory loss "
         "(--method attention-tuner, lam 10) or without it (--method vanilla, lam 0), then measure its success rate "
         "by rollouts. Presets: smoke (a minute), small (under an hour on 2 CPU cores), paper (the thesis' sizes; "
         "for a GPU).",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--task", help="hallway | ordering | counting")
+    p.add_argument("--task", help=" | ".join(accepted_tasks()) + " (Memory Gym tasks need memory-gym, see README)")
     p.add_argument("--method", help="attention-tuner | vanilla")
     p.add_argument("--preset", default=None, help="smoke | small | paper (default: paper)")
     p.add_argument("--seed", type=int, default=None, help="run seed: weights, shuffling, evaluation episodes (default 1)")

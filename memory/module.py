@@ -158,12 +158,16 @@ class MemoryImitation(pl.LightningModule):
         out = self.losses(batch)
         b = len(batch[LENGTH])
         self.log_dict(
-            {"val/loss_il": out["il"], "val/loss_memory": out["memory"], "val/acc": out["acc"],
-             "val/acc_memory": out["acc_memory"]},
+            {"val/loss_il": out["il"], "val/acc": out["acc"], "val/acc_memory": out["acc_memory"]},
             on_step=False,
             on_epoch=True,
             batch_size=b,
         )
+        # The memory loss is measured on annotated trajectories only (weighted by their number), so a held-out set
+        # with no pairs (a small --annotated-fraction) logs no val/loss_memory rather than a perfect 0.
+        annotated = int(batch[ANNOTATED].sum())
+        if annotated:
+            self.log("val/loss_memory", out["memory"], on_step=False, on_epoch=True, batch_size=annotated)
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
         hp = self.hparams

@@ -147,6 +147,9 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
                 ax.plot(*zip(*points), label=label, lw=1.1, marker="o" if column == "eval/success" else None, ms=3,
                         alpha=0.85, **style)
     for ax, (column, name) in zip(axes[0], CURVES):
+        if not ax.lines:  # e.g. no rollouts during training when eval.every_n_epochs is 0 (the smoke preset)
+            ax.text(0.5, 0.5, f"{column} not logged", ha="center", va="center", fontsize=8, color="0.4",
+                    transform=ax.transAxes)
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("training step", fontsize=8)
         ax.tick_params(which="both", labelsize=7)
@@ -180,12 +183,12 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     labels = args.labels.split(",") if args.labels else [Path(r).name for r in args.runs]
     if len(labels) != len(args.runs):
-        print(f"error: {len(labels)} labels for {len(args.runs)} run folders", file=sys.stderr)
+        print(f"memory.plots: error: {len(labels)} labels for {len(args.runs)} run folders", file=sys.stderr)
         return 2
     try:
         out = plot_curves(dict(zip(labels, args.runs)), args.out, title=args.title)
     except FileNotFoundError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"memory.plots: error: {err}", file=sys.stderr)
         return 2
     print(out)
     return 0

@@ -192,3 +192,13 @@ def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_
     assert plots_main([str(tmp_path / "nothing"), "--out", str(out)]) == 2
     assert "has no logs/csv/metrics.csv" in capsys.readouterr().err
     assert plots_main([str(uninterrupted), "--labels", "a,b"]) == 2
+
+
+def test_no_annotated_held_out_trajectory_logs_no_memory_loss(env, tmp_path):
+    run = tmp_path / "run"
+    out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
+                "--annotated-fraction", "0", "--set", "eval.trials=2", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    m = _metrics(run)
+    assert m["settings"]["annotated_fraction_realised"] == 0.0
+    assert m["val_loss_memory"] is None and m["val_loss_il"] > 0  # not measured, rather than a perfect 0
