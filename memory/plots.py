@@ -130,17 +130,17 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
     matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
+    logged = {label: read_curves(run_dir) for label, run_dir in runs.items()}  # every folder checked before drawing
     fig, axes = plt.subplots(1, len(CURVES), figsize=(4.0 * len(CURVES), 3.2), squeeze=False)
     # Labels "<method> <seed>" that share everything before their last word share a colour (one per method).
     groups = list(dict.fromkeys(label.rsplit(" ", 1)[0] for label in runs))
     by_group = len(groups) < len(runs)
     seen: dict[str, int] = {}
-    for i, (label, run_dir) in enumerate(runs.items()):
-        curves = read_curves(run_dir)
+    for i, (label, curves) in enumerate(logged.items()):
         group = label.rsplit(" ", 1)[0]
+        k = seen[group] = seen.get(group, 0) + 1
         style = {"color": f"C{groups.index(group) if by_group else i}",
-                 "linestyle": ("-", "--", ":", "-.")[seen.get(group, 0) % 4] if by_group else "-"}
-        seen[group] = seen.get(group, 0) + 1
+                 "linestyle": ("-", "--", ":", "-.")[(k - 1) % 4] if by_group else "-"}
         for ax, (column, _) in zip(axes[0], CURVES):
             points = [(s, v) for s, v in curves[column] if math.isfinite(v)]
             if points:
@@ -194,10 +194,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
-    sys.exit(main())
-
-
 def expert_of(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
     """The E that is drawn: :func:`memory.tokens.expert_matrix` of one trajectory."""
     from memory.tokens import expert_matrix
@@ -205,4 +201,8 @@ def expert_of(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
     return expert_matrix(torch.as_tensor(pairs, dtype=torch.long).reshape(-1, 2), int(length), self_pairs=self_pairs)
 
 
-__all__ = ["expert_of", "plot_attention"]
+__all__ = ["expert_of", "plot_attention", "plot_curves", "read_curves"]
+
+
+if __name__ == "__main__":
+    sys.exit(main())
