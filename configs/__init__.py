@@ -11,7 +11,7 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
 from configs.errors import ConfigError, UsageError, check_choice
-from configs.run import RunFolder, make_loggers, write_json_atomic
+from configs.run import RunFolder, make_loggers, quiet_library_notices, write_json_atomic
 
 __all__ = [
     "CONFIG_ROOT",
@@ -25,6 +25,7 @@ __all__ = [
     "load_yaml",
     "make_loggers",
     "parse_overrides",
+    "quiet_library_notices",
     "to_dict",
     "write_json_atomic",
 ]

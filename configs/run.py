@@ -13,6 +13,7 @@ Layout::
 from __future__ import annotations
 
 import json
+import logging
 import os
 import tempfile
 import time
@@ -182,3 +183,37 @@ def make_loggers(run: RunFolder) -> list:
     else:
         loggers.append(TensorBoardLogger(save_dir=str(run.path), name="logs", version="tensorboard"))
     return loggers
+
+
+# Known-harmless library notices that would bury a run's own output (warnings matched by message).
+QUIET_WARNINGS: tuple[str, ...] = (
+    r".*overridden `transfer_batch_to_device`.*",
+    r".*isinstance\(treespec, LeafSpec\).*",
+    r".*`weights_only` was not set.*",
+    r".*all_gather is deprecated.*",
+    r".*smaller than the logging interval.*",
+    r".*litlogger.*",
+)
+
+
+class _DropTip(logging.Filter):
+    """Drops Lightning's advertisement for its cloud logger (an info line it prints for every Trainer)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in str(record.getMessage())
+
+
+def quiet_library_notices() -> None:
+    """Silence :data:`QUIET_WARNINGS` and Lightning's litlogger tip; the front doors call it once at start.
+
+    Lightning's own useful lines (accelerator found, checkpoint restored) still print.
+    """
+    import warnings
+
+    for pattern in QUIET_WARNINGS:
+        warnings.filterwarnings("ignore", message=pattern)
+    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+        log = logging.getLogger(name)
+        if not any(isinstance(f, _DropTip) for f in log.filters):
+            log.addFilter(_DropTip())
+

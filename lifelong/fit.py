@@ -22,7 +22,16 @@ import torch
 from tensordict import TensorDict
 
 from callbacks.guards import NonFiniteLossError
-from configs import ConfigError, RunFolder, UsageError, check_choice, from_dict, make_loggers, to_dict
+from configs import (
+    ConfigError,
+    RunFolder,
+    UsageError,
+    check_choice,
+    from_dict,
+    make_loggers,
+    quiet_library_notices,
+    to_dict,
+)
 from lifelong.config import PRESET_NAMES, LifelongConfig, load_config
 from lifelong.data import OBS, StreamDataModule, load_demonstrations
 from lifelong.learner import Learner
@@ -340,21 +349,8 @@ def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
         if k in ("average_success", "forgetting", "forward_transfer")), flush=True)
 
 
-_QUIET = (  # known-harmless library notices that would bury the run's own output
-    r".*overridden `transfer_batch_to_device`.*",
-    r".*isinstance\(treespec, LeafSpec\).*",
-    r".*`weights_only` was not set.*",
-    r".*all_gather is deprecated.*",
-    r".*smaller than the logging interval.*",
-    r".*litlogger.*",
-)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    import warnings
-
-    for pattern in _QUIET:
-        warnings.filterwarnings("ignore", message=pattern)
+    quiet_library_notices()
     args = parse_args(argv)
     try:
         child_dir = os.environ.get(RUN_DIR_ENV) if os.environ.get("LOCAL_RANK", "0") != "0" else None

@@ -64,22 +64,28 @@ class MinigridEmbedder(nn.Module):
 
 
 class NatureCNN(nn.Module):
-    """84x84 RGB frame -> ``d_model`` (the Memory Gym embedder; Mnih et al. 2015, "Human-level control").
+    """Square RGB frame (84x84 for Memory Gym) -> ``d_model`` (Mnih et al. 2015, "Human-level control").
 
-    ``Conv8x8/4(3->32) ReLU Conv4x4/2(32->64) ReLU Conv3x3/1(64->64) ReLU``, flattened (3,136) and
-    ``Linear(3136 -> d_model) Tanh``. Input is ``uint8`` HWC as the environments return it; pixels are scaled to
-    ``[0, 1]``.
+    ``Conv8x8/4(3->32) ReLU Conv4x4/2(32->64) ReLU Conv3x3/1(64->64) ReLU``, flattened (3,136 at 84x84: 64 x 7 x 7)
+    and ``Linear(-> d_model) Tanh``. Input is ``uint8`` HWC as the environments return it; pixels are scaled to
+    ``[0, 1]``. ``frame_size`` 42 (``envs.memorygym``'s halved frames) leaves the layers as they are and the
+    convolutions end on one cell (64 features).
 
     Args:
         d_model: output width.
+        frame_size: the frames' height and width (at least 36, the convolutions' reach).
 
     Examples:
         >>> NatureCNN(d_model=16)(torch.zeros(2, 84, 84, 3, dtype=torch.uint8)).shape
         torch.Size([2, 16])
     """
 
-    def __init__(self, d_model: int = 512) -> None:
+    def __init__(self, d_model: int = 512, frame_size: int = 84) -> None:
         super().__init__()
+        side = ((int(frame_size) - 8) // 4 + 1 - 4) // 2 + 1 - 2
+        if side < 1:
+            raise ValueError(f"NatureCNN needs frames of at least 36x36 pixels, got frame_size={frame_size!r}")
+        self.frame_size = int(frame_size)
         self.cnn = nn.Sequential(
             nn.Conv2d(3, 32, kernel_size=8, stride=4),
             nn.ReLU(),
@@ -88,12 +94,13 @@ class NatureCNN(nn.Module):
             nn.Conv2d(64, 64, kernel_size=3, stride=1),
             nn.ReLU(),
         )
-        self.fc = nn.Sequential(nn.Linear(64 * 7 * 7, d_model), nn.Tanh())
+        self.fc = nn.Sequential(nn.Linear(64 * side * side, d_model), nn.Tanh())
 
     def forward(self, obs: Tensor) -> Tensor:
-        """Args: obs ``[N, 84, 84, 3]`` (uint8 0..255, or float already in [0, 1]). Returns ``[N, d_model]``."""
-        if obs.shape[-3:] != (84, 84, 3):
-            raise ValueError(f"NatureCNN expects [N, 84, 84, 3] HWC frames, got {tuple(obs.shape)}")
+        """Args: obs ``[N, S, S, 3]``, S = ``frame_size`` (uint8 0..255, or float in [0, 1]). Returns ``[N, d_model]``."""
+        s = self.frame_size
+        if obs.shape[-3:] != (s, s, 3):
+            raise ValueError(f"NatureCNN expects [N, {s}, {s}, 3] HWC frames, got {tuple(obs.shape)}")
         x = obs.permute(0, 3, 1, 2)
         x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
         return self.fc(self.cnn(x).flatten(1))

@@ -22,7 +22,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, RunFolder, UsageError, check_choice, compose, load_yaml, to_dict
+from configs import (
+    CONFIG_ROOT,
+    RunFolder,
+    UsageError,
+    check_choice,
+    compose,
+    load_yaml,
+    quiet_library_notices,
+    to_dict,
+)
 from configs.errors import ConfigError
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
@@ -342,9 +351,9 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     ds, original, data_info = prepare_data(cfg, progress=interactive)
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
     max_steps = cfg.model.max_steps or max(_env_max_steps(cfg), ds.max_length)
-    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "d_model": cfg.model.d_model,
-            "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads, "d_ff": cfg.model.d_ff,
-            "dropout": cfg.model.dropout, "max_steps": max_steps}
+    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "obs_shape": list(ds.obs_shape),
+            "d_model": cfg.model.d_model, "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads,
+            "d_ff": cfg.model.d_ff, "dropout": cfg.model.dropout, "max_steps": max_steps}
     pl.seed_everything(cfg.seed, workers=False, verbose=False)
     tuner = dataclasses.asdict(cfg.tuner)
     tuner["layers"] = tuple(tuner["layers"])
@@ -479,6 +488,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    quiet_library_notices()
     args = parser().parse_args(argv)
     try:
         if args.resume:

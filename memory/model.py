@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Literal
 
 import torch
@@ -192,17 +193,28 @@ class MemoryTransformer(nn.Module):
         return self.output(x[:, -1])
 
 
-def build_model(kind: Literal["minigrid", "nature"], *, num_actions: int, **sizes) -> MemoryTransformer:
+def build_model(kind: Literal["minigrid", "nature"], *, num_actions: int, obs_shape: Sequence[int] | None = None,
+                **sizes) -> MemoryTransformer:
     """The thesis' model with the embedder for a benchmark.
 
     Args:
         kind: ``"minigrid"`` (LTMB: 7x7x3 Minigrid view) or ``"nature"`` (Memory Gym: 84x84 RGB, Nature CNN).
         num_actions: size of the discrete action set.
+        obs_shape: one observation's shape (a dataset's ``obs_shape``); None for the kind's usual one. The Nature CNN
+            takes any square RGB frame of at least 36 pixels (Memory Gym's ``frame_size=42``).
         **sizes: keyword arguments of :class:`MemoryTransformer` (``d_model``, ``n_layers``, ``n_heads``, ``d_ff``,
             ``dropout``, ``max_steps``).
     """
     d_model = sizes.get("d_model", 512)
-    embedders = {"minigrid": MinigridEmbedder, "nature": NatureCNN}
-    if kind not in embedders:
-        raise ValueError(f"kind must be one of {sorted(embedders)}, got {kind!r}")
-    return MemoryTransformer(obs_embedder=embedders[kind](d_model), num_actions=num_actions, **sizes)
+    if kind == "minigrid":
+        if obs_shape is not None and tuple(obs_shape) != (7, 7, 3):
+            raise ValueError(f"the minigrid embedder takes (7, 7, 3) observations, got obs_shape={tuple(obs_shape)}")
+        embedder: nn.Module = MinigridEmbedder(d_model)
+    elif kind == "nature":
+        shape = (84, 84, 3) if obs_shape is None else tuple(int(s) for s in obs_shape)
+        if len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:
+            raise ValueError(f"the nature embedder takes square RGB frames [S, S, 3], got obs_shape={shape}")
+        embedder = NatureCNN(d_model, frame_size=shape[0])
+    else:
+        raise ValueError(f"kind must be one of ['minigrid', 'nature'], got {kind!r}")
+    return MemoryTransformer(obs_embedder=embedder, num_actions=num_actions, **sizes)

@@ -64,7 +64,7 @@ class MemoryImitation(pl.LightningModule):
 
     Args:
         model: the model spec, ``{"kind": "minigrid" | "nature", "num_actions", "d_model", "n_layers", "n_heads",
-            "d_ff", "dropout", "max_steps"}``.
+            "d_ff", "dropout", "max_steps"}`` and optionally ``"obs_shape"`` (see :func:`memory.model.build_model`).
         tuner: :class:`memory.loss.AttentionTunerConfig` fields (``lam`` 10 for AttentionTuner, 0 for vanilla).
         lr, betas, eps, weight_decay: Adam (thesis: 1e-4, (0.9, 0.999), 1e-8, 0).
     """

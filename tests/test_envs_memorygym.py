@@ -135,6 +135,30 @@ def test_frames_are_images_row_major():
         env.close()
 
 
+def test_frame_size_42_is_the_block_mean_of_the_84_frame():
+    """frame_size=42: each pixel the rounded mean of a 2x2 block of the full frame, in both env kinds; others refused."""
+    actions = [3, 3, 1, 3, 0, 2, 3]
+    frames = {}
+    for size, make in ((84, make_local_env), (42, make_local_env), (42, make_env)):
+        env = make("mystery-path", frame_size=size)
+        try:
+            assert env.observation_space.shape == (size, size, 3)
+            run = [env.reset(seed=5)[0]]
+            run += [env.step(a)[0] for a in actions]
+        finally:
+            env.close()
+        frames.setdefault(size, []).append(np.stack(run))
+    full, (local, remote) = frames[84][0], frames[42]
+    assert local.shape == (len(actions) + 1, 42, 42, 3) and local.dtype == np.uint8
+    expected = np.floor(full.reshape(-1, 42, 2, 42, 2, 3).astype(float).mean(axis=(2, 4)) + 0.5).astype(np.uint8)
+    np.testing.assert_array_equal(local, expected)
+    np.testing.assert_array_equal(remote, local)
+    assert len({f.tobytes() for f in local}) > 1  # the agent moves in the small frames too
+    with pytest.raises(ValueError, match="frame_size must be one of \\(84, 42\\), got 64"):
+        make_env("mortar-mayhem", frame_size=64)
+    assert "frame_size" not in make_env("mortar-mayhem", frame_size=84).settings  # the default: same cache key
+
+
 def test_worker_env_matches_local_env_frame_for_frame():
     actions = np.random.default_rng(0).integers(0, 9, size=40)
     runs = []

@@ -131,6 +131,15 @@ def test_embedder_shapes():
     cnn = NatureCNN(16)
     assert cnn.fc[0].in_features == 3136
     assert cnn(torch.randint(0, 255, (2, 84, 84, 3), dtype=torch.uint8)).shape == (2, 16)
+    half = build_model("nature", num_actions=4, obs_shape=(42, 42, 3), **SIZES).obs_embedder
+    assert half.fc[0].in_features == 64  # the three convolutions end on one cell of a 42x42 frame
+    assert half(torch.randint(0, 255, (2, 42, 42, 3), dtype=torch.uint8)).shape == (2, 32)
+    with pytest.raises(ValueError, match=r"\[N, 42, 42, 3\].*\(2, 84, 84, 3\)"):
+        half(torch.zeros(2, 84, 84, 3, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="at least 36x36.*frame_size=21"):
+        NatureCNN(16, frame_size=21)
+    with pytest.raises(ValueError, match=r"minigrid.*\(84, 84, 3\)"):
+        build_model("minigrid", num_actions=4, obs_shape=(84, 84, 3), **SIZES)
     emb = ActionEmbedder(5, 8)
     a = torch.tensor([[0, 4]])
     one_hot = torch.tanh(emb.mlp[0](torch.nn.functional.one_hot(a, 5).float()))

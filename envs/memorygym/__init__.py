@@ -3,9 +3,9 @@
 The real ``memory-gym`` 1.0.2 package, installed without its pinned dependencies (its releases pin gymnasium 0.29
 and pygame 2.4; it runs unchanged on gymnasium 1.4 and pygame-ce): ``pip install --no-deps memory-gym==1.0.2``.
 
-* ``make_env(task, **settings)``: the env rollouts use, 84x84x3 uint8 frames (row 0 at the top), ``Discrete(4)``
-  for the two Grid tasks and ``Discrete(9)`` for Searing Spotlights, stepped in a worker process of its own
-  (:mod:`envs.memorygym.remote`; pygame keeps one display per process).
+* ``make_env(task, **settings)``: the env rollouts use, 84x84x3 uint8 frames (row 0 at the top; ``frame_size=42``
+  halves them), ``Discrete(4)`` for the two Grid tasks and ``Discrete(9)`` for Searing Spotlights, stepped in a
+  worker process of its own (:mod:`envs.memorygym.remote`; pygame keeps one display per process).
 * ``expert_episode(task, seed=...)``: one programmed-expert demonstration with its memory dependency pairs
   (:mod:`envs.memorygym.experts`), run in this process on a :class:`LocalMemoryGymEnv` (the expert reads its state).
 
@@ -28,12 +28,14 @@ import numpy as np
 
 from envs.memorygym.common import (
     FRAME_SHAPE,
+    FRAME_SIZES,
     NUM_ACTIONS,
     TASKS,
     THESIS_SETTINGS,
     Episode,
     LocalMemoryGymEnv,
     default_settings,
+    frame_shape,
     max_episode_steps,
     resolve_settings,
 )
@@ -71,8 +73,9 @@ def make_local_env(task: str, **settings: Any) -> LocalMemoryGymEnv:
 
 
 def env_kwarg_names(task: str) -> tuple[str, ...]:
-    """The settings ``make_env(task, ...)`` accepts: Memory Gym's reset parameter names for the task."""
-    return tuple(sorted(default_settings(task)))
+    """The settings ``make_env(task, ...)`` accepts: Memory Gym's reset parameter names for the task and
+    ``frame_size`` (this wrapper's: 84 or 42, see :data:`FRAME_SIZES`)."""
+    return tuple(sorted({*default_settings(task), "frame_size"}))
 
 
 def rollout_expert(task: str, *, seed: int, env_kwargs: dict | None = None, **expert_kwargs: Any):
@@ -152,6 +155,7 @@ def expert_episode(task: str, *, seed: int, env_kwargs: dict | None = None) -> E
 __all__ = [
     "EXPERTS",
     "FRAME_SHAPE",
+    "FRAME_SIZES",
     "NUM_ACTIONS",
     "REDRAW_OFFSET",
     "TASKS",
@@ -165,6 +169,7 @@ __all__ = [
     "SearingSpotlightsExpert",
     "env_kwarg_names",
     "expert_episode",
+    "frame_shape",
     "make_env",
     "make_local_env",
     "max_episode_steps",

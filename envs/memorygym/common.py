@@ -17,6 +17,9 @@ What this wrapper changes, and nothing else:
 * **Settings.** The thesis' settings (appendix "Environment Settings") are the reset parameters every episode uses;
   keyword arguments override Memory Gym's reset parameters by their own names (checked against the task's
   ``default_reset_parameters``), e.g. ``make_env("mortar-mayhem", command_count=[5])``.
+* **Frame size.** ``frame_size`` (not a Memory Gym parameter; default 84, the thesis' size) may be 42: each frame is
+  then the mean of its 2x2 pixel blocks, ``[42, 42, 3]`` uint8 (a CPU-sized preset's option: the Nature CNN costs
+  about a tenth as much on it; commands, tiles, the agent and the path stay legible). Memory Gym still draws at 84.
 * **info.** ``info["success"]`` is a bool on the last step (Memory Gym gives 0/1 there and nothing before).
 """
 
@@ -49,6 +52,9 @@ THESIS_SETTINGS: dict[str, dict[str, Any]] = {
 }
 NUM_ACTIONS: dict[str, int] = {"mortar-mayhem": 4, "mystery-path": 4, "searing-spotlights": 9}
 FRAME_SHAPE: tuple[int, int, int] = (84, 84, 3)
+# The wrapper's own setting (see the module docstring) and the sizes it takes: 84 divided by an integer, down to the
+# smallest frame the Nature CNN's three convolutions still map to one cell (36 pixels).
+FRAME_SIZES: tuple[int, ...] = (84, 42)
 
 # Grid tasks (Memory Gym's GridCharacterController): 0 nop, 1 rotate left (+90 degrees), 2 rotate right, 3 forward.
 NOOP, LEFT, RIGHT, FORWARD = 0, 1, 2, 3
@@ -107,10 +113,33 @@ def resolve_settings(task: str, overrides: dict[str, Any] | None = None) -> dict
     """
     accepted = default_settings(task)
     overrides = dict(overrides or {})
-    unknown = sorted(set(overrides) - set(accepted))
+    unknown = sorted(set(overrides) - set(accepted) - {"frame_size"})
     if unknown:
-        raise TypeError(f"Memory Gym task {task!r} got unknown setting(s) {unknown}; accepted: {sorted(accepted)}")
+        raise TypeError(f"Memory Gym task {task!r} got unknown setting(s) {unknown}; accepted: "
+                        f"{sorted(accepted)} and frame_size")
+    if "frame_size" in overrides:
+        size = overrides["frame_size"]
+        if isinstance(size, bool) or not isinstance(size, int) or size not in FRAME_SIZES:
+            raise ValueError(f"frame_size must be one of {FRAME_SIZES}, got {size!r}")
+        if size == FRAME_SHAPE[0]:
+            del overrides["frame_size"]  # the default: the same settings (and dataset cache key) as leaving it out
     return {**THESIS_SETTINGS[task], **overrides}
+
+
+def frame_shape(settings: dict[str, Any]) -> tuple[int, int, int]:
+    """The ``[rows, columns, 3]`` shape of the frames an env of these (resolved) settings returns."""
+    size = int(settings.get("frame_size", FRAME_SHAPE[0]))
+    return (size, size, 3)
+
+
+def shrink(frame: np.ndarray, size: int) -> np.ndarray:
+    """An ``[84, 84, 3]`` uint8 frame as ``[size, size, 3]``: the rounded mean of each block (84 / size pixels square)."""
+    if size == frame.shape[0]:
+        return frame
+    k = frame.shape[0] // size
+    wide = frame.astype(np.uint16)
+    blocks = sum(wide[i::k, j::k] for i in range(k) for j in range(k))  # strided adds: 5x faster than reshape-sum
+    return ((blocks + (k * k) // 2) // (k * k)).astype(np.uint8)
 
 
 def max_episode_steps(task: str, settings: dict[str, Any]) -> int:
@@ -165,6 +194,7 @@ class LocalMemoryGymEnv(gymnasium.Env):
         _check_task(task)
         self.task = task
         self.settings = resolve_settings(task, settings)
+        self._frame_size = frame_shape(self.settings)[0]
         if _LIVE:
             raise RuntimeError(
                 "a Memory Gym env is already alive in this process (pygame keeps one display per process and close() "
@@ -178,8 +208,11 @@ class LocalMemoryGymEnv(gymnasium.Env):
         _LIVE.append(id(self))
         self._closed = False
         self.max_steps = max_episode_steps(task, self.settings)
-        self.observation_space = spaces.Box(0, 255, FRAME_SHAPE, np.uint8)
+        self.observation_space = spaces.Box(0, 255, frame_shape(self.settings), np.uint8)
         self.action_space = spaces.Discrete(NUM_ACTIONS[task])
+
+    def _frame(self, obs: np.ndarray) -> np.ndarray:
+        return shrink(to_image(obs), self._frame_size)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode with the env's settings; the same seed gives the same episode.
@@ -189,14 +222,15 @@ class LocalMemoryGymEnv(gymnasium.Env):
             options: must be empty: settings are fixed at construction (they are part of a dataset's cache key).
 
         Returns:
-            The first frame ``[84, 84, 3]`` uint8 and an empty info dict.
+            The first frame ``[84, 84, 3]`` uint8 (``frame_size`` square) and an empty info dict.
         """
         if options:
             raise ValueError(f"{type(self).__name__}.reset takes no options (settings are fixed at construction), "
                              f"got {sorted(options)}")
         super().reset(seed=seed)
-        obs, _ = self.raw.reset(seed=seed, options=dict(self.settings))
-        return to_image(obs), {}
+        options = {k: v for k, v in self.settings.items() if k != "frame_size"}
+        obs, _ = self.raw.reset(seed=seed, options=options)
+        return self._frame(obs), {}
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance one step.
@@ -215,7 +249,7 @@ class LocalMemoryGymEnv(gymnasium.Env):
         info = dict(info)
         if done or truncated:
             info["success"] = bool(info.get("success", 0))
-        return to_image(obs), float(reward), bool(done), bool(truncated), info
+        return self._frame(obs), float(reward), bool(done), bool(truncated), info
 
     def close(self) -> None:
         """Close the env and quit pygame (this process' display)."""
@@ -265,6 +299,7 @@ __all__ = [
     "ENV_CLASSES",
     "FORWARD",
     "FRAME_SHAPE",
+    "FRAME_SIZES",
     "LEFT",
     "NOOP",
     "NUM_ACTIONS",
@@ -275,7 +310,9 @@ __all__ = [
     "LocalMemoryGymEnv",
     "default_settings",
     "flat_to_multi",
+    "frame_shape",
     "max_episode_steps",
     "resolve_settings",
+    "shrink",
     "to_image",
 ]

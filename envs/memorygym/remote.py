@@ -23,8 +23,8 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.memorygym.common import (
-    FRAME_SHAPE,
     NUM_ACTIONS,
+    frame_shape,
     max_episode_steps,
     resolve_settings,
 )
@@ -52,7 +52,7 @@ class RemoteMemoryGymEnv(gymnasium.Env):
         self.task = task
         self.settings = resolve_settings(task, settings)  # validates task and names before starting a process
         self.max_steps = max_episode_steps(task, self.settings)
-        self.observation_space = spaces.Box(0, 255, FRAME_SHAPE, np.uint8)
+        self.observation_space = spaces.Box(0, 255, frame_shape(self.settings), np.uint8)
         self.action_space = spaces.Discrete(NUM_ACTIONS[task])
         env = dict(os.environ)
         env.update(SDL_AUDIODRIVER="dummy", SDL_VIDEODRIVER="dummy", PYGAME_HIDE_SUPPORT_PROMPT="1",

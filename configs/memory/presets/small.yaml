@@ -43,7 +43,7 @@ per_task:
   # Spotlights keep the thesis' settings with fewer demonstrations and epochs (not calibrated). eval.wave 16: each
   # env is a process of its own.
   mortar-mayhem:
-    data: {n: 3000, env_kwargs: {command_count: [10], command_show_duration: [1], command_show_delay: [0], explosion_delay: [3], explosion_duration: [1]}}
+    data: {n: 3000, env_kwargs: {command_count: [10], frame_size: 42}}
     train: {epochs: 15}
     eval: {wave: 16}
   mystery-path:
