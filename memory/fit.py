@@ -402,7 +402,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     module.eval()
     final_val: dict[str, float] = {}
     if val_loader is not None:
-        results = trainer.validate(module, dataloaders=val_loader, verbose=False)
+        # A Trainer of its own, without loggers: the last epoch's validation row is in metrics.csv already.
+        final = pl.Trainer(accelerator=cfg.train.accelerator, devices=1, precision=cfg.train.precision, logger=False,
+                           enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False)
+        results = final.validate(module, dataloaders=val_loader, verbose=False)
         final_val = {k: float(v) for k, v in results[0].items()} if results else {}
     eval_started = time.time()
     model = module.model.cpu() if cfg.eval.workers != 0 else module.model

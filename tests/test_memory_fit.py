@@ -186,6 +186,10 @@ def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_
     assert curves["loss/il_step"][0] == (int(float(first[header.index("step")])),
                                           float(first[header.index("loss/il_step")]))
     assert all(0.0 <= v <= 1.0 for _, v in curves["val/acc"]) and curves["val/acc"]
+    # one validation row per epoch (4): the final validation of metrics.json is not logged again
+    val_rows = [r.split(",") for r in rows[1:] if r.split(",")[header.index("val/acc")]]
+    assert len(val_rows) == 4, val_rows
+    assert float(val_rows[-1][header.index("val/acc")]) == pytest.approx(_metrics(uninterrupted)["val_acc"])
     out = tmp_path / "both.png"
     assert plots_main([str(uninterrupted), str(uninterrupted), "--labels", "a,b", "--out", str(out)]) == 0
     assert out.stat().st_size > 1000

@@ -47,10 +47,10 @@ per_task:
     train: {epochs: 15}
     eval: {wave: 16}
   mystery-path:
-    data: {n: 1500}
-    train: {epochs: 15}
+    data: {n: 4000, env_kwargs: {frame_size: 42}}
+    train: {epochs: 30}
     eval: {wave: 16}
   searing-spotlights:
-    data: {n: 2000}
-    train: {epochs: 15}
+    data: {n: 10000, env_kwargs: {frame_size: 42}}
+    train: {epochs: 10}
     eval: {wave: 16}
