@@ -35,13 +35,12 @@ per_task:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
     train: {epochs: 40}       # 2,400 steps, 10.4 min. Seed 1, AttentionTuner: 55.8% where guessing every test room
                               # succeeds 52.2% of the time (0.85^4); the thesis' models do not solve Counting either.
-  # Memory Gym (frames are 84x84x3 through the Nature CNN, about 1.5 ms a frame forward and backward on one core,
-  # so frames per epoch set the time). Mortar Mayhem: the thesis' 10 commands, each shown one frame (thesis: 3
-  # frames, then 1 blank), 3 steps to reach each tile and 1 check step (thesis: 6 and 2): 50 steps an episode
-  # instead of 118; 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). With 4 commands (19 steps)
-  # both methods reached 100% (seed 1), so 4 commands did not show the effect. Mystery Path and Searing
-  # Spotlights keep the thesis' settings with fewer demonstrations and epochs (not calibrated). eval.wave 16: each
-  # env is a process of its own.
+  # Memory Gym: frames halved to 42x42 (frame_size, 2x2 block means; the Nature CNN then costs a tenth of its 84x84
+  # cost), the thesis' settings otherwise. Mortar Mayhem: the thesis' task (10 commands, 118 steps an episode),
+  # 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). NOT calibrated: vanilla solves it too (seed 1:
+  # 98.6% against AttentionTuner's 82.1%; every setting tried is in the README). Mystery Path: the thesis' 4,000
+  # demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs. eval.wave 16: each env is a
+  # process of its own.
   mortar-mayhem:
     data: {n: 3000, env_kwargs: {command_count: [10], frame_size: 42}}
     train: {epochs: 15}
