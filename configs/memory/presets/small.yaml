@@ -39,7 +39,8 @@ per_task:
   # cost), the thesis' settings otherwise. Mortar Mayhem: the thesis' task (10 commands, 118 steps an episode),
   # 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). NOT calibrated: vanilla solves it too (seed 1:
   # 98.6% against AttentionTuner's 82.1%; every setting tried is in the README). Mystery Path: the thesis' 4,000
-  # demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs. eval.wave 16: each env is a
+  # demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1
+  # reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a
   # process of its own.
   mortar-mayhem:
     data: {n: 3000, env_kwargs: {command_count: [10], frame_size: 42}}
