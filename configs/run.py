@@ -17,6 +17,7 @@ import logging
 import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -208,12 +209,9 @@ def quiet_library_notices() -> None:
 
     Lightning's own useful lines (accelerator found, checkpoint restored) still print.
     """
-    import warnings
-
     for pattern in QUIET_WARNINGS:
         warnings.filterwarnings("ignore", message=pattern)
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
         log = logging.getLogger(name)
         if not any(isinstance(f, _DropTip) for f in log.filters):
             log.addFilter(_DropTip())
-

@@ -82,9 +82,6 @@ class NatureCNN(nn.Module):
 
     def __init__(self, d_model: int = 512, frame_size: int = 84) -> None:
         super().__init__()
-        side = ((int(frame_size) - 8) // 4 + 1 - 4) // 2 + 1 - 2
-        if side < 1:
-            raise ValueError(f"NatureCNN needs frames of at least 36x36 pixels, got frame_size={frame_size!r}")
         self.frame_size = int(frame_size)
         self.cnn = nn.Sequential(
             nn.Conv2d(3, 32, kernel_size=8, stride=4),
@@ -94,7 +91,12 @@ class NatureCNN(nn.Module):
             nn.Conv2d(64, 64, kernel_size=3, stride=1),
             nn.ReLU(),
         )
-        self.fc = nn.Sequential(nn.Linear(64 * side * side, d_model), nn.Tanh())
+        try:  # the flattened width, from the layers themselves (3,136 at 84x84)
+            with torch.no_grad():
+                features = self.cnn(torch.zeros(1, 3, self.frame_size, self.frame_size)).numel()
+        except RuntimeError as err:  # a frame smaller than the convolutions' reach
+            raise ValueError(f"NatureCNN needs frames of at least 36x36 pixels, got frame_size={frame_size!r}") from err
+        self.fc = nn.Sequential(nn.Linear(features, d_model), nn.Tanh())
 
     def forward(self, obs: Tensor) -> Tensor:
         """Args: obs ``[N, S, S, 3]``, S = ``frame_size`` (uint8 0..255, or float in [0, 1]). Returns ``[N, d_model]``."""

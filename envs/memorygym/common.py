@@ -194,7 +194,6 @@ class LocalMemoryGymEnv(gymnasium.Env):
         _check_task(task)
         self.task = task
         self.settings = resolve_settings(task, settings)
-        self._frame_size = frame_shape(self.settings)[0]
         if _LIVE:
             raise RuntimeError(
                 "a Memory Gym env is already alive in this process (pygame keeps one display per process and close() "
@@ -212,7 +211,7 @@ class LocalMemoryGymEnv(gymnasium.Env):
         self.action_space = spaces.Discrete(NUM_ACTIONS[task])
 
     def _frame(self, obs: np.ndarray) -> np.ndarray:
-        return shrink(to_image(obs), self._frame_size)
+        return shrink(to_image(obs), self.observation_space.shape[0])
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
         """Start an episode with the env's settings; the same seed gives the same episode.
