@@ -18,8 +18,9 @@ What this wrapper changes, and nothing else:
   keyword arguments override Memory Gym's reset parameters by their own names (checked against the task's
   ``default_reset_parameters``), e.g. ``make_env("mortar-mayhem", command_count=[5])``.
 * **Frame size.** ``frame_size`` (not a Memory Gym parameter; default 84, the thesis' size) may be 42: each frame is
-  then the mean of its 2x2 pixel blocks, ``[42, 42, 3]`` uint8 (a CPU-sized preset's option: the Nature CNN costs
-  about a tenth as much on it; commands, tiles, the agent and the path stay legible). Memory Gym still draws at 84.
+  then the mean of its 2x2 pixel blocks, ``[42, 42, 3]`` uint8 (a CPU-sized preset's option: the Nature CNN needs
+  about a tenth of the multiply-adds on it, counted, not timed; commands, tiles, the agent and the path stay
+  legible). Memory Gym still draws at 84.
 * **info.** ``info["success"]`` is a bool on the last step (Memory Gym gives 0/1 there and nothing before).
 """
 

@@ -35,8 +35,8 @@ per_task:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
     train: {epochs: 40}       # 2,400 steps, 10.4 min. Seed 1, AttentionTuner: 55.8% where guessing every test room
                               # succeeds 52.2% of the time (0.85^4); the thesis' models do not solve Counting either.
-  # Memory Gym: frames halved to 42x42 (frame_size, 2x2 block means; the Nature CNN then costs a tenth of its 84x84
-  # cost), the thesis' settings otherwise. Mortar Mayhem: the thesis' task (10 commands, 118 steps an episode),
+  # Memory Gym: frames halved to 42x42 (frame_size, 2x2 block means; the Nature CNN then needs about a tenth of its
+  # 84x84 multiply-adds), the thesis' settings otherwise. Mortar Mayhem: the thesis' task (10 commands, 118 steps an episode),
   # 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). NOT calibrated: vanilla solves it too (seed 1:
   # 98.6% against AttentionTuner's 82.1%; every setting tried is in the README). Mystery Path: the thesis' 4,000
   # demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1
