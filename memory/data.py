@@ -96,12 +96,16 @@ class TaskSpec:
             the stored frame and whose last ``info`` says ``success``.
         name: the task name those functions take.
         embedder: the observation embedder of the model (``memory.model.build_model`` kind).
+        settings: optional ``"module:function"`` called as ``fn(name, env_kwargs)``, returning the settings the env
+            actually runs with (defaults filled in, no-op values dropped). The dataset cache key hashes those, so
+            settings given in different but equivalent ways share one cached dataset.
     """
 
     producer: str
     make_env: str
     name: str
     embedder: str
+    settings: str | None = None
 
 
 # The tasks ``memory.fit --task`` accepts. Memory Gym (issue 6) adds its own with :func:`register_task`.
@@ -127,7 +131,7 @@ class DatasetError(ValueError):
 
 def register_task(task: str, spec: TaskSpec) -> None:
     """Register (or replace) a task: its expert producer, env builder and embedder."""
-    for ref in (spec.producer, spec.make_env):
+    for ref in (spec.producer, spec.make_env, spec.settings or "-:-"):
         if ":" not in ref:
             raise ValueError(f"{ref!r} must look like 'module:function'")
     TASKS[task] = spec
@@ -136,7 +140,8 @@ def register_task(task: str, spec: TaskSpec) -> None:
 # Memory Gym (issue 6): 84x84 RGB frames through the Nature CNN. Registered here, beside LTMB, so that spawned
 # generation and rollout workers know the tasks too; envs.memorygym is only imported when a task is used.
 for _task in ("mortar-mayhem", "mystery-path", "searing-spotlights"):
-    register_task(_task, TaskSpec("envs.memorygym:expert_episode", "envs.memorygym:make_env", _task, "nature"))
+    register_task(_task, TaskSpec("envs.memorygym:expert_episode", "envs.memorygym:make_env", _task, "nature",
+                                  settings="envs.memorygym:resolve_settings"))
 
 
 def _resolve(producer: str) -> Callable[..., Any]:
@@ -1000,6 +1005,9 @@ def cache_key(task: str, *, n: int, seed: int, env_kwargs: Mapping[str, Any] | N
         raise KeyError(f"no task {task!r} registered; registered: {', '.join(TASKS)}")
     spec = TASKS[task]
     producer, producer_task = spec.producer, spec.name
+    env_kwargs = dict(env_kwargs or {})
+    if spec.settings is not None:
+        env_kwargs = dict(_resolve(spec.settings)(producer_task, env_kwargs))
     what = {
         "task": task,
         "producer": producer,
@@ -1007,7 +1015,7 @@ def cache_key(task: str, *, n: int, seed: int, env_kwargs: Mapping[str, Any] | N
         "make_env": spec.make_env,
         "n": int(n),
         "seed": int(seed),
-        "env_kwargs": dict(sorted((env_kwargs or {}).items())),
+        "env_kwargs": dict(sorted(env_kwargs.items())),
         "versions": _versions(producer),
     }
     return hashlib.sha256(json.dumps(what, sort_keys=True, default=str).encode()).hexdigest()[:16], what
@@ -1055,7 +1063,8 @@ def generate_dataset(
 
     Trajectory ``i`` comes from env seed ``seed * SEED_STRIDE + i``. Episodes are produced in ``workers`` spawned
     processes (default: every core), streamed into a :class:`DatasetWriter` in order, and the result is cached under
-    ``cache_dir/<task>-n<n>-s<seed>-<key>`` where the key hashes the task, producer, n, seed, env settings and the
+    ``cache_dir/<task>-n<n>-s<seed>-<key>`` where the key hashes the task, producer, n, seed, env settings (as the
+    task's ``settings`` function resolves them, when it has one) and the
     package versions (plus the producer's source). A cached folder that fails validation, or whose key differs, is
     rebuilt.
 

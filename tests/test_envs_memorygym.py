@@ -72,6 +72,23 @@ def test_thesis_settings():
     assert not THESIS_SETTINGS["searing-spotlights"]["agent_visible"]
 
 
+def test_dataset_cache_key_hashes_the_settings_the_env_runs_with():
+    """Equivalent ways of giving the settings share one cached dataset; a real change gets its own."""
+    from memory.data import cache_key
+
+    def key(task, kw):
+        return cache_key(task, n=10, seed=0, env_kwargs=kw)[0]
+
+    assert key("mortar-mayhem", {}) == key("mortar-mayhem", {"command_count": [10]}) \
+        == key("mortar-mayhem", {"frame_size": 84})
+    assert key("mystery-path", {"frame_size": 42}) \
+        == key("mystery-path", {"show_origin": False, "show_goal": False, "frame_size": 42})
+    assert key("mortar-mayhem", {"command_count": [5]}) != key("mortar-mayhem", {})
+    assert key("mortar-mayhem", {"frame_size": 42}) != key("mortar-mayhem", {})
+    with pytest.raises(TypeError, match="command_cnt"):
+        key("mortar-mayhem", {"command_cnt": [5]})
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_worker_env_steps_with_our_settings(task):
     env = make_env(task)
