@@ -1090,6 +1090,18 @@ def generate_dataset(
     key, what = cache_key(task, n=n, seed=seed, env_kwargs=env_kwargs)
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     root = cache / f"{task}-n{n}-s{seed}-{key}"
+    cache.mkdir(parents=True, exist_ok=True)
+    # One generation per dataset: a second run asking for the same one (e.g. seeds started side by side) waits here,
+    # then loads the first one's folder instead of generating it again.
+    with open(cache / f".{root.name}.lock", "a+") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        return _load_or_generate(task, root, key, what, n=n, seed=seed, env_kwargs=env_kwargs, workers=workers,
+                                 progress=progress, num_actions=num_actions)
+
+
+def _load_or_generate(task: str, root: Path, key: str, what: dict, *, n: int, seed: int, env_kwargs: dict,
+                      workers: int | None, progress: bool, num_actions: int | None) -> DemoDataset:
+    """The cached dataset at ``root`` if it is valid and its key is ``key``, else a newly generated one."""
     if root.exists():
         try:
             ds = load_dataset(root, verify=True)
@@ -1098,7 +1110,7 @@ def generate_dataset(
             reason = "its cache key differs"
         except DatasetError as err:
             reason = str(err)
-        warnings.warn(f"rebuilding cached dataset {root}: {reason}", stacklevel=2)
+        warnings.warn(f"rebuilding cached dataset {root}: {reason}", stacklevel=3)
     producer, producer_task = what["producer"], what["producer_task"]
     jobs = [(producer, producer_task, seed * SEED_STRIDE + i, env_kwargs) for i in range(n)]
     workers = os.cpu_count() or 1 if workers is None else workers

@@ -210,6 +210,34 @@ def test_generate_caches_and_rebuilds_corrupt_cache(tmp_path, monkeypatch):
     assert other.root != root  # settings are part of the key
 
 
+def test_a_second_generation_of_the_same_dataset_waits_and_reuses_the_first(tmp_path, monkeypatch):
+    """Runs started side by side on one uncached dataset generate it once: the second waits for the first's lock."""
+    import fcntl
+    import threading
+
+    kwargs = dict(n=3, seed=2, env_kwargs={"length": 2}, cache_dir=tmp_path, progress=False)
+    key, what = md.cache_key("hallway", n=3, seed=2, env_kwargs={"length": 2})
+    name = f"hallway-n3-s2-{key}"
+    calls = []
+    real = md._produce
+    monkeypatch.setattr(md, "_produce", lambda job: calls.append(job) or real(job))
+    result = {}
+    with open(tmp_path / f".{name}.lock", "a+") as lock:  # another run is generating this dataset
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+        waiter = threading.Thread(target=lambda: result.update(ds=generate_dataset("hallway", workers=0, **kwargs)))
+        waiter.start()
+        waiter.join(timeout=1.0)
+        assert waiter.is_alive() and not calls  # blocked before looking at the cache
+        # The other run finishes: its dataset is in place when the lock is released.
+        done = md._load_or_generate("hallway", tmp_path / name, key, what, n=3, seed=2, env_kwargs={"length": 2},
+                                    workers=0, progress=False, num_actions=None)
+        assert len(calls) == 3
+    waiter.join(timeout=60)
+    assert not waiter.is_alive()
+    assert result["ds"].root == done.root and len(calls) == 3  # loaded, not generated again
+    assert result["ds"].manifest["created"] == done.manifest["created"]
+
+
 def test_generate_in_spawned_workers_matches_in_process(tmp_path):
     a = generate_dataset("ordering", n=4, seed=1, env_kwargs={"length": 2}, workers=0, cache_dir=tmp_path / "a",
                          progress=False)
