@@ -131,7 +131,8 @@ class DatasetError(ValueError):
 
 def register_task(task: str, spec: TaskSpec) -> None:
     """Register (or replace) a task: its expert producer, env builder and embedder."""
-    for ref in (spec.producer, spec.make_env, spec.settings or "-:-"):
+    refs = [spec.producer, spec.make_env] + ([spec.settings] if spec.settings is not None else [])
+    for ref in refs:
         if ":" not in ref:
             raise ValueError(f"{ref!r} must look like 'module:function'")
     TASKS[task] = spec
@@ -719,8 +720,9 @@ def load_dataset(root: str | Path, *, verify: bool = True) -> DemoDataset:
 
 
 @contextlib.contextmanager
-def _locked(root: Path) -> Iterator[None]:
-    with open(root / ANNOTATIONS_LOCK, "a+") as lock:
+def file_lock(path: Path) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing) for the ``with`` block; other holders wait."""
+    with open(path, "a+") as lock:
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
         try:
             yield
@@ -754,7 +756,7 @@ def set_trajectory_pairs(
     if pairs is not None:
         arr = _sorted_unique(check_pairs(pairs, int(lengths[int(trajectory)]), trajectory=int(trajectory)))
         entry["pairs"] = arr.tolist()
-    with _locked(root):
+    with file_lock(root / ANNOTATIONS_LOCK):
         data = read_annotations(root)
         data["trajectories"][str(int(trajectory))] = entry
         _write_json_atomic(root / ANNOTATIONS, data)
@@ -768,7 +770,7 @@ def compact_annotations(root: str | Path) -> None:
     the new files plus a side file whose merge is a no-op.
     """
     root = Path(root)
-    with _locked(root):
+    with file_lock(root / ANNOTATIONS_LOCK):
         ds = load_dataset(root, verify=True)
         manifest = dict(ds.manifest)
         arrays = dict(manifest["arrays"])
@@ -851,7 +853,7 @@ def append_trajectory(
         DatasetError: naming the trajectory (and step or pair) for a trajectory that does not fit the dataset.
     """
     root = Path(root)
-    with _locked(root):
+    with file_lock(root / ANNOTATIONS_LOCK):
         ds = load_dataset(root, verify=False)
         manifest = dict(ds.manifest)
         i, obs_shape, obs_dtype = len(ds), tuple(ds.obs_shape), np.dtype(manifest["obs_dtype"])
@@ -1093,8 +1095,7 @@ def generate_dataset(
     cache.mkdir(parents=True, exist_ok=True)
     # One generation per dataset: a second run asking for the same one (e.g. seeds started side by side) waits here,
     # then loads the first one's folder instead of generating it again.
-    with open(cache / f".{root.name}.lock", "a+") as lock:
-        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
+    with file_lock(cache / f".{root.name}.lock"):
         return _load_or_generate(task, root, key, what, n=n, seed=seed, env_kwargs=env_kwargs, workers=workers,
                                  progress=progress, num_actions=num_actions)
 
@@ -1203,6 +1204,7 @@ __all__ = [
     "perturb_pairs",
     "read_annotations",
     "make_task_env",
+    "file_lock",
     "register_task",
     "set_trajectory_pairs",
 ]

@@ -19,13 +19,12 @@ from __future__ import annotations
 
 import bisect
 import contextlib
-import fcntl
 import hashlib
 import json
 import math
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -213,14 +212,8 @@ class AnnotationStore:
             raise RequestError(f"refused: {err} (a pair needs 0 <= p <= q < {n})") from None
         return p, q
 
-    @contextlib.contextmanager
-    def _locked(self) -> Iterator[None]:
-        with open(self.root / LOCK, "a+") as lock:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+    def _locked(self) -> contextlib.AbstractContextManager[None]:
+        return md.file_lock(self.root / LOCK)
 
     def _write(self, i: int, pairs: list[list[int]] | None) -> None:
         try:
