@@ -236,6 +236,31 @@ def test_mortar_mayhem_pairs_point_at_the_frame_that_showed_the_command(episodes
     np.testing.assert_array_equal(episode.pairs, [[0, 1], [0, 2], [0, 3], [0, 4], [1, 6], [1, 7], [1, 8]])
 
 
+def test_mortar_mayhem_expert_waits_while_the_agent_cannot_know_the_display_has_ended():
+    # With 2 or 3 commands per episode, the first step the agent can move shows the display's last blank, which
+    # looks like the blank between two commands: after 2 commands the agent cannot know a third is not coming, so
+    # the expert waits one step there (a NOOP recalling nothing); after 3 (the most allowed) it walks at once.
+    settings = {"command_count": [2, 3]}
+    counts = set()
+    for seed in range(12):
+        episode, _ = rollout_expert("mortar-mayhem", seed=seed, env_kwargs=settings)
+        assert episode.success, f"seed {seed}"
+        n = (len(episode) + 2) // 12  # 4 frames shown and 8 steps executed per command, less 2
+        counts.add(n)
+        first = 4 * n - 1  # the first step whose action moves the agent
+        for t, raw in _replay("mortar-mayhem", episode, **settings):
+            if t == first:
+                assert not raw._command_visualization  # the agent could move here
+        recall_from = int(episode.pairs[:, 1].min())
+        if n == 2:
+            assert episode.actions[first] == 0 and recall_from == first + 1
+        else:
+            assert recall_from == first
+        # Every command's steps recall the frame that first showed it.
+        assert sorted(set(int(p) for p in episode.pairs[:, 0])) == [4 * k for k in range(n)]
+    assert counts == {2, 3}
+
+
 def test_mystery_path_expert_explores_with_what_it_has_seen(episodes):
     falls, lengths, path_lengths = [], [], []
     for episode, expert in episodes["mystery-path"]:

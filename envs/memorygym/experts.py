@@ -5,7 +5,8 @@ know from its own past observations, so that a learner can imitate it (thesis se
 Descriptions"):
 
 * **Mortar Mayhem** shows every command before any is executed, and the agent sees itself on the arena: the expert
-  reads the command list and its position directly. Pair ``(p_k, q)`` for every step ``q`` spent walking to command
+  reads the command list and its position directly, but it does not start walking before the agent can tell that
+  the display has ended (with a varying command count that is one step late). Pair ``(p_k, q)`` for every step ``q`` spent walking to command
   ``k``'s tile, ``p_k`` the first observation that showed command ``k``.
 * **Mystery Path** hides its path. The expert explores: it keeps the cells it has stood on (on the path) and the
   cells it fell off at (seen from the red cross), steps onto an unknown cell beside a known one, is sent back to the
@@ -84,6 +85,13 @@ class MortarMayhemExpert(_Expert):
     step ``q``; while the tiles are red (the check, 2 steps) it stays. ``p_k`` is the first observation showing
     command ``k``: the show list holds each command for ``command_show_duration`` frames then a blank
     ``command_show_delay`` frames, and observation ``t`` shows entry ``t``.
+
+    The first execution step shows the show list's last blank, which looks like the blank between two commands. Where
+    the episode's command count is the largest the settings allow (always, at the thesis' fixed 10), the agent knows
+    no command follows and the expert starts at once. Otherwise (``command_count`` such as ``[8, 9, 10]``) the agent
+    cannot tell the display has ended until it has seen more blank frames in a row than the longest allowed delay, so
+    the expert waits that long (``wait`` steps, no pairs: nothing is recalled) before walking; an expert that moved at
+    once would act on the hidden command count, and a learner imitating it fails the first command.
     """
 
     def __init__(self, env: LocalMemoryGymEnv) -> None:
@@ -94,11 +102,20 @@ class MortarMayhemExpert(_Expert):
         self.shown_at = [k * period for k in range(n)]
         for k, p in enumerate(self.shown_at):
             assert shown[p] == self.raw._commands[k], "the show list is not command-major"
+        params = self.raw.reset_params
+        delay = sum(1 for entry in shown[:period] if entry == "")
+        ambiguous = n < max(params["command_count"])
+        self.wait = int(max(params["command_show_delay"])) - delay + 1 if ambiguous else 0
+        self.started: int | None = None  # the first step the agent can move
 
     def act(self) -> int:
         raw = self.raw
         if raw._command_visualization or raw.arena.tiles_on:
             return NOOP  # commands still being shown (actions ignored), or the tiles are being checked
+        if self.started is None:
+            self.started = self.t
+        if self.t - self.started < self.wait:
+            return NOOP  # the display might still go on, as far as the agent can tell
         k = int(raw._current_command)
         self.pairs.append((self.shown_at[k], self.t))
         x, y = (int(v) for v in raw.agent.grid_position)
