@@ -328,7 +328,7 @@ class ReplayStrategy(Strategy):
             return Generator.load(self.generator_checkpoint, expected_meta=meta)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self._seed(trainer, "init"))
-            # train_generator fits the normaliser on the first data it trains on (this bucket's real states)
+            # train_generator fits the normaliser on the data of every bucket it trains on
             return Generator(self.generator_cfg, obs_dim=obs_dim, num_tasks=learner.num_tasks,
                              max_timestep=self.max_timestep, meta=meta)
 
@@ -791,8 +791,9 @@ def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batc
     if n == 0:
         raise ValueError("the dynamics model has no transitions to train on")
     data = data.to(device)
-    if hasattr(model, "fit_normaliser"):
-        model.fit_normaliser(data)  # on the first bucket's transitions; frozen afterwards
+    if hasattr(model, "fit_normaliser") and step == 0:
+        model.fit_normaliser(data, force=True)  # every bucket, on its real and replayed transitions (a resumed
+        # training keeps the statistics it started with: they are in the checkpoint)
     while step < steps:
         idx = torch.randint(n, (min(batch_size, n),), generator=g).to(device)
         loss = model.loss(data[idx])

@@ -349,3 +349,30 @@ def test_toy_metrics_separate_order_from_coverage():
     assert coverage(drifted, path) < 0.7
     demos = demonstrations(4, path, seed=0)
     assert demos.shape[0] == 4 * path.shape[0] and int(demos["timestep"].max()) == path.shape[0] - 1
+
+
+def test_a_later_task_outside_the_first_tasks_spread_is_still_generated(tmp_path):
+    # Task 0 never moves in its second dimension; task 1 spreads over it. A normaliser frozen on task 0 puts task
+    # 1 at about 100 of task 0's (floored) standard deviations, where samples from N(0, I) never arrive; the
+    # normaliser refitted at the second call (task 0 and task 1 together, as a bucket's real plus replay) keeps
+    # both in range.
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(1)
+
+    def task(k: int, n: int = 1500) -> TensorDict:
+        obs = torch.stack([torch.randn(n, generator=g) * 0.2 + (2 * k - 1), k * (1 + 0.3 * torch.randn(n, generator=g))], 1)
+        return TensorDict({"observation": obs, "timestep": torch.zeros(n, dtype=torch.long),
+                           "task": torch.full((n,), k)}, batch_size=[n])
+
+    gen = make_gen()
+    train_generator(gen, task(0), steps=150, ckpt_dir=tmp_path / "first", seed=0, progress=False)
+    both = torch.cat([task(0), task(1)])
+    train_generator(gen, both, steps=400, ckpt_dir=tmp_path / "second", seed=1, progress=False)
+    held_out = task(1, 500)
+    spread = float(held_out["observation"][:, 1].std())
+    assert gen.obs_std[1] > 0.5 * spread / 2  # refitted on both tasks (task 0's own std there is 0, floored at 0.01)
+    from lifelong.generative.quality import energy_distance
+
+    apart = energy_distance(task(0, 500)["observation"], held_out["observation"])
+    q = gen.replay_quality(held_out, seed=0)
+    assert q["energy_distance"] < 0.1 * apart, (q, apart)

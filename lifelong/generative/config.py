@@ -46,7 +46,8 @@ class GeneratorConfig:
             ``ema_start`` the EMA copies the weights).
         sample_batch: samples per chunk of the batched sampler.
         normalise: ``"standard"``: per-dimension mean/std from :meth:`Generator.fit_normaliser`, std floored at
-            ``std_floor``; ``"none"``: raw states (the reference code).
+            ``std_floor``, refitted at every bucket on what the generator trains on (real plus replay);
+            ``"none"``: raw states (the reference code).
         std_floor: the smallest std used by the normaliser (raw units).
         unet_dim, unet_mults, unet_kernel, unet_groups: U-net base width, channel multipliers per level (4 levels
             in the thesis), temporal kernel size and GroupNorm groups.

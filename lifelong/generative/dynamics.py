@@ -7,7 +7,7 @@ the previous learner and this model. Interface used by the ``cril`` strategy:
 * ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task"`` when
   ``num_tasks > 0``): MSE of the normalised delta;
 * ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: a seeded training loop (batches from
-  ``(seed, step)``, global RNG untouched), normaliser fitted on the first data it sees;
+  ``(seed, step)``, global RNG untouched), normaliser refitted on each call's data;
 * ``.rollout(start_states, policy, steps, task=None)``: ``policy(obs [n, obs_dim]) -> actions [n, act_dim]``;
   returns a TensorDict ``[n, steps]`` with ``"observation"`` (the first is the start state), ``"action"``,
   ``"timestep"``.
@@ -78,7 +78,10 @@ class DynamicsModel(nn.Module):
         self.register_buffer("steps_trained", torch.tensor(0, dtype=torch.long))
 
     def fit_normaliser(self, batch: TensorDict, *, force: bool = False) -> None:
-        """State mean/std (floored at 1e-2) and delta std (floored at 1e-4), frozen once fitted."""
+        """State mean/std (floored at 1e-2) and delta std (floored at 1e-4); a no-op once fitted unless ``force``.
+
+        CRIL's ``train_dynamics`` refits it at every bucket, on the bucket's real and replayed transitions.
+        """
         if bool(self.norm_fitted) and not force:
             return
         s, s2 = batch["observation"].float(), batch["next_observation"].float()
@@ -106,11 +109,12 @@ class DynamicsModel(nn.Module):
         return F.mse_loss(pred, (s2 - s) / self.delta_std)
 
     def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3, seed: int = 0) -> list[float]:
-        """Train ``steps`` Adam steps on ``data`` (batches drawn from ``(seed, step)``); returns the losses."""
+        """Train ``steps`` Adam steps on ``data`` (batches drawn from ``(seed, step)``, the normaliser refitted on
+        ``data``); returns the losses."""
         from lifelong.learner import make_adam
 
         dev = self.obs_mean.device
-        self.fit_normaliser(data.to(dev))
+        self.fit_normaliser(data.to(dev), force=True)
         opt = make_adam(self.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
         losses = []
         self.train()

@@ -87,7 +87,7 @@ class Generator(pl.LightningModule):
         self.register_buffer("obs_mean", torch.zeros(self.obs_dim))
         self.register_buffer("obs_std", torch.ones(self.obs_dim))
         self.register_buffer("norm_fitted", torch.tensor(False))
-        self.register_buffer("data_lo", torch.zeros(self.obs_dim))  # normalised range trained on (x0 clipping)
+        self.register_buffer("data_lo", torch.zeros(self.obs_dim))  # raw range trained on so far (x0 clipping)
         self.register_buffer("data_hi", torch.zeros(self.obs_dim))
         self.register_buffer("range_seen", torch.tensor(False))
         self.register_buffer("steps_trained", torch.tensor(0, dtype=torch.long))
@@ -131,7 +131,13 @@ class Generator(pl.LightningModule):
     # -- normalisation ----------------------------------------------------------------------------------------
     def fit_normaliser(self, observations: torch.Tensor, *, force: bool = False) -> None:
         """Per-dimension mean/std (std floored at ``cfg.std_floor``) of ``observations`` (``[N, obs_dim]`` or
-        ``[N, W, obs_dim]``), frozen afterwards: a no-op once fitted unless ``force``, and for ``normalise="none"``.
+        ``[N, W, obs_dim]``): a no-op once fitted unless ``force``, and for ``normalise="none"``.
+
+        :func:`~lifelong.generative.train_generator` refits it (``force``) at the start of every call, on that
+        call's data: in a task stream, a bucket's real states plus the replay of every earlier task. Statistics
+        frozen after the first task would put a later task's states far outside the unit range wherever the
+        first task barely varies (on CW10, up to 10 standard deviations after hammer), where sampling from
+        N(0, I) no longer reaches them.
         """
         if self.cfg.normalise == "none" or (bool(self.norm_fitted) and not force):
             return
@@ -154,8 +160,8 @@ class Generator(pl.LightningModule):
         return x if self.cfg.normalise == "none" else x * self.obs_std + self.obs_mean
 
     def update_range(self, observations: torch.Tensor) -> None:
-        """Widen the per-dimension range of (normalised) data seen so far, used to clip predicted x0."""
-        x = self.normalise(observations.to(self.obs_mean.device).float()).reshape(-1, self.obs_dim)
+        """Widen the per-dimension (raw) range of the data seen so far, used to clip predicted x0."""
+        x = observations.to(self.obs_mean.device).float().reshape(-1, self.obs_dim)
         lo, hi = x.min(0).values, x.max(0).values
         if bool(self.range_seen):
             lo, hi = torch.minimum(lo, self.data_lo), torch.maximum(hi, self.data_hi)
@@ -166,9 +172,10 @@ class Generator(pl.LightningModule):
     def _clip_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
         if not self.cfg.clip_denoised or not bool(self.range_seen):
             return None
-        margin = 0.1 * (self.data_hi - self.data_lo).clamp_min(1e-3)
+        lo, hi = self.normalise(self.data_lo), self.normalise(self.data_hi)
+        margin = 0.1 * (hi - lo).clamp_min(1e-3)
         shape = (1, 1, self.obs_dim)
-        return (self.data_lo - margin).view(shape), (self.data_hi + margin).view(shape)
+        return (lo - margin).view(shape), (hi + margin).view(shape)
 
     # -- batches ----------------------------------------------------------------------------------------------
     def check_batch(self, batch: TensorDict) -> TensorDict:
@@ -410,7 +417,8 @@ class Generator(pl.LightningModule):
           across buckets; ``diffusion_loss_l1`` and ``diffusion_loss_l2`` give both variants (the thesis' figure
           plots the L1 one);
         * ``energy_distance`` and ``nn_distance_gen_to_real`` / ``nn_distance_real_to_gen``: between samples
-          generated for the same conditions and the real states, in normalised space (flattened windows);
+          generated for the same conditions and the real states, in raw units (flattened windows; the
+          normaliser is refitted every bucket, raw units stay comparable across buckets);
         * ``num_samples``.
         """
         real = self.check_batch(real)
@@ -438,10 +446,11 @@ class Generator(pl.LightningModule):
             self.train(was)
             out["diffusion_loss"] = out[f"diffusion_loss_{self.cfg.loss}"]
         cond = real.select(*[key for key in (TIMESTEP, TASK) if key in real])
-        fake = self._x0(self.sample(condition=cond, seed=derive_seed(seed, "quality-sample")))
-        out["energy_distance"] = energy_distance(fake.cpu(), x0.cpu())
-        out["nn_distance_gen_to_real"] = nearest_neighbour_distance(fake.cpu(), x0.cpu())
-        out["nn_distance_real_to_gen"] = nearest_neighbour_distance(x0.cpu(), fake.cpu())
+        fake = self.sample(condition=cond, seed=derive_seed(seed, "quality-sample"))[OBS].float().reshape(m, -1).cpu()
+        raw = real[OBS].float().reshape(m, -1).cpu()
+        out["energy_distance"] = energy_distance(fake, raw)
+        out["nn_distance_gen_to_real"] = nearest_neighbour_distance(fake, raw)
+        out["nn_distance_real_to_gen"] = nearest_neighbour_distance(raw, fake)
         return out
 
     # -- checkpoints ------------------------------------------------------------------------------------------

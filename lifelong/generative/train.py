@@ -139,8 +139,9 @@ def train_generator(
     """Train ``generator`` for ``steps`` optimisation steps on ``data``.
 
     Args:
-        generator: the generator (trained in place and returned). Its normaliser is fitted on ``data`` if it is
-            not yet fitted; the range used to clip predicted x0 is widened to ``data``'s.
+        generator: the generator (trained in place and returned). Its normaliser is refitted on ``data`` (a
+            resumed call keeps the one it started with); the range used to clip predicted x0 is widened to
+            ``data``'s.
         data: TensorDict with the :meth:`Generator.loss` keys (e.g. :func:`make_windows` output, or real plus
             replayed states).
         steps: optimisation steps (GAN: generator steps, each after ``n_critic`` critic steps).
@@ -187,7 +188,7 @@ def train_generator(
             return generator.to(device).eval()
     else:
         generator.to("cpu")
-        generator.fit_normaliser(data[OBS])
+        generator.fit_normaliser(data[OBS], force=True)  # every call: this bucket's real states and all replay
         generator.update_range(data[OBS])
     if steps == 0:
         return generator.to(device).eval()
