@@ -36,15 +36,16 @@ per_task:
     train: {epochs: 40}       # 2,400 steps, 10.4 min. Seed 1, AttentionTuner: 55.8% where guessing every test room
                               # succeeds 52.2% of the time (0.85^4); the thesis' models do not solve Counting either.
   # Memory Gym: frames halved to 42x42 (frame_size, 2x2 block means; the Nature CNN then needs about a tenth of its
-  # 84x84 multiply-adds), the thesis' settings otherwise. Mortar Mayhem: the thesis' task (10 commands, 118 steps an episode),
-  # 3,000 demonstrations, 15 epochs for both methods (675 steps of 64). NOT calibrated: vanilla solves it too (seed 1:
-  # 98.6% against AttentionTuner's 82.1%; every setting tried is in the README). Mystery Path: the thesis' 4,000
-  # demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1
-  # reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a
-  # process of its own.
+  # 84x84 multiply-adds), the thesis' settings otherwise. Mortar Mayhem: 8, 9 or 10 commands drawn at every reset
+  # (thesis: always 10; with a fixed count each command's frame sits at a fixed offset that the small vanilla
+  # Transformer's positional code finds on its own, and it solved the task too), 1,000 demonstrations (thesis
+  # 4,000), 135 epochs for both methods (2,025 steps of 64). Seed 1: AttentionTuner off the plateau at about step
+  # 800, 85.5% at 1,049 and 92.5-95% from 1,274; vanilla 0-2.5% throughout (it memorises the demonstrations). Mystery
+  # Path: the thesis' 4,000 demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither
+  # calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a process of its own.
   mortar-mayhem:
-    data: {n: 3000, env_kwargs: {command_count: [10], frame_size: 42}}
-    train: {epochs: 15}
+    data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
+    train: {epochs: 135}
     eval: {wave: 16}
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 42}}
