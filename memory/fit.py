@@ -104,6 +104,7 @@ class TrainConfig:
     betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
     eps: float = 1e-8
     weight_decay: float = 0.0
+    lr_schedule: str = "constant"  # constant (the thesis) | cosine: annealed to 0 over the run's steps, per step
     accelerator: str = "auto"
     precision: str = "32-true"
     threads: int | None = None  # torch threads in the main process; default every core
@@ -145,6 +146,8 @@ class MemoryConfig:
         raise ConfigError(f"config key 'train.epochs' is not set and 'train.epochs_by_method' has no {self.method!r}")
 
     def validate(self) -> None:
+        from memory.module import LR_SCHEDULES
+
         checks = [
             ("data.n", self.data.n >= 2, "must be >= 2"),
             ("data.val_fraction", 0.0 <= self.data.val_fraction < 1.0, "must be in [0, 1)"),
@@ -153,6 +156,7 @@ class MemoryConfig:
             ("train.batch_size", self.train.batch_size >= 1, "must be >= 1"),
             ("train.lr", self.train.lr > 0, "must be > 0"),
             ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
+            ("train.lr_schedule", self.train.lr_schedule in LR_SCHEDULES, f"must be one of {', '.join(LR_SCHEDULES)}"),
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
@@ -358,7 +362,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     tuner = dataclasses.asdict(cfg.tuner)
     tuner["layers"] = tuple(tuner["layers"])
     module = MemoryImitation(model=spec, tuner=tuner, lr=cfg.train.lr, betas=tuple(cfg.train.betas),
-                             eps=cfg.train.eps, weight_decay=cfg.train.weight_decay)
+                             eps=cfg.train.eps, weight_decay=cfg.train.weight_decay, lr_schedule=cfg.train.lr_schedule)
     ckpt = run_dir.last_checkpoint() if resume else None
     start_epoch = _ckpt_next_epoch(ckpt) if ckpt is not None else 0
     sampler = SeededBatchSampler(train_idx, batch_size=cfg.train.batch_size, seed=cfg.seed, start_epoch=start_epoch)

@@ -19,6 +19,8 @@ Examples:
 
 from __future__ import annotations
 
+import math
+
 from collections.abc import Mapping
 from typing import Any
 
@@ -53,6 +55,19 @@ def memory_step_mask(batch: TensorDict, max_len: int) -> Tensor:
     return mask
 
 
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def cosine_factor(step: int, total: int) -> float:
+    """The cosine schedule's learning-rate factor at optimiser step ``step`` of ``total``: 1 at 0, 0 at ``total``.
+
+    Examples:
+        >>> cosine_factor(0, 100), cosine_factor(50, 100), cosine_factor(100, 100)
+        (1.0, 0.5, 0.0)
+    """
+    return 0.5 * (1.0 + math.cos(math.pi * min(step, total) / total))
+
+
 def build_policy(spec: Mapping[str, Any]) -> MemoryTransformer:
     """The model from its spec ``{"kind", "num_actions", **sizes}`` (what rollout workers rebuild)."""
     spec = dict(spec)
@@ -78,8 +93,11 @@ class MemoryImitation(pl.LightningModule):
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-8,
         weight_decay: float = 0.0,
+        lr_schedule: str = "constant",
     ) -> None:
         super().__init__()
+        if lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule {lr_schedule!r} is not one of {', '.join(LR_SCHEDULES)}")
         self.save_hyperparameters()
         self.model_spec = dict(model)
         self.model = build_policy(self.model_spec)
@@ -169,15 +187,20 @@ class MemoryImitation(pl.LightningModule):
         if annotated:
             self.log("val/loss_memory", out["memory"], on_step=False, on_epoch=True, batch_size=annotated)
 
-    def configure_optimizers(self) -> torch.optim.Optimizer:
+    def configure_optimizers(self) -> torch.optim.Optimizer | dict[str, Any]:
         hp = self.hparams
         kwargs: dict[str, Any] = {}
         # fused Adam is several times faster per step on the CPU here (CONVENTIONS, speed habits)
         if self.device.type in ("cpu", "cuda"):
             kwargs["fused"] = True
-        return torch.optim.Adam(
+        opt = torch.optim.Adam(
             self.parameters(), lr=hp.lr, betas=tuple(hp.betas), eps=hp.eps, weight_decay=hp.weight_decay, **kwargs
         )
+        if hp.get("lr_schedule", "constant") == "constant":
+            return opt
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: cosine_factor(step, total))
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "step"}}
 
     @torch.no_grad()
     def attention_maps(self, batch: TensorDict) -> dict[tuple[int, int], Tensor]:

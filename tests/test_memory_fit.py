@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import yaml
 
 from configs import UsageError, to_dict
 from memory.fit import build_config, main
@@ -64,6 +65,8 @@ def test_presets_resolve_to_the_thesis_settings():
         (["--task", "hallway", "--method", "vanilla", "--set", "train.lr=fast"], "config key 'train.lr' must be a number"),
         (["--task", "hallway", "--method", "vanilla", "--set", "tuner.layers=[7]"], "config key 'tuner.layers'"),
         (["--task", "hallway", "--method", "vanilla", "--annotated-fraction", "2"], "config key 'data.annotated_fraction'"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.lr_schedule=linear"],
+         "config key 'train.lr_schedule' must be one of constant, cosine, got 'linear'"),
         (["--method", "vanilla"], "--task and --method are required"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
@@ -139,6 +142,19 @@ def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
     a = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
     b = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in b)
+
+
+def test_cosine_schedule_anneals_the_lr_to_zero_by_the_last_step(env, uninterrupted, tmp_path):
+    run = tmp_path / "cosine"
+    out = _fit(["--task", "hallway", "--method", "vanilla", "--preset", "smoke", "--run-dir", str(run),
+                "--set", "train.epochs=2", "--set", "train.lr_schedule=cosine", "--set", "eval.trials=0", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpt = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    assert ckpt["lr_schedulers"][0]["last_epoch"] == ckpt["global_step"] > 0  # stepped once per optimiser step
+    assert ckpt["optimizer_states"][0]["param_groups"][0]["lr"] == pytest.approx(0.0, abs=1e-12)
+    constant = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    lr = yaml.safe_load((uninterrupted / "config.yaml").read_text())["train"]["lr"]
+    assert constant["optimizer_states"][0]["param_groups"][0]["lr"] == lr and not constant["lr_schedulers"]
 
 
 def test_resume_refuses_other_settings(tmp_path, capsys):
