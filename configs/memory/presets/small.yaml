@@ -41,7 +41,7 @@ per_task:
   # Transformer's positional code finds on its own, and it solved the task too), 1,000 demonstrations (thesis
   # 4,000), 135 epochs for both methods (2,025 steps of 64). Seed 1: AttentionTuner off the plateau at about step
   # 800, 85.5% at 1,049 and 92.5-95% from 1,274 (final weights 87.9%, 1,000 trials; train.lr_schedule=cosine did
-  # worse: 65-69%); vanilla 0-2.5% throughout, final 0.8% (it memorises the demonstrations). Mystery
+  # worse: 68.1%); vanilla 0-2.5% throughout, final 0.8% (it memorises the demonstrations). Mystery
   # Path: the thesis' 4,000 demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither
   # calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a process of its own.
   mortar-mayhem:
