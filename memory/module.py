@@ -196,7 +196,7 @@ class MemoryImitation(pl.LightningModule):
         opt = torch.optim.Adam(
             self.parameters(), lr=hp.lr, betas=tuple(hp.betas), eps=hp.eps, weight_decay=hp.weight_decay, **kwargs
         )
-        if hp.get("lr_schedule", "constant") == "constant":
+        if hp.lr_schedule == "constant":
             return opt
         total = max(1, int(self.trainer.estimated_stepping_batches))
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda step: cosine_factor(step, total))

@@ -106,15 +106,14 @@ class MortarMayhemExpert(_Expert):
         delay = sum(1 for entry in shown[:period] if entry == "")
         ambiguous = n < max(params["command_count"])
         self.wait = int(max(params["command_show_delay"])) - delay + 1 if ambiguous else 0
-        self.started: int | None = None  # the first step the agent can move
+        # The agent can move from step len(shown) - 1 on (observation t shows entry t); it walks from here.
+        self.walk_from = len(shown) - 1 + self.wait
 
     def act(self) -> int:
         raw = self.raw
         if raw._command_visualization or raw.arena.tiles_on:
             return NOOP  # commands still being shown (actions ignored), or the tiles are being checked
-        if self.started is None:
-            self.started = self.t
-        if self.t - self.started < self.wait:
+        if self.t < self.walk_from:
             return NOOP  # the display might still go on, as far as the agent can tell
         k = int(raw._current_command)
         self.pairs.append((self.shown_at[k], self.t))
