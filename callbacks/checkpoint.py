@@ -41,3 +41,22 @@ def last_checkpoint_callback(dirpath: str | Path) -> ModelCheckpoint:
         save_on_train_epoch_end=True,
         enable_version_counter=False,
     )
+
+
+def best_checkpoint_callback(dirpath: str | Path, monitor: str, *, mode: str = "min") -> ModelCheckpoint:
+    """A :class:`ModelCheckpoint` that keeps ``best.ckpt``: the weights with the best ``monitor`` value so far.
+
+    It saves after validation, so ``monitor`` must be a metric logged in ``validation_step``. Its best score travels
+    in ``last.ckpt`` (the callback's state), so a resumed run goes on comparing against the same best.
+    """
+    return ModelCheckpoint(
+        dirpath=str(dirpath),
+        filename="best",
+        monitor=monitor,
+        mode=mode,
+        save_last=False,
+        save_top_k=1,
+        save_on_train_epoch_end=False,
+        auto_insert_metric_name=False,
+        enable_version_counter=False,
+    )

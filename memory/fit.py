@@ -5,7 +5,8 @@ Presets are composed in order: ``configs/memory/base.yaml`` (the thesis' setting
 (``--annotated-fraction``, ``--annotation-noise``, ``--accelerator``) and ``--set key=value`` overrides. The resolved
 config is saved in the run folder, and ``--resume RUN_DIR`` continues from it after a kill with the same results.
 
-Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic), ``logs/`` (CSV, TensorBoard when
+Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic; ``best.ckpt`` too with
+``train.select=val-loss``), ``logs/`` (CSV, TensorBoard when
 installed), ``metrics.json`` (success rate, held-out accuracy, settings), ``curves.png`` (success during training,
 losses and held-out accuracy against the step) and ``attention.png`` (every head's learned
 attention beside the expert matrix E, for a held-out trajectory).
@@ -35,6 +36,10 @@ from configs import (
 from configs.errors import ConfigError
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
+
+# train.select: the weights a run is evaluated with.
+SELECT = ("last", "val-loss")
+SELECT_MONITOR = "val/loss_il"
 
 EXAMPLES = """\
 examples:
@@ -105,6 +110,8 @@ class TrainConfig:
     eps: float = 1e-8
     weight_decay: float = 0.0
     lr_schedule: str = "constant"  # constant (the thesis) | cosine: annealed to 0 over the run's steps, per step
+    select: str = "last"  # which weights are evaluated: last (the thesis) | val-loss: the epoch with the lowest
+                          # held-out imitation loss (val/loss_il), kept as checkpoints/best.ckpt
     accelerator: str = "auto"
     precision: str = "32-true"
     threads: int | None = None  # torch threads in the main process; default every core
@@ -157,6 +164,7 @@ class MemoryConfig:
             ("train.lr", self.train.lr > 0, "must be > 0"),
             ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
             ("train.lr_schedule", self.train.lr_schedule in LR_SCHEDULES, f"must be one of {', '.join(LR_SCHEDULES)}"),
+            ("train.select", self.train.select in SELECT, f"must be one of {', '.join(SELECT)}"),
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
@@ -169,7 +177,11 @@ class MemoryConfig:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is {self.model.n_layers}")
         if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
             raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is {self.model.n_heads}")
+        if self.train.select == "val-loss" and not self.data.val_fraction > 0:
+            raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
+                              "'data.val_fraction' is 0")
         self.epochs()
+
 
 
 def _get(obj: Any, dotted: str) -> Any:
@@ -339,7 +351,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     import torch
     from torch.utils.data import DataLoader
 
-    from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
+    from callbacks.checkpoint import AtomicCheckpointIO, best_checkpoint_callback, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard
     from configs import make_loggers
     from memory.data import TASKS
@@ -374,6 +386,8 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     val_loader = (DataLoader(val_batches, batch_size=None, collate_fn=ds.collate,
                              generator=torch.Generator().manual_seed(cfg.seed)) if len(val_idx) else None)
     callbacks: list[Any] = [last_checkpoint_callback(run_dir.checkpoints), EpochSeed(cfg.seed), NaNGuard()]
+    if cfg.train.select == "val-loss":
+        callbacks.append(best_checkpoint_callback(run_dir.checkpoints, SELECT_MONITOR))
     if cfg.eval.every_n_epochs > 0:
         from callbacks.memory_eval import RolloutSuccess
 
@@ -402,6 +416,9 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     trainer.fit(module, train_dataloaders=train_loader, val_dataloaders=val_loader,
                 ckpt_path=str(ckpt) if ckpt is not None else None)
     train_seconds = time.time() - train_started
+    selected = {"by": cfg.train.select, "step": int(trainer.global_step)}
+    if cfg.train.select == "val-loss":
+        selected.update(load_best(module, run_dir.checkpoints / "best.ckpt"))
     # Final numbers are recomputed from the final weights, so they are the same whether or not the run was resumed.
     module.eval()
     final_val: dict[str, float] = {}
@@ -433,6 +450,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         "val_loss_memory": final_val.get("val/loss_memory"),
         "epochs": epochs,
         "global_steps": int(trainer.global_step),
+        "selected": selected,
         "settings": {"task": cfg.task, "method": cfg.method, "preset": cfg.preset, "seed": cfg.seed,
                      "lam": cfg.tuner.lam, "annotated_fraction": cfg.data.annotated_fraction,
                      "annotation_noise": cfg.data.annotation_noise, "env_kwargs": cfg.data.env_kwargs,
@@ -445,6 +463,25 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     }
     run_dir.write_metrics(metrics)
     return metrics
+
+
+def load_best(module, path: Path) -> dict[str, Any]:
+    """Load the weights of ``best.ckpt`` (train.select=val-loss) into ``module``; returns their step and score.
+
+    Raises:
+        FileNotFoundError: no best checkpoint (the run never validated), naming the path.
+    """
+    import torch
+
+    if not path.is_file():
+        raise FileNotFoundError(f"train.select is 'val-loss' but there is no best checkpoint at {path} "
+                                f"(no validation epoch ran)")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    module.load_state_dict(ckpt["state_dict"])
+    state = next((v for k, v in ckpt.get("callbacks", {}).items() if SELECT_MONITOR in k), {})
+    score = state.get("best_model_score")
+    return {"step": int(ckpt["global_step"]), "epoch": int(ckpt["epoch"]),
+            SELECT_MONITOR: float(score) if score is not None else None}
 
 
 def plot_sample(module, ds, indices, cfg: MemoryConfig, folder: Path) -> Path:

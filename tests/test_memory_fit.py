@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import signal
@@ -67,6 +68,10 @@ def test_presets_resolve_to_the_thesis_settings():
         (["--task", "hallway", "--method", "vanilla", "--annotated-fraction", "2"], "config key 'data.annotated_fraction'"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.lr_schedule=linear"],
          "config key 'train.lr_schedule' must be one of constant, cosine, got 'linear'"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.select=best"],
+         "config key 'train.select' must be one of last, val-loss, got 'best'"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.select=val-loss", "--set", "data.val_fraction=0"],
+         "'data.val_fraction' is 0"),
         (["--method", "vanilla"], "--task and --method are required"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
@@ -155,6 +160,25 @@ def test_cosine_schedule_anneals_the_lr_to_zero_by_the_last_step(env, uninterrup
     constant = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     lr = yaml.safe_load((uninterrupted / "config.yaml").read_text())["train"]["lr"]
     assert constant["optimizer_states"][0]["param_groups"][0]["lr"] == lr and not constant["lr_schedulers"]
+
+
+def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, tmp_path):
+    run = tmp_path / "best"
+    out = _fit(["--task", "hallway", "--method", "vanilla", "--preset", "smoke", "--run-dir", str(run),
+                "--set", "train.epochs=5", "--set", "train.lr=3e-2", "--set", "train.select=val-loss",
+                "--set", "eval.trials=0", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    rows = [r for f in run.glob("logs/*/metrics.csv") for r in csv.DictReader(f.open()) if r.get("val/loss_il")]
+    losses = {int(r["step"]): float(r["val/loss_il"]) for r in rows}
+    assert len(losses) == 5
+    best_step = min(losses, key=losses.get)
+    m = _metrics(run)
+    assert m["selected"]["by"] == "val-loss" and m["selected"]["step"] == best_step + 1  # logged at step - 1
+    assert m["val_loss_il"] == pytest.approx(losses[best_step], rel=1e-4)  # the final numbers use those weights
+    best = torch.load(run / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
+    assert best["global_step"] == best_step + 1
+    # lr 3e-2 makes the held-out loss rise again in the last epoch here, so the selected weights are not the last
+    assert best_step + 1 < m["global_steps"] and m["val_loss_il"] != pytest.approx(losses[max(losses)], rel=1e-6)
 
 
 def test_resume_refuses_other_settings(tmp_path, capsys):

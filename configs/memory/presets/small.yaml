@@ -46,7 +46,9 @@ per_task:
   # calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a process of its own.
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
-    train: {epochs: 135}
+    train: {epochs: 135, select: val-loss}  # the final weights of seed 1 sat in a held-out loss spike (0.0055 against
+                                            # 0.0007-0.0012 a few epochs before; 87.9%, with 93-96% at most other
+                                            # checkpoints): evaluate the epoch with the lowest held-out imitation loss
     eval: {wave: 16}
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 42}}
