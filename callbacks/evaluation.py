@@ -7,6 +7,10 @@ The matrix lives in this callback's ``state_dict`` (it survives resume); after e
 success through the Lightning loggers and rewrites ``success_matrix.csv`` and ``success_matrix.png``; after the
 last row it writes ``metrics.json`` with :func:`lifelong.metrics.cw_metrics`.
 
+It also keeps the run's wall clock: ``timing.json`` holds the seconds spent up to each row (training, replay,
+generator and evaluation together) and in all. A resumed run goes on from the seconds saved in its last
+checkpoint, so the time between a process's last checkpoint and its kill (work that is redone) is not counted.
+
 A strategy may make each stream position a column of its own (``Strategy.eval_columns``: PackNet on CW20, N = 20);
 the matrix then has one column per position, each rolled out inside that strategy's ``eval_position_context``, and
 the metrics treat the positions as the tasks.
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -80,6 +85,14 @@ class EvaluationCallback(StreamCallback):
         self.matrix = np.full((stream.num_buckets + 1, stream.num_tasks), np.nan)
         self.columns: tuple[EvalColumn, ...] | None = None  # set in setup when a strategy evaluates positions
         self._pool = None
+        self._started = time.time()  # this process
+        self._elapsed_before = 0.0  # seconds of the run's earlier processes, up to their last checkpoint
+        self._processes = 1
+        self.row_elapsed: list[float | None] = [None] * (stream.num_buckets + 1)  # run seconds when each row was done
+
+    def elapsed(self) -> float:
+        """Wall seconds of this run so far, over all its processes (see the module docstring)."""
+        return self._elapsed_before + (time.time() - self._started)
 
     def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
         """Take the strategies' position columns, if one defines them (before a checkpoint's matrix is loaded)."""
@@ -155,6 +168,7 @@ class EvaluationCallback(StreamCallback):
         if not np.isnan(self.matrix[row]).any():
             return  # already evaluated (an event re-run after resume): keep the recorded row
         self.matrix[row] = self.evaluate_row(trainer, learner, row)
+        self.row_elapsed[row] = self.elapsed()
         # Loggers directly: this may run inside train_dataloader, where LightningModule.log is not allowed.
         logs = {f"success/{name}": float(self.matrix[row, k]) for k, name in enumerate(self.column_names)}
         logs["success/average"] = float(self.matrix[row].mean())
@@ -172,6 +186,7 @@ class EvaluationCallback(StreamCallback):
                 self.run_dir / "success_matrix.png", self.matrix, self.column_names,
                 title=f"{self.stream.name}: success rate s_i(t)",
             )
+            self.write_timing()
         if row == self.stream.num_buckets:
             self.write_metrics(trainer)
 
@@ -220,11 +235,35 @@ class EvaluationCallback(StreamCallback):
 
             write_json_atomic(self.run_dir / "metrics.json", self.metrics())
 
+    def timing(self) -> dict[str, Any]:
+        """``timing.json``: run seconds when each row was done, the seconds each row took, and the total."""
+        done = [t for t in self.row_elapsed if t is not None]
+        per_row, last = [], 0.0
+        for t in self.row_elapsed:
+            per_row.append(None if t is None else t - last)
+            last = t if t is not None else last
+        return {"seconds_at_row": self.row_elapsed, "seconds_per_row": per_row,
+                "total_seconds": done[-1] if done else None, "processes": self._processes,
+                "rows": ["before training" if r == 0 else f"after bucket {r}" for r in range(len(self.row_elapsed))]}
+
+    def write_timing(self) -> None:
+        if self.run_dir is not None:
+            from configs import write_json_atomic
+
+            write_json_atomic(self.run_dir / "timing.json", self.timing())
+
     def state_dict(self) -> dict[str, Any]:
-        return {"matrix": self.matrix.tolist()}
+        return {"matrix": self.matrix.tolist(), "elapsed": self.elapsed(), "row_elapsed": list(self.row_elapsed),
+                "processes": self._processes}
 
     def load_state_dict(self, state_dict: Mapping[str, Any]) -> None:
         m = np.asarray(state_dict["matrix"], dtype=float)
         if m.shape != self.matrix.shape:
             raise ValueError(f"checkpoint success matrix has shape {m.shape}, this run needs {self.matrix.shape}")
         self.matrix = m
+        # Checkpoints from before the timing was kept have no clock: it starts again from this process.
+        self._elapsed_before = float(state_dict.get("elapsed", 0.0))
+        self._processes = int(state_dict.get("processes", 0)) + 1
+        rows = state_dict.get("row_elapsed")
+        if rows is not None and len(rows) == len(self.row_elapsed):
+            self.row_elapsed = list(rows)

@@ -45,8 +45,11 @@ def test_two_task_smoke_run_writes_every_output(demo_cache, tmp_path):
     assert main(common(demo_cache, tmp_path, "--run-dir", str(run))) == 0
     for name in ("config.yaml", "metrics.json", "success_matrix.csv", "success_matrix.png",
                  "checkpoints/last.ckpt", "checkpoints/bucket-01.ckpt", "checkpoints/bucket-02.ckpt",
-                 "logs/csv/metrics.csv"):
+                 "logs/csv/metrics.csv", "timing.json"):
         assert (run / name).is_file(), name
+    timing = json.loads((run / "timing.json").read_text())
+    assert len(timing["seconds_per_row"]) == 3 and all(t > 0 for t in timing["seconds_per_row"])
+    assert timing["total_seconds"] == pytest.approx(sum(timing["seconds_per_row"])) and timing["processes"] == 1
     m = json.loads((run / "metrics.json").read_text())
     assert m["num_buckets"] == 2 and len(m["success_matrix"]) == 3
     assert {"average_success", "forgetting", "forward_transfer_fixed_ref_0.5"} <= set(m)
@@ -75,6 +78,8 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     assert main(["--resume", str(cut)]) == 0
     a, b = json.loads((ref / "metrics.json").read_text()), json.loads((cut / "metrics.json").read_text())
     assert a == b
+    timing = json.loads((cut / "timing.json").read_text())  # the clock goes on across the kill
+    assert timing["processes"] == 2 and all(t > 0 for t in timing["seconds_per_row"])
     wa, wb = weights(ref), weights(cut)
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
