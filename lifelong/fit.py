@@ -27,6 +27,7 @@ from configs import (
     RunFolder,
     UsageError,
     check_choice,
+    compose,
     from_dict,
     make_loggers,
     quiet_library_notices,
@@ -261,7 +262,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")
     p.add_argument("--seed", default=None, help="run seed, or comma-separated seeds run one after another")
     p.add_argument("--run-dir", default=None, help="run folder (default runs/<strategy>-<benchmark>-<time>)")
-    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR from last.ckpt")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="continue the run in RUN_DIR from last.ckpt with its saved config (--accelerator, --devices, "
+                        "--num-nodes and --set of trainer.threads, trainer.progress_bar, eval.workers, data.workers "
+                        "may change)")
     p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
@@ -327,14 +331,23 @@ def _natural_key(path: Path) -> list[Any]:
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
 
 
-def _resume(path: str) -> list[tuple[LifelongConfig, RunFolder]]:
+# Keys a resumed run may change with --set: where and how fast it runs, never what it computes.
+RESUME_KEYS = frozenset({"trainer.threads", "trainer.progress_bar", "eval.workers", "data.workers"})
+
+
+def _resume(path: str, overrides: Sequence[str] = ()) -> list[tuple[LifelongConfig, RunFolder]]:
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key not in RESUME_KEYS:
+            raise UsageError(f"--resume continues the run with its saved config.yaml; --set {key} would change what "
+                             f"it computes (a resumed run accepts only {', '.join(sorted(RESUME_KEYS))})")
     root = Path(path)
     if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
         subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=_natural_key)
         if subs:  # a multi-seed parent folder: resume every seed
-            return [pair for s in subs for pair in _resume(str(s))]
+            return [pair for s in subs for pair in _resume(str(s), overrides)]
     run = RunFolder.open(path)
-    return [(from_dict(LifelongConfig, run.load_config()), run)]
+    return [(compose(LifelongConfig, [run.load_config()], overrides=list(overrides)), run)]
 
 
 def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
@@ -362,12 +375,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.resume:
             ignored = [f for f, v in (("--strategy", args.strategy), ("--benchmark", args.benchmark),
                                       ("--tasks", args.tasks), ("--preset", args.preset), ("--seed", args.seed),
-                                      ("--run-dir", args.run_dir), ("--set", args.set), ("--generator", args.generator),
+                                      ("--run-dir", args.run_dir), ("--generator", args.generator),
                                       ("--replay-ratio", args.replay_ratio), ("--ewc-lambda", args.ewc_lambda))
                        if v is not None and v != []]
             if ignored:
                 raise UsageError(f"--resume continues the run with its saved config.yaml; drop {', '.join(ignored)}")
-            jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume)]
+            jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume, args.set)]
             for cfg, _, _ in jobs:  # hardware may change across a resume; the method may not
                 for key, value in (("accelerator", args.accelerator), ("devices", args.devices),
                                    ("num_nodes", args.num_nodes)):

@@ -75,7 +75,7 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     finally:
         proc.wait()
     assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
-    assert main(["--resume", str(cut)]) == 0
+    assert main(["--resume", str(cut), "--set", "eval.workers=1"]) == 0  # where it runs may change on resume
     a, b = json.loads((ref / "metrics.json").read_text()), json.loads((cut / "metrics.json").read_text())
     assert a == b
     timing = json.loads((cut / "timing.json").read_text())  # the clock goes on across the kill
@@ -97,6 +97,15 @@ def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tm
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and accepted in err
+
+
+def test_resume_refuses_a_set_that_changes_what_the_run_computes(demo_cache, tmp_path, capsys):
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "config.yaml").write_text("seed: 1\n")
+    assert main(["--resume", str(run), "--set", "train.lr=1e-2"]) == 2
+    err = capsys.readouterr().err
+    assert "--set train.lr would change what it computes" in err and "trainer.threads" in err
 
 
 def test_nan_loss_stops_with_bucket_and_step(demo_cache, tmp_path, capsys):
