@@ -439,8 +439,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         from memory.plots import plot_curves
 
         plot_path = plot_sample(module, original, val_idx if len(val_idx) else train_idx, cfg, run_dir.path)
+        marks = ({f"evaluated weights (step {selected['step']})": selected["step"]}
+                 if cfg.train.select != "last" else None)
         curves_path = plot_curves({cfg.method: run_dir.path}, run_dir.path / "curves.png",
-                                  title=f"{cfg.task}, {cfg.method}, {cfg.preset} preset, seed {cfg.seed}")
+                                  title=f"{cfg.task}, {cfg.method}, {cfg.preset} preset, seed {cfg.seed}", marks=marks)
     metrics = {
         "success_rate": result["success_rate"],
         "eval": result,

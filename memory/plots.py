@@ -42,6 +42,8 @@ def plot_attention(
         length: its number of real steps ``T``.
         path: the PNG to write.
         title: figure title.
+        marks: ``{label: step}`` drawn as dotted vertical lines on every panel (e.g. the step whose weights a
+            ``train.select=val-loss`` run evaluated).
 
     Returns:
         ``path``.
@@ -113,7 +115,8 @@ def read_curves(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
     return {column: sorted(points.items()) for column, points in curves.items()}
 
 
-def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str = "") -> Path:
+def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str = "",
+                marks: Mapping[str, int] | None = None) -> Path:
     """Success rate, imitation loss, memory loss and held-out accuracy against the training step, one line per run.
 
     Args:
@@ -121,6 +124,8 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
             their last word (``"vanilla s1"``, ``"vanilla s2"``) share a colour and differ in line style.
         path: the PNG to write.
         title: figure title.
+        marks: ``{label: step}`` drawn as dotted vertical lines on every panel (e.g. the step whose weights a
+            ``train.select=val-loss`` run evaluated).
 
     Returns:
         ``path``.
@@ -146,6 +151,10 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
             if points:
                 ax.plot(*zip(*points), label=label, lw=1.1, marker="o" if column == "eval/success" else None, ms=3,
                         alpha=0.85, **style)
+    for label, step in (marks or {}).items():
+        for ax in axes[0]:
+            if ax.lines:
+                ax.axvline(step, color="0.35", linestyle=":", lw=1.0, label=label)
     for ax, (column, name) in zip(axes[0], CURVES):
         if not ax.lines:  # e.g. no rollouts during training when eval.every_n_epochs is 0 (the smoke preset)
             ax.text(0.5, 0.5, f"{column} not logged", ha="center", va="center", fontsize=8, color="0.4",
@@ -158,7 +167,7 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
         if column in ("eval/success", "val/acc"):
             ax.set_ylim(-0.02, 1.02)
     with_lines = [ax for ax in axes[0] if ax.lines]
-    if len(runs) > 1 and with_lines:
+    if (len(runs) > 1 or marks) and with_lines:
         with_lines[0].legend(fontsize=7)
     if title:
         fig.suptitle(title, fontsize=10)
