@@ -178,6 +178,11 @@ def _quiet_lightning():
             lg.setLevel(level)
 
 
+def _progress(trainer: pl.Trainer) -> bool:
+    """Show progress bars for the strategy's own long work (generator training) when the run shows its own."""
+    return trainer.is_global_zero and trainer.progress_bar_callback is not None
+
+
 def _write_json(path: Path, data: Any) -> None:
     from configs import write_json_atomic
 
@@ -365,9 +370,13 @@ class ReplayStrategy(Strategy):
         from lifelong.generative import train_generator
 
         work = self._bucket_dir(trainer, k) / f"{tag}-train"
+        if trainer.is_global_zero:
+            print(f"[{self.name}] bucket {k + 1}: training the {tag} for {steps} steps on {data.shape[0]} samples",
+                  flush=True)
         with _quiet_lightning():
             gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
-                                  accelerator=_accelerator(learner), progress=False, ckpt_every=self.ckpt_every)
+                                  accelerator=_accelerator(learner), progress=_progress(trainer),
+                                  ckpt_every=self.ckpt_every)
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- bucket events ------------------------------------------------------------------------------------------
@@ -475,7 +484,11 @@ class ReplayStrategy(Strategy):
             work.mkdir()
             _write_json(sig_path, signature)
         parts = []
-        for c, start in enumerate(range(0, units.shape[0], self.generation_chunk)):
+        from tqdm.auto import tqdm
+
+        starts = range(0, units.shape[0], self.generation_chunk)
+        for c, start in enumerate(tqdm(starts, desc=f"[{self.name}] bucket {k + 1}: replay", unit="chunk",
+                                       disable=not _progress(trainer), leave=False)):
             path = work / f"chunk-{c:05d}"
             if path.is_dir():
                 parts.append(load_tensordict(path))
