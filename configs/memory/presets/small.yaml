@@ -39,11 +39,12 @@ per_task:
   # 84x84 multiply-adds), the thesis' settings otherwise. Mortar Mayhem: 8, 9 or 10 commands drawn at every reset
   # (thesis: always 10; with a fixed count each command's frame sits at a fixed offset that the small vanilla
   # Transformer's positional code finds on its own, and it solved the task too), 1,000 demonstrations (thesis
-  # 4,000), 135 epochs for both methods (2,025 steps of 64). Seed 1: AttentionTuner off the plateau at about step
-  # 800, 85.5% at 1,049 and 92.5-95% from 1,274 (final weights 87.9%, 1,000 trials; train.lr_schedule=cosine did
-  # worse: 68.1%); vanilla 0-2.5% throughout, final 0.8% (it memorises the demonstrations). Mystery
-  # Path: the thesis' 4,000 demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither
-  # calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env is a process of its own.
+  # 4,000), 135 epochs for both methods (2,025 steps of 64), evaluated at the epoch with the lowest held-out
+  # imitation loss. AttentionTuner: 96.3% (seed 1) and 97.4% (seed 2), 1,000 trials; with the last weights seed 1
+  # had 87.9% (train.lr_schedule=cosine: 68.1%); vanilla, last weights, seed 1: 0.8% (it memorises the
+  # demonstrations). Mystery Path: the thesis' 4,000 demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis
+  # 40,000), 10 epochs (neither calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env
+  # is a process of its own.
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
     train: {epochs: 135, select: val-loss}  # the final weights of seed 1 sat in a held-out loss spike (0.0055 against
