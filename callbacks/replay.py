@@ -45,6 +45,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 import lightning.pytorch as pl
 import torch
 from tensordict import TensorDict
+from tqdm.auto import tqdm
 
 from configs import ConfigError, UsageError, check_choice
 from lifelong.data import (
@@ -484,8 +485,6 @@ class ReplayStrategy(Strategy):
             work.mkdir()
             _write_json(sig_path, signature)
         parts = []
-        from tqdm.auto import tqdm
-
         starts = range(0, units.shape[0], self.generation_chunk)
         for c, start in enumerate(tqdm(starts, desc=f"[{self.name}] bucket {k + 1}: replay", unit="chunk",
                                        disable=not _progress(trainer), leave=False)):

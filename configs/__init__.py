@@ -10,7 +10,7 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 """
 
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
-from configs.errors import ConfigError, UsageError, check_choice
+from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides
 from configs.run import RunFolder, make_loggers, quiet_library_notices, write_json_atomic
 
 __all__ = [
@@ -19,6 +19,7 @@ __all__ = [
     "RunFolder",
     "UsageError",
     "check_choice",
+    "check_resume_overrides",
     "compose",
     "deep_merge",
     "from_dict",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 
 
 class UsageError(ValueError):
@@ -32,3 +32,20 @@ def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
     if value not in accepted:
         raise UsageError(f"unknown {what} {value!r}; accepted: {', '.join(accepted)}")
     return value
+
+
+def check_resume_overrides(overrides: Sequence[str], accepted: Iterable[str]) -> None:
+    """Refuse ``--set key=value`` items of a resumed run whose key is not in ``accepted`` (hardware keys only).
+
+    Raises:
+        UsageError: naming the key and the accepted ones.
+
+    Examples:
+        >>> check_resume_overrides(["train.threads=1"], ["train.threads"])
+    """
+    accepted = sorted(accepted)
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        if key not in accepted:
+            raise UsageError(f"--resume continues the run with its saved config; --set {key} would change what it "
+                             f"computes (a resumed run accepts only {', '.join(accepted)})")

@@ -27,6 +27,7 @@ from configs import (
     RunFolder,
     UsageError,
     check_choice,
+    check_resume_overrides,
     compose,
     from_dict,
     make_loggers,
@@ -336,11 +337,7 @@ RESUME_KEYS = frozenset({"trainer.threads", "trainer.progress_bar", "eval.worker
 
 
 def _resume(path: str, overrides: Sequence[str] = ()) -> list[tuple[LifelongConfig, RunFolder]]:
-    for item in overrides:
-        key = item.split("=", 1)[0].strip()
-        if key not in RESUME_KEYS:
-            raise UsageError(f"--resume continues the run with its saved config.yaml; --set {key} would change what "
-                             f"it computes (a resumed run accepts only {', '.join(sorted(RESUME_KEYS))})")
+    check_resume_overrides(overrides, RESUME_KEYS)
     root = Path(path)
     if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
         subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=_natural_key)

@@ -28,6 +28,7 @@ from configs import (
     RunFolder,
     UsageError,
     check_choice,
+    check_resume_overrides,
     compose,
     load_yaml,
     quiet_library_notices,
@@ -183,7 +184,6 @@ class MemoryConfig:
         self.epochs()
 
 
-
 def _get(obj: Any, dotted: str) -> Any:
     for part in dotted.split("."):
         obj = getattr(obj, part)
@@ -212,11 +212,7 @@ def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] 
         UsageError: an override of any other key (naming it and the accepted ones).
         ConfigError: a malformed saved config or override value, naming the key.
     """
-    for item in overrides:
-        key = item.split("=", 1)[0].strip()
-        if key not in RESUME_KEYS:
-            raise UsageError(f"--resume continues the run with its saved config; --set {key} would change what it "
-                             f"computes (a resumed run accepts only {', '.join(sorted(RESUME_KEYS))})")
+    check_resume_overrides(overrides, RESUME_KEYS)
     extra = {"train": {"accelerator": accelerator}} if accelerator is not None else {}
     cfg = compose(MemoryConfig, [saved, extra], overrides=list(overrides))
     cfg.validate()
@@ -419,7 +415,8 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     selected = {"by": cfg.train.select, "step": int(trainer.global_step)}
     if cfg.train.select == "val-loss":
         selected.update(load_best(module, run_dir.checkpoints / "best.ckpt"))
-    # Final numbers are recomputed from the final weights, so they are the same whether or not the run was resumed.
+    # Final numbers are recomputed from the evaluated weights (the last, or best.ckpt's), so they are the same
+    # whether or not the run was resumed.
     module.eval()
     final_val: dict[str, float] = {}
     if val_loader is not None:

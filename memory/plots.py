@@ -42,8 +42,6 @@ def plot_attention(
         length: its number of real steps ``T``.
         path: the PNG to write.
         title: figure title.
-        marks: ``{label: step}`` drawn as dotted vertical lines on every panel (e.g. the step whose weights a
-            ``train.select=val-loss`` run evaluated).
 
     Returns:
         ``path``.
