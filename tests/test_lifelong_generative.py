@@ -376,3 +376,29 @@ def test_a_later_task_outside_the_first_tasks_spread_is_still_generated(tmp_path
     apart = energy_distance(task(0, 500)["observation"], held_out["observation"])
     q = gen.replay_quality(held_out, seed=0)
     assert q["energy_distance"] < 0.1 * apart, (q, apart)
+
+
+def test_task_normaliser_keeps_one_scale_per_task_and_samples_with_it():
+    # normalise="task": each task's rows get their own mean/std (a task absent from the data gets the statistics of
+    # all rows), and a sample for task k is denormalised with task k's statistics.
+    g = torch.Generator().manual_seed(0)
+    obs = torch.cat([torch.randn(300, 2, generator=g) * 0.1, torch.randn(200, 2, generator=g) * 3 + 10])
+    task = torch.cat([torch.zeros(300), torch.ones(200)]).long()
+    gen = Generator(smoke_cfg(normalise="task", clip_denoised=False), obs_dim=2, num_tasks=3, max_timestep=10)
+    assert tuple(gen.obs_mean.shape) == (3, 2)
+    gen.fit_normaliser(obs, task)
+    for k, rows in ((0, obs[:300]), (1, obs[300:]), (2, obs)):
+        assert torch.allclose(gen.obs_mean[k], rows.mean(0), atol=1e-5)
+        assert torch.allclose(gen.obs_std[k], rows.std(0, unbiased=False).clamp_min(0.01), atol=1e-5)
+    z = gen.normalise(obs, task)
+    assert z[:300].std(0).sub(1).abs().max() < 0.01 and z[300:].std(0).sub(1).abs().max() < 0.01
+    assert torch.allclose(gen.denormalise(z, task), obs, atol=1e-4)
+    cond = TensorDict({"timestep": torch.zeros(8, dtype=torch.long), "task": torch.tensor([0, 1] * 4)}, batch_size=[8])
+    before = gen.sample(condition=cond, seed=3)["observation"]
+    gen.obs_mean[1] += 100.0  # moves task 1's samples, and only them, by exactly that
+    after = gen.sample(condition=cond, seed=3)["observation"]
+    assert torch.allclose(after[0::2], before[0::2]) and torch.allclose(after[1::2] - before[1::2], torch.full((4, 2), 100.0))
+    with pytest.raises(ValueError, match="task ids"):
+        gen.fit_normaliser(obs, force=True)
+    with pytest.raises(ConfigError, match="task_conditioned"):
+        smoke_cfg(normalise="task", task_conditioned=False)

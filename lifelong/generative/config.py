@@ -19,7 +19,7 @@ from configs.errors import ConfigError
 BACKBONES = ("diffusion", "gan")
 LOSSES = ("l2", "l1")
 SAMPLERS = ("ancestral", "ddim")
-NORMALISERS = ("standard", "none")
+NORMALISERS = ("standard", "task", "none")
 
 
 @dataclass
@@ -47,7 +47,9 @@ class GeneratorConfig:
         sample_batch: samples per chunk of the batched sampler.
         normalise: ``"standard"``: per-dimension mean/std from :meth:`Generator.fit_normaliser`, std floored at
             ``std_floor``, refitted at every bucket on what the generator trains on (real plus replay);
-            ``"none"``: raw states (the reference code).
+            ``"task"``: the same, one mean/std per task (needs ``task_conditioned``: sampling a task
+            denormalises with its own statistics), so each task's states fill the unit range whatever the spread
+            between tasks; ``"none"``: raw states (the reference code).
         std_floor: the smallest std used by the normaliser (raw units).
         unet_dim, unet_mults, unet_kernel, unet_groups: U-net base width, channel multipliers per level (4 levels
             in the thesis), temporal kernel size and GroupNorm groups.
@@ -90,7 +92,7 @@ class GeneratorConfig:
     ema_every: int = 10
     ema_start: int = 2000
     sample_batch: int = 4096
-    normalise: Literal["standard", "none"] = "standard"
+    normalise: Literal["standard", "task", "none"] = "standard"
     std_floor: float = 0.1
     unet_dim: int = 128
     unet_mults: tuple[int, ...] = (1, 2, 4, 8)
@@ -116,6 +118,9 @@ class GeneratorConfig:
         choice("loss", LOSSES)
         choice("sampler", SAMPLERS)
         choice("normalise", NORMALISERS)
+        if self.normalise == "task" and not self.task_conditioned:
+            raise ConfigError("generator option normalise='task' needs task_conditioned: true (sampling a task "
+                              "denormalises with that task's statistics)")
         for key in ("betas", "gan_betas", "unet_mults", "gan_hidden", "gan_critic_hidden"):
             value = getattr(self, key)
             if not isinstance(value, (list, tuple)):

@@ -84,8 +84,9 @@ class Generator(pl.LightningModule):
         self.meta = dict(meta or {})
         self.save_hyperparameters({"cfg": cfg.to_dict(), "obs_dim": self.obs_dim, "num_tasks": self.num_tasks,
                                    "max_timestep": self.max_timestep, "meta": self.meta})
-        self.register_buffer("obs_mean", torch.zeros(self.obs_dim))
-        self.register_buffer("obs_std", torch.ones(self.obs_dim))
+        stats = (self.num_tasks, self.obs_dim) if cfg.normalise == "task" else (self.obs_dim,)
+        self.register_buffer("obs_mean", torch.zeros(stats))
+        self.register_buffer("obs_std", torch.ones(stats))
         self.register_buffer("norm_fitted", torch.tensor(False))
         self.register_buffer("data_lo", torch.zeros(self.obs_dim))  # raw range trained on so far (x0 clipping)
         self.register_buffer("data_hi", torch.zeros(self.obs_dim))
@@ -129,9 +130,13 @@ class Generator(pl.LightningModule):
                 raise ValueError(f"generator checkpoint is for {key}={mine[key]!r}, this run has {key}={value!r}")
 
     # -- normalisation ----------------------------------------------------------------------------------------
-    def fit_normaliser(self, observations: torch.Tensor, *, force: bool = False) -> None:
+    def fit_normaliser(self, observations: torch.Tensor, task: torch.Tensor | None = None, *,
+                       force: bool = False) -> None:
         """Per-dimension mean/std (std floored at ``cfg.std_floor``) of ``observations`` (``[N, obs_dim]`` or
         ``[N, W, obs_dim]``): a no-op once fitted unless ``force``, and for ``normalise="none"``.
+
+        ``normalise="task"`` fits one mean/std per task from the rows of ``task`` (``[N]``, required then); a
+        task with no rows gets the statistics of all rows, so sampling it still lands in the seen range.
 
         :func:`~lifelong.generative.train_generator` refits it (``force``) at the start of every call, on that
         call's data: in a task stream, a bucket's real states plus the replay of every earlier task. Statistics
@@ -144,20 +149,52 @@ class Generator(pl.LightningModule):
         x = observations.reshape(-1, observations.shape[-1]).to(self.obs_mean.device, torch.float32)
         if x.shape[-1] != self.obs_dim:
             raise ValueError(f"observations have {x.shape[-1]} dimensions, the generator {self.obs_dim}")
-        self.obs_mean.copy_(x.mean(0))
-        self.obs_std.copy_(x.std(0, unbiased=False).clamp_min(self.cfg.std_floor))
+        floor = self.cfg.std_floor
+        mean, std = x.mean(0), x.std(0, unbiased=False).clamp_min(floor)
+        if self.cfg.normalise == "task":
+            if task is None:
+                raise ValueError("normalise='task' fits one mean/std per task: pass the rows' task ids")
+            rows = observations.shape[0]
+            k = task.reshape(-1).long().to(x.device)
+            if k.numel() != rows:
+                raise ValueError(f"{k.numel()} task ids for {rows} observations")
+            self._check_range("task", k, self.num_tasks)
+            k = k.repeat_interleave(x.shape[0] // rows)  # one id per frame of a window
+            for i in range(self.num_tasks):
+                xi = x[k == i]
+                self.obs_mean[i].copy_(xi.mean(0) if len(xi) else mean)
+                self.obs_std[i].copy_(xi.std(0, unbiased=False).clamp_min(floor) if len(xi) else std)
+        else:
+            self.obs_mean.copy_(mean)
+            self.obs_std.copy_(std)
         self.norm_fitted.fill_(True)
 
-    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+    def _stats(self, task: torch.Tensor | None, ndim: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std broadcastable against an ``ndim``-dimensional batch (per row for ``normalise="task"``)."""
+        if self.cfg.normalise != "task":
+            return self.obs_mean, self.obs_std
+        if task is None:
+            raise ValueError("normalise='task' needs the rows' task ids")
+        k = task.long().to(self.obs_mean.device)
+        shape = (k.shape[0],) + (1,) * (ndim - 2) + (self.obs_dim,)
+        return self.obs_mean[k].view(shape), self.obs_std[k].view(shape)
+
+    def normalise(self, obs: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """Raw states to the generator's unit scale (``task``: the rows' task ids, needed by ``"task"``)."""
         if self.cfg.normalise == "none":
             return obs
         if not bool(self.norm_fitted):
             raise RuntimeError("the generator's normaliser is not fitted: call fit_normaliser(observations) first "
                                "(train_generator does it on its first data)")
-        return (obs - self.obs_mean) / self.obs_std
+        mean, std = self._stats(task, obs.dim())
+        return (obs - mean) / std
 
-    def denormalise(self, x: torch.Tensor) -> torch.Tensor:
-        return x if self.cfg.normalise == "none" else x * self.obs_std + self.obs_mean
+    def denormalise(self, x: torch.Tensor, task: torch.Tensor | None = None) -> torch.Tensor:
+        """The inverse of :meth:`normalise`."""
+        if self.cfg.normalise == "none":
+            return x
+        mean, std = self._stats(task, x.dim())
+        return x * std + mean
 
     def update_range(self, observations: torch.Tensor) -> None:
         """Widen the per-dimension (raw) range of the data seen so far, used to clip predicted x0."""
@@ -169,13 +206,16 @@ class Generator(pl.LightningModule):
         self.data_hi.copy_(hi)
         self.range_seen.fill_(True)
 
-    def _clip_bounds(self) -> tuple[torch.Tensor, torch.Tensor] | None:
+    def _clip_bounds(self, task: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor] | None:
         if not self.cfg.clip_denoised or not bool(self.range_seen):
             return None
-        lo, hi = self.normalise(self.data_lo), self.normalise(self.data_hi)
+        lo, hi = self.data_lo.view(1, 1, -1), self.data_hi.view(1, 1, -1)
+        if self.cfg.normalise == "task":
+            rows = 1 if task is None else task.shape[0]
+            lo, hi = lo.expand(rows, 1, -1), hi.expand(rows, 1, -1)
+        lo, hi = self.normalise(lo, task), self.normalise(hi, task)
         margin = 0.1 * (hi - lo).clamp_min(1e-3)
-        shape = (1, 1, self.obs_dim)
-        return (lo - margin).view(shape), (hi + margin).view(shape)
+        return lo - margin, hi + margin
 
     # -- batches ----------------------------------------------------------------------------------------------
     def check_batch(self, batch: TensorDict) -> TensorDict:
@@ -215,7 +255,7 @@ class Generator(pl.LightningModule):
         return t, k
 
     def _x0(self, batch: TensorDict) -> torch.Tensor:
-        x = self.normalise(batch[OBS].float())
+        x = self.normalise(batch[OBS].float(), task_column(batch))
         return x.reshape(x.shape[0], self.cfg.window, self.obs_dim)
 
     # -- loss ------------------------------------------------------------------------------------------------
@@ -392,11 +432,11 @@ class Generator(pl.LightningModule):
             if cfg.backbone == "diffusion":
                 x = self.diffusion.sample(lambda x_t, s, t=t, k=k: self.ema(x_t, s, t, k), (b, cfg.window, self.obs_dim),
                                           sampler=cfg.sampler, steps=cfg.sample_steps, generator=gen, device=dev,
-                                          clip=self._clip_bounds())
+                                          clip=self._clip_bounds(k))
             else:
                 z = torch.randn(b, cfg.gan_noise_dim, generator=gen, device=dev)
                 x = self.gen(z, t, k).reshape(b, cfg.window, self.obs_dim)
-            outs.append(self.denormalise(x))
+            outs.append(self.denormalise(x, k))
         self.train(was_training)
         obs = torch.cat(outs) if outs else torch.zeros(0, cfg.window, self.obs_dim, device=dev)
         if cfg.window == 1:

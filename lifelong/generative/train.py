@@ -30,7 +30,7 @@ from tensordict import TensorDict
 
 from lifelong.data import derive_seed
 from lifelong.generative.module import Generator
-from lifelong.generative.windows import OBS, TASK, TIMESTEP
+from lifelong.generative.windows import OBS, TASK, TIMESTEP, task_column
 
 CKPT_NAME = "last.ckpt"
 _STATE_KEY = "train_generator"
@@ -188,7 +188,7 @@ def train_generator(
             return generator.to(device).eval()
     else:
         generator.to("cpu")
-        generator.fit_normaliser(data[OBS], force=True)  # every call: this bucket's real states and all replay
+        generator.fit_normaliser(data[OBS], task_column(data), force=True)  # every call: this bucket's real states and all replay
         generator.update_range(data[OBS])
     if steps == 0:
         return generator.to(device).eval()

@@ -11,6 +11,7 @@ strategy_options:
     quality_demos: 10
     generator_config:
       loss: l2
+      normalise: task          # one mean/std per task (a state's scale within its task, not between tasks)
     dynamics:
       hidden: 512
       layers: 3

@@ -10,3 +10,4 @@ strategy_options:
     generator_config:
       window: 1
       loss: l2
+      normalise: task          # one mean/std per task (a state's scale within its task, not between tasks)

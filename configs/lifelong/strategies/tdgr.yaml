@@ -13,3 +13,4 @@ strategy_options:
     generator_config:
       window: 1                # thesis: single states s_j given j; the reference code used 16-frame windows
       loss: l2                 # thesis equation; l1 is the reference code's
+      normalise: task          # one mean/std per task (a state's scale within its task, not between tasks)
