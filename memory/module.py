@@ -190,9 +190,12 @@ class MemoryImitation(pl.LightningModule):
     def configure_optimizers(self) -> torch.optim.Optimizer | dict[str, Any]:
         hp = self.hparams
         kwargs: dict[str, Any] = {}
-        # fused Adam is several times faster per step on the CPU here (CONVENTIONS, speed habits)
+        # fused Adam is several times faster per step on the CPU here (CONVENTIONS, speed habits); Lightning
+        # refuses to clip the gradients of a fused optimiser under mixed precision, so that case uses foreach
+        trainer = self._trainer
+        clipped_mixed = trainer is not None and bool(trainer.gradient_clip_val) and "mixed" in str(trainer.precision)
         if self.device.type in ("cpu", "cuda"):
-            kwargs["fused"] = True
+            kwargs["fused" if not clipped_mixed else "foreach"] = True
         opt = torch.optim.Adam(
             self.parameters(), lr=hp.lr, betas=tuple(hp.betas), eps=hp.eps, weight_decay=hp.weight_decay, **kwargs
         )

@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import signal
+import math
 import subprocess
 import sys
 import time
@@ -160,6 +161,19 @@ def test_cosine_schedule_anneals_the_lr_to_zero_by_the_last_step(env, uninterrup
     constant = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     lr = yaml.safe_load((uninterrupted / "config.yaml").read_text())["train"]["lr"]
     assert constant["optimizer_states"][0]["param_groups"][0]["lr"] == lr and not constant["lr_schedulers"]
+
+
+def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
+    # Lightning refuses to clip a fused optimiser's gradients under mixed precision; the module then uses foreach.
+    run = tmp_path / "bf16"
+    out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
+                "--set", "train.epochs=2", "--set", "train.precision=bf16-mixed", "--set", "train.gradient_clip_val=1.0",
+                "--set", "eval.trials=0", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    ckpt = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
+    group = ckpt["optimizer_states"][0]["param_groups"][0]
+    assert ckpt["global_step"] > 0 and group["foreach"] and not group["fused"]
+    assert math.isfinite(_metrics(run)["val_loss_il"])
 
 
 def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, tmp_path):
