@@ -75,7 +75,7 @@ class TrainerConfig:
     num_nodes: int = 1
     precision: str = "32-true"
     strategy: str = "auto"  # "auto" becomes "ddp" when devices * num_nodes > 1
-    progress_bar: bool = True
+    progress_bar: bool | None = None  # None: when stderr is a terminal (a background run's log stays readable)
     threads: int | None = None  # torch intra-op threads; None leaves torch's default
 
 

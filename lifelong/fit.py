@@ -103,6 +103,11 @@ def build_stream(cfg: LifelongConfig, strategies: Sequence[Strategy]) -> Stream:
     return stream
 
 
+def show_progress(cfg: LifelongConfig) -> bool:
+    """Progress bars on: ``trainer.progress_bar``, or by default when stderr is a terminal."""
+    return sys.stderr.isatty() if cfg.trainer.progress_bar is None else bool(cfg.trainer.progress_bar)
+
+
 def demonstrations(cfg: LifelongConfig, task_names: Sequence[str], *, progress: bool = True) -> dict[int, TensorDict]:
     d = cfg.data
     return load_demonstrations(
@@ -162,7 +167,7 @@ def fit_stream(
     if cfg.trainer.threads:
         torch.set_num_threads(cfg.trainer.threads)
     if demos is None:
-        demos = demonstrations(cfg, stream.task_names)
+        demos = demonstrations(cfg, stream.task_names, progress=show_progress(cfg))
     learner = make_learner(cfg, stream.num_tasks)
     dispatcher = StreamDispatcher(
         stream, seed=cfg.seed, checkpoint_dir=run.checkpoints, artifact_root=run.path / "strategy_state"
@@ -191,7 +196,7 @@ def fit_stream(
             last_checkpoint_callback(run.checkpoints),
         ],
         plugins=[AtomicCheckpointIO()],
-        enable_progress_bar=cfg.trainer.progress_bar,
+        enable_progress_bar=show_progress(cfg),
         enable_model_summary=False,
         log_every_n_steps=cfg.train.log_every_n_steps,
         num_sanity_val_steps=0,
