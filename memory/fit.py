@@ -19,6 +19,7 @@ import dataclasses
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -359,6 +360,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     # (measured by the lifelong runs here); flushing them to zero changes nothing that matters.
     torch.set_flush_denormal(True)
     started = time.time()
+    on_cpu = cfg.train.accelerator == "cpu" or (cfg.train.accelerator == "auto" and not torch.cuda.is_available())
+    if "bf16" in str(cfg.train.precision) and on_cpu and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+        warnings.warn(f"train.precision={cfg.train.precision!r} on a CPU without native bfloat16 (AVX512-BF16 or "
+                      "AMX): it is emulated and slower than 32-true here; set train.precision=32-true", stacklevel=1)
     interactive = sys.stderr.isatty() if cfg.train.progress_bar is None else cfg.train.progress_bar
     ds, original, data_info = prepare_data(cfg, progress=interactive)
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
