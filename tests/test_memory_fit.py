@@ -52,6 +52,9 @@ def test_presets_resolve_to_the_thesis_settings():
     assert (small.model.dropout, small.train.gradient_clip_val) == (0.0, 1.0)
     assert (at.model.dropout, at.train.gradient_clip_val) == (0.1, None)
     assert not at.tuner.self_pairs and not small.tuner.self_pairs  # off in every preset (memory/tokens.py)
+    mm = [build_config(task="mortar-mayhem", method=m, preset="small") for m in ("attention-tuner", "vanilla")]
+    assert [(c.epochs(), c.train.precision, c.train.select) for c in mm] == [(200, "bf16-mixed", "val-loss")] * 2
+    assert at.train.precision == "32-true"  # the paper preset keeps full precision
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
 

@@ -39,17 +39,18 @@ per_task:
   # 84x84 multiply-adds), the thesis' settings otherwise. Mortar Mayhem: 8, 9 or 10 commands drawn at every reset
   # (thesis: always 10; with a fixed count each command's frame sits at a fixed offset that the small vanilla
   # Transformer's positional code finds on its own, and it solved the task too), 1,000 demonstrations (thesis
-  # 4,000), 135 epochs for both methods (2,025 steps of 64), evaluated at the epoch with the lowest held-out
-  # imitation loss. AttentionTuner: 96.3% (seed 1) and 97.4% (seed 2), 1,000 trials; with the last weights seed 1
-  # had 87.9% (train.lr_schedule=cosine: 68.1%); vanilla, last weights, seed 1: 0.8% (it memorises the
-  # demonstrations). Mystery Path: the thesis' 4,000 demonstrations, 30 epochs; Searing Spotlights: 10,000 (thesis
-  # 40,000), 10 epochs (neither calibrated: seed 1 reached 49.5% and 2.6%, see the README). eval.wave 16: each env
-  # is a process of its own.
+  # 4,000), 200 epochs for both methods (3,000 steps of 64) in bfloat16 mixed precision (1.5x faster a step on
+  # this CPU's AMX; memory.fit warns where the CPU would emulate it), evaluated at the epoch with the lowest
+  # held-out imitation loss. At 135 epochs in 32-bit AttentionTuner reached 96.3% (seed 1) and 97.4% (seed 2) but
+  # 74.4% (seed 3, still improving); seed 3 at 200 epochs, bf16: 91.3%. Vanilla at 135 epochs, seed 1: 0.4% (it
+  # memorises the demonstrations). See the README. Mystery Path: the thesis' 4,000 demonstrations, 30 epochs;
+  # Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1 reached 49.5% and 2.6%, see
+  # the README). eval.wave 16: each env is a process of its own.
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
-    train: {epochs: 135, select: val-loss}  # the final weights of seed 1 sat in a held-out loss spike (0.0055 against
-                                            # 0.0007-0.0012 a few epochs before; 87.9%, with 93-96% at most other
-                                            # checkpoints): evaluate the epoch with the lowest held-out imitation loss
+    train: {epochs: 200, precision: bf16-mixed, select: val-loss}  # val-loss: the final weights of seed 1 (135
+                                            # epochs) sat in a held-out loss spike (0.0055 against 0.0007-0.0012 a
+                                            # few epochs before; 87.9%, with 93-96% at most other checkpoints)
     eval: {wave: 16}
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 42}}
