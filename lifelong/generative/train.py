@@ -188,7 +188,8 @@ def train_generator(
             return generator.to(device).eval()
     else:
         generator.to("cpu")
-        generator.fit_normaliser(data[OBS], task_column(data), force=True)  # every call: this bucket's real states and all replay
+        # every call: this bucket's real states and all replay (per task for normalise='task')
+        generator.fit_normaliser(data[OBS], task_column(data), force=True)
         generator.update_range(data[OBS])
     if steps == 0:
         return generator.to(device).eval()
