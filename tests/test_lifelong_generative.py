@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 
 import lightning.pytorch as pl
 import pytest
@@ -402,3 +403,34 @@ def test_task_normaliser_keeps_one_scale_per_task_and_samples_with_it():
         gen.fit_normaliser(obs, force=True)
     with pytest.raises(ConfigError, match="task_conditioned"):
         smoke_cfg(normalise="task", task_conditioned=False)
+
+
+def test_a_denoiser_narrower_than_the_state_warns():
+    # Its first level would be a rank bottleneck between x_t and the noise estimate (the small preset's first
+    # width, 32 channels for Meta-World's 39 dimensions, left the replay over-dispersed).
+    with pytest.warns(UserWarning, match="rank-8 bottleneck.*unet_dim >= 12"):
+        Generator(smoke_cfg(unet_dim=8, unet_groups=4), obs_dim=12, num_tasks=2, max_timestep=10)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Generator(smoke_cfg(unet_dim=16), obs_dim=12, num_tasks=2, max_timestep=10)
+
+
+def test_samples_keep_the_spread_of_many_dimensional_states_within_a_timestep(tmp_path):
+    # States of 12 dimensions on a curve through the timesteps, each with a small spread around it: the replay
+    # must keep that spread, not leave noise in some dimensions (what a too-narrow denoiser does).
+    torch.manual_seed(0)
+    g = torch.Generator().manual_seed(0)
+    n, d = 3000, 12
+    t = torch.randint(0, 10, (n,), generator=g)
+    phase = torch.arange(d) * 0.7
+    centre = lambda j: torch.sin(j[:, None].float() * 0.6 + phase)
+    obs = centre(t) + 0.05 * torch.randn(n, d, generator=g)
+    data = TensorDict({"observation": obs, "timestep": t, "task": torch.zeros(n, dtype=torch.long)}, batch_size=[n])
+    gen = Generator(smoke_cfg(unet_dim=32, diffusion_steps=1000), obs_dim=d, num_tasks=2, max_timestep=10)
+    train_generator(gen, data, steps=2000, ckpt_dir=tmp_path, seed=0, progress=False)
+    cond = data[:1000].select("timestep", "task")
+    s = gen.sample(condition=cond, seed=1)["observation"]
+    spread = (s - centre(cond["timestep"])).pow(2).mean().sqrt()
+    # The data's own spread is 0.05; this short training reaches about 0.14 (10 DDIM steps), where a denoiser of
+    # width 8 (a rank-8 bottleneck for 12 dimensions) stays near 0.7, the noise it cannot remove.
+    assert spread < 0.2, spread

@@ -303,7 +303,7 @@ def test_generator_of_another_observation_size_is_refused(cache, tmp_path, capsy
     from lifelong.generative import Generator, GeneratorConfig
 
     meta = {"benchmark": "custom", "tasks": ["hammer-v3", "push-wall-v3"], "obs_dim": 10, "strategy": "tdgr"}
-    gen = Generator(GeneratorConfig(unet_dim=8, unet_groups=4), obs_dim=10, num_tasks=2, max_timestep=200, meta=meta)
+    gen = Generator(GeneratorConfig(unet_dim=12, unet_groups=4), obs_dim=10, num_tasks=2, max_timestep=200, meta=meta)
     path = gen.save(tmp_path / "small-obs.ckpt")
     code = fit.main(args(cache, tmp_path, "tdgr", "--set", f"strategy_options.tdgr.generator_checkpoint={path}",
                          "--run-dir", str(tmp_path / "run")))

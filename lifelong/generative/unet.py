@@ -24,6 +24,7 @@ so any window length works without padding.
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 import torch.nn.functional as F
@@ -138,6 +139,16 @@ class TemporalUnet(nn.Module):
     ) -> None:
         super().__init__()
         self.obs_dim, self.window, self.num_tasks = int(obs_dim), int(window), int(num_tasks)
+        if dim * mults[0] < self.obs_dim:
+            # Every path from x_t to the output passes the first level's dim * mults[0] channels a frame, so the
+            # network's map from x_t to its noise estimate has at most that rank. At high noise eps is about x_t,
+            # and the dimensions it cannot carry keep their noise through sampling: over-dispersed samples (with
+            # 32 channels for Meta-World's 39 dimensions, an eps error of 0.29 at diffusion step 950 on a plain
+            # Gaussian, where 64 channels reach 0.006).
+            warnings.warn(f"denoiser width {dim * mults[0]} (unet_dim {dim} x unet_mults[0] {mults[0]}) is below the "
+                          f"state size {self.obs_dim}: its first level is a rank-{dim * mults[0]} bottleneck, so it "
+                          f"cannot remove the noise in every state dimension and samples stay over-dispersed; use "
+                          f"unet_dim >= {math.ceil(self.obs_dim / mults[0])}", UserWarning, stacklevel=2)
         self.timestep_conditioned, self.task_conditioned = bool(timestep_conditioned), bool(task_conditioned)
         k = 0 if self.window == 1 else int(kernel)  # 0: the window-1 linear layout
         self.diff_mlp = nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(),

@@ -23,15 +23,16 @@ strategy_overrides:
     strategy_options:
       ewc:
         max_samples: 2048
-  # tdgr/dgr/cril: the thesis' U-net at a quarter of its width (unet_dim 32) trained 5,000 steps per bucket at
-  # batch 256 and lr 1e-3 (plus 5,000 warm-up steps on the first), sampled with 10 deterministic DDIM steps; the
-  # learner keeps the preset's 30 epochs at lr 1e-3. Calibration on this machine: 3,000 generator steps were
-  # too few (a throwaway prototype).
+  # tdgr/dgr/cril: the thesis' U-net at half its width (unet_dim 64) trained 5,000 steps per bucket at batch 256
+  # and lr 1e-3 (plus 5,000 warm-up steps on the first), sampled with 10 deterministic DDIM steps; the learner keeps
+  # the preset's 30 epochs at lr 1e-3. Calibration on this machine: 3,000 generator steps were too few (a throwaway
+  # prototype); a quarter of the width (unet_dim 32) is narrower than the 39 state dimensions, a rank bottleneck
+  # that left the replay about 15 times as spread within a timestep as the real states.
   tdgr:
     strategy_options:
       tdgr:
         generator_config: &small_generator
-          unet_dim: 32
+          unet_dim: 64
           batch_size: 256
           lr: 1.0e-3
           steps_per_task: 5000

@@ -23,14 +23,16 @@ strategy_overrides:
     # CW20 needs 20 slots: the 4-action output layer of a 64-wide net (256 weights) holds only 17 at prune 0.75.
     train:
       hidden: 128
-  # tdgr/dgr/cril: a tiny generator (4-level U-net of width 8, 6-layer GAN of width 32) trained a few dozen steps,
+  # tdgr/dgr/cril: a tiny generator (4-level U-net of width 40 at every level, just above the 39 state dimensions so
+  # its first level is no bottleneck; 6-layer GAN of width 32) trained a few dozen steps,
   # DDIM with 4 denoising steps, 2 held-out demonstrations per task for the replay-quality curve.
   tdgr:
     strategy_options:
       tdgr:
         quality_demos: 2
         generator_config: &smoke_generator
-          unet_dim: 8
+          unet_dim: 40
+          unet_mults: [1, 1, 1, 1]
           unet_groups: 4
           steps_per_task: 30
           warmup_steps: 30
