@@ -3,7 +3,7 @@
 same network, loss, batch size and fused Adam. Ratios are measured in one run, so shared-machine load affects
 both sides alike.
 
-    python benchmarks/generator_speed.py [--backbone diffusion] [--unet-dim 32] [--steps 300] [--states 16384]
+    python benchmarks/generator_speed.py [--backbone diffusion] [--unet-dim 64] [--steps 300] [--states 16384]
                                          [--sample-steps 20] [--threads 1] [--json out.json]
 """
 
@@ -81,7 +81,7 @@ def sampling(cfg: GeneratorConfig, data: TensorDict, args) -> float:
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--backbone", default="diffusion", choices=["diffusion", "gan"])
-    p.add_argument("--unet-dim", type=int, default=32)
+    p.add_argument("--unet-dim", type=int, default=64)
     p.add_argument("--unet-mults", default="1,2,4,8")
     p.add_argument("--window", type=int, default=1)
     p.add_argument("--batch-size", type=int, default=32)

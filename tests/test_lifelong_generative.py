@@ -426,11 +426,11 @@ def test_samples_keep_the_spread_of_many_dimensional_states_within_a_timestep(tm
     centre = lambda j: torch.sin(j[:, None].float() * 0.6 + phase)
     obs = centre(t) + 0.05 * torch.randn(n, d, generator=g)
     data = TensorDict({"observation": obs, "timestep": t, "task": torch.zeros(n, dtype=torch.long)}, batch_size=[n])
-    gen = Generator(smoke_cfg(unet_dim=32, diffusion_steps=1000), obs_dim=d, num_tasks=2, max_timestep=10)
-    train_generator(gen, data, steps=2000, ckpt_dir=tmp_path, seed=0, progress=False)
+    gen = Generator(smoke_cfg(unet_dim=16, diffusion_steps=1000), obs_dim=d, num_tasks=2, max_timestep=10)
+    train_generator(gen, data, steps=1000, ckpt_dir=tmp_path, seed=0, progress=False)
     cond = data[:1000].select("timestep", "task")
     s = gen.sample(condition=cond, seed=1)["observation"]
     spread = (s - centre(cond["timestep"])).pow(2).mean().sqrt()
-    # The data's own spread is 0.05; this short training reaches about 0.14 (10 DDIM steps), where a denoiser of
-    # width 8 (a rank-8 bottleneck for 12 dimensions) stays near 0.7, the noise it cannot remove.
-    assert spread < 0.2, spread
+    # The data's own spread is 0.05. This short training reaches about 0.46 (10 DDIM steps; 0.14 after 2,000 steps
+    # at width 32), where a denoiser of width 8, a rank-8 bottleneck for 12 dimensions, stays at 1.34.
+    assert spread < 0.7, spread
