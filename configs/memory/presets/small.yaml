@@ -42,8 +42,8 @@ per_task:
   # 4,000), 200 epochs for both methods (3,000 steps of 64) in bfloat16 mixed precision (1.5x faster a step on
   # this CPU's AMX; memory.fit warns where the CPU would emulate it), evaluated at the epoch with the lowest
   # held-out imitation loss. At 135 epochs in 32-bit AttentionTuner reached 96.3% (seed 1) and 97.4% (seed 2) but
-  # 74.4% (seed 3, still improving); seed 3 at 200 epochs, bf16: 91.3%. Vanilla at 135 epochs, seed 1: 0.4% (it
-  # memorises the demonstrations). See the README. Mystery Path: the thesis' 4,000 demonstrations, 30 epochs;
+  # 74.4% (seed 3, still improving); at 200 epochs, bf16: 98.4%, 98.8%, 91.3% (seeds 1-3). Vanilla at 135
+  # epochs, seed 1: 0.4% (it memorises the demonstrations). See the README. Mystery Path: the thesis' 4,000 demonstrations, 30 epochs;
   # Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1 reached 49.5% and 2.6%, see
   # the README). eval.wave 16: each env is a process of its own.
   mortar-mayhem:
