@@ -53,6 +53,10 @@ class TrainConfig:
     # clipped to what the env would execute and the policy output is clipped the same way at rollout time.
     clip_actions: bool = True
     log_every_n_steps: int = 50
+    # False: one Adam for the whole stream, its moments carried from bucket to bucket (the thesis' reference code
+    # keeps one optimiser across tasks). True: a fresh optimiser state at every bucket start (Continual World's
+    # reset_optimizer_on_task_change), so the moments of the last bucket do not steer the first steps of the next.
+    reset_optimizer: bool = False
 
 
 @dataclass

@@ -159,6 +159,7 @@ def fit_stream(
     """
     from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard
+    from callbacks.optimizer import ResetOptimizer
 
     check_composition(strategies)
     # Adam's second moments of weights that stop getting gradient (dead ReLUs, unused one-hot columns) decay into
@@ -191,6 +192,7 @@ def fit_stream(
             EpochSeed(cfg.seed),
             NaNGuard(describe=dispatcher.describe),
             dispatcher,
+            *([ResetOptimizer()] if cfg.train.reset_optimizer else []),
             *strategies,
             *callbacks,
             last_checkpoint_callback(run.checkpoints),

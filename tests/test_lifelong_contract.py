@@ -134,6 +134,35 @@ def test_events_fire_once_across_an_interrupted_fit_and_weights_match(tmp_path):
         assert torch.equal(a, b), k
 
 
+class OptimizerProbe(Strategy):
+    """Records, at every bucket start, how many parameters have optimiser state and the largest first moment."""
+
+    name = "probe"
+
+    def __init__(self) -> None:
+        self.seen: list[tuple[int, float]] = []
+
+    def on_bucket_start(self, trainer, learner, bucket_index, bucket):
+        state = trainer.optimizers[0].state
+        peak = max((float(s["exp_avg"].abs().max()) for s in state.values()), default=0.0)
+        self.seen.append((len(state), peak))
+
+
+@pytest.mark.parametrize("reset", [False, True])
+def test_reset_optimizer_clears_adams_moments_at_every_later_bucket_start(tmp_path, reset):
+    probe = OptimizerProbe()
+    trainer, learner = _fit(tmp_path, "run", hard_stream(3, 1), [probe], cfg=small_config(reset_optimizer=reset))
+    n_params = len(list(learner.parameters()))
+    assert probe.seen[0] == (0, 0.0)  # nothing has stepped before the first bucket
+    if reset:
+        assert probe.seen[1:] == [(0, 0.0), (0, 0.0)]
+    else:
+        assert [n for n, _ in probe.seen[1:]] == [n_params, n_params]
+        assert all(peak > 0 for _, peak in probe.seen[1:])
+    # Training went on after each reset: every parameter has state again at the end.
+    assert len(trainer.optimizers[0].state) == n_params
+
+
 def test_loss_terms_are_added_and_logged_by_name(tmp_path):
     stream = hard_stream(1, 1)
     trainer, learner = _fit(tmp_path, "run", stream, [ToyPenalty()])
