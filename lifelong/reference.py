@@ -34,12 +34,16 @@ def reference_root(cfg: LifelongConfig) -> Path:
 
 
 def reference_key(cfg: LifelongConfig, task: str, num_tasks: int) -> str:
-    """``<task>-<preset>-seed<seed>-<hash>``; the hash covers data, train and eval settings and the one-hot size."""
+    """``<task>-<preset>-seed<seed>-<hash>``; the hash covers the data, train and eval settings that change a one-task
+    run, and the one-hot size."""
     settings = {"data": to_dict(cfg.data), "train": to_dict(cfg.train), "eval": to_dict(cfg.eval),
                 "num_tasks": num_tasks}
     for k in ("workers", "cache_dir", "reference_dir"):
         settings["data"].pop(k, None)
         settings["eval"].pop(k, None)
+    # Neither changes a one-task training run: logging cadence, and a reset that only acts from the second bucket.
+    for k in ("log_every_n_steps", "reset_optimizer"):
+        settings["train"].pop(k, None)
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return f"{task}-{cfg.preset}-seed{cfg.seed}-{digest}"
 

@@ -245,6 +245,9 @@ def test_forward_transfer_uses_the_cached_single_task_reference(tmp_path):
     other = small_config(lr=0.5)
     other.eval.reference_dir = str(tmp_path)
     assert load_reference(other, names)[0] is None  # a different preset size is a different reference
+    same = small_config(log_every_n_steps=7, reset_optimizer=True)  # neither changes a one-task run
+    same.eval.reference_dir = str(tmp_path)
+    assert load_reference(same, names)[0] == [0.8, 0.6]
 
     stream = hard_stream(2, 1).replace(task_names=names)
     cb = EvaluationCallback(stream=stream, episodes=2, max_steps=10, seed=1, reference=ref)
