@@ -23,8 +23,8 @@ class ResetOptimizer(StreamCallback):
     """Clear every optimiser's per-parameter state (Adam's moments and step counts) when a bucket starts.
 
     The learning rate and other hyperparameters (the param groups) are kept; the first bucket starts fresh anyway.
-    It runs before the strategies (``order`` -10), so a strategy that edits the optimiser state at its bucket start
-    (PackNet zeroes the moments of frozen weights) sees the fresh state. A kill between the reset and the next
+    It runs before the strategies (``order`` -10), so a strategy that edits the optimiser state later (PackNet zeroes
+    the moments of frozen weights when a phase starts) edits the fresh state. A kill between the reset and the next
     checkpoint re-runs the bucket start on resume, which resets the restored state again: the same result.
     """
 

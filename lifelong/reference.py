@@ -33,17 +33,23 @@ def reference_root(cfg: LifelongConfig) -> Path:
     return Path.home() / ".cache" / "longhorizon" / "reference"
 
 
+# Settings that do not change a one-task reference run: where and how fast it runs, its logging cadence, and an
+# optimiser reset that acts only from the second bucket.
+_NOT_IN_KEY: dict[str, tuple[str, ...]] = {
+    "data": ("workers", "cache_dir"),
+    "eval": ("workers", "reference_dir"),
+    "train": ("log_every_n_steps", "reset_optimizer"),
+}
+
+
 def reference_key(cfg: LifelongConfig, task: str, num_tasks: int) -> str:
     """``<task>-<preset>-seed<seed>-<hash>``; the hash covers the data, train and eval settings that change a one-task
     run, and the one-hot size."""
     settings = {"data": to_dict(cfg.data), "train": to_dict(cfg.train), "eval": to_dict(cfg.eval),
                 "num_tasks": num_tasks}
-    for k in ("workers", "cache_dir", "reference_dir"):
-        settings["data"].pop(k, None)
-        settings["eval"].pop(k, None)
-    # Neither changes a one-task training run: logging cadence, and a reset that only acts from the second bucket.
-    for k in ("log_every_n_steps", "reset_optimizer"):
-        settings["train"].pop(k, None)
+    for section, keys in _NOT_IN_KEY.items():
+        for k in keys:
+            settings[section].pop(k, None)
     digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return f"{task}-{cfg.preset}-seed{cfg.seed}-{digest}"
 

@@ -45,7 +45,8 @@ per_task:
   # 74.4% (seed 3, still improving); at 200 epochs, bf16: 98.4%, 98.8%, 91.3% (seeds 1-3). Vanilla at 135
   # epochs, seed 1: 0.4% (it memorises the demonstrations). See the README. Mystery Path: the thesis' 4,000 demonstrations, 30 epochs;
   # Searing Spotlights: 10,000 (thesis 40,000), 10 epochs (neither calibrated: seed 1 reached 49.5% and 2.6%, see
-  # the README; Searing Spotlights took 48.4 min alone on 2 threads with an empty cache). eval.wave 16: each env is a process of its own.
+  # the README; Searing Spotlights took 48.4 min alone on 2 threads with an empty cache). eval.wave 16: each env
+  # is a process of its own.
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
     train: {epochs: 200, precision: bf16-mixed, select: val-loss}  # val-loss: the final weights of seed 1 (135
