@@ -11,7 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("memory_gym", reason="memory-gym is installed with `pip install --no-deps memory-gym==1.0.2`")
+if os.environ.get("CI", "").lower() in ("1", "true"):
+    import memory_gym  # noqa: F401  (CI installs it: a broken install must fail here, not skip the module)
+else:
+    pytest.importorskip("memory_gym", reason="memory-gym is installed with `pip install --no-deps memory-gym==1.0.2`")
 
 from envs.memorygym import (
     NUM_ACTIONS,
@@ -194,10 +197,22 @@ def test_worker_env_matches_local_env_frame_for_frame():
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
+def test_memory_gym_1_0_2_runs_on_pygame_ce_alone():
+    import importlib.metadata as md
+
+    import pygame
+
+    assert md.version("memory-gym") == "1.0.2"
+    assert getattr(pygame, "IS_CE", False), "pygame must come from pygame-ce (what minigrid brings)"
+    with pytest.raises(md.PackageNotFoundError):  # both ship the `pygame` module: never install them together
+        md.version("pygame")
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_expert_succeeds_with_well_formed_pairs(task, episodes):
     for seed, (episode, _) in zip(SEEDS, episodes[task]):
         assert episode.success, f"{task} expert failed on seed {seed}"
+        assert episode.seed == seed, f"{task} seed {seed}: no expert variant finished it; layout {episode.seed} replaced it"
         T = len(episode)
         assert episode.observations.shape == (T, 84, 84, 3) and episode.observations.dtype == np.uint8
         assert episode.actions.dtype == np.int64 and ((0 <= episode.actions) & (episode.actions < NUM_ACTIONS[task])).all()
