@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -28,9 +29,12 @@ from lifelong.stream import Stream, StreamBucket
 
 
 def reference_root(cfg: LifelongConfig) -> Path:
+    """``eval.reference_dir`` if set, else ``$LONGHORIZON_CACHE/reference`` (beside the demonstrations), else
+    ``~/.cache/longhorizon/reference``."""
     if cfg.eval.reference_dir:
         return Path(cfg.eval.reference_dir)
-    return Path.home() / ".cache" / "longhorizon" / "reference"
+    root = os.environ.get("LONGHORIZON_CACHE")
+    return (Path(root) if root else Path.home() / ".cache" / "longhorizon") / "reference"
 
 
 # Settings that do not change a one-task reference run: where and how fast it runs, its logging cadence, and an

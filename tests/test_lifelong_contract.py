@@ -349,3 +349,16 @@ def test_large_strategy_state_round_trips_beside_the_checkpoint(tmp_path):
     save_tensordict(td, path)  # overwriting is atomic too
     back = load_tensordict(path)
     assert (back == td).all()
+
+
+def test_reference_cache_follows_longhorizon_cache_unless_a_dir_is_set(tmp_path, monkeypatch):
+    from lifelong.reference import reference_root
+
+    cfg = small_config()
+    monkeypatch.setenv("LONGHORIZON_CACHE", str(tmp_path / "cache"))
+    assert reference_root(cfg) == tmp_path / "cache" / "reference"  # beside $LONGHORIZON_CACHE/demos
+    monkeypatch.delenv("LONGHORIZON_CACHE")
+    assert reference_root(cfg) == Path.home() / ".cache" / "longhorizon" / "reference"
+    cfg.eval.reference_dir = str(tmp_path / "mine")
+    monkeypatch.setenv("LONGHORIZON_CACHE", str(tmp_path / "cache"))
+    assert reference_root(cfg) == tmp_path / "mine"
