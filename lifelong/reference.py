@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from configs import RunFolder, UsageError, to_dict, write_json_atomic
+from envs import cache_root
 from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.data import derive_seed
 from lifelong.stream import Stream, StreamBucket
@@ -33,8 +33,7 @@ def reference_root(cfg: LifelongConfig) -> Path:
     ``~/.cache/longhorizon/reference``."""
     if cfg.eval.reference_dir:
         return Path(cfg.eval.reference_dir)
-    root = os.environ.get("LONGHORIZON_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "longhorizon") / "reference"
+    return cache_root() / "reference"
 
 
 # Settings that do not change a one-task reference run: where and how fast it runs, its logging cadence, and an

@@ -61,6 +61,8 @@ import numpy as np
 import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
+from envs import cache_root
+
 FORMAT = "longhorizon.memory.demonstrations"
 VERSION = 1
 ANNOTATIONS_FORMAT = "longhorizon.memory.annotations"
@@ -1025,8 +1027,7 @@ def cache_key(task: str, *, n: int, seed: int, env_kwargs: Mapping[str, Any] | N
 
 def default_cache_dir() -> Path:
     """``$LONGHORIZON_CACHE/memory`` if set, else ``~/.cache/longhorizon/memory``."""
-    base = os.environ.get("LONGHORIZON_CACHE")
-    return (Path(base) if base else Path.home() / ".cache" / "longhorizon") / "memory"
+    return cache_root() / "memory"
 
 
 def _init_worker() -> None:

@@ -22,6 +22,8 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from envs import cache_root
+
 DEMO_FORMAT_VERSION = 1
 """Bump when the way demonstrations are collected or stored changes; old entries then miss."""
 
@@ -30,8 +32,7 @@ MANIFEST = "manifest.json"
 
 def default_cache_dir() -> Path:
     """``$LONGHORIZON_CACHE/demos`` if the variable is set, else ``~/.cache/longhorizon/demos``."""
-    root = os.environ.get("LONGHORIZON_CACHE")
-    return (Path(root) if root else Path.home() / ".cache" / "longhorizon") / "demos"
+    return cache_root() / "demos"
 
 
 def cache_key(*, task: str, n: int, max_steps: int, seed: int) -> dict[str, Any]:
