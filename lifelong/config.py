@@ -67,7 +67,7 @@ class EvalConfig:
     max_steps: int = 200
     workers: int | None = None  # None: every core
     before_first: bool = True  # row 0 of the success matrix (forward transfer needs s_i(0))
-    reference_dir: str | None = None  # single-task reference cache; None: $LONGHORIZON_CACHE/reference or ~/.cache/longhorizon/reference
+    reference_dir: str | None = None  # single-task reference cache; None: envs.cache_root() / reference
 
 
 @dataclass

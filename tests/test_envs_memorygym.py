@@ -212,7 +212,7 @@ def test_memory_gym_1_0_2_runs_on_pygame_ce_alone():
 def test_expert_succeeds_with_well_formed_pairs(task, episodes):
     for seed, (episode, _) in zip(SEEDS, episodes[task]):
         assert episode.success, f"{task} expert failed on seed {seed}"
-        assert episode.seed == seed, f"{task} seed {seed}: no expert variant finished it; layout {episode.seed} replaced it"
+        assert episode.seed == seed, f"{task} seed {seed}: no variant finished it, layout {episode.seed} replaced it"
         T = len(episode)
         assert episode.observations.shape == (T, 84, 84, 3) and episode.observations.dtype == np.uint8
         assert episode.actions.dtype == np.int64 and ((0 <= episode.actions) & (episode.actions < NUM_ACTIONS[task])).all()
