@@ -137,3 +137,45 @@ def test_multi_seed_resume_takes_seeds_in_numeric_order(tmp_path):
     names = ["seed-10", "seed-2", "seed-1", "seed-3"]
     assert [p.name for p in sorted((tmp_path / n for n in names), key=_natural_key)] == [
         "seed-1", "seed-2", "seed-3", "seed-10"]
+
+
+def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_later(demo_cache, tmp_path, capsys):
+    from configs import RunFolder, from_dict
+    from lifelong.config import LifelongConfig
+    from lifelong.metrics import mean_ci90
+    from lifelong.reference import reference_path
+    from lifelong.report import main as report_main
+    from lifelong.report import report
+
+    parent, other = tmp_path / "seeds", tmp_path / "other"
+    assert main(common(demo_cache, tmp_path, "--seed", "1,2", "--run-dir", str(parent))) == 0
+    assert main(common(demo_cache, tmp_path, "--seed", "3", "--set", "train.lr=3e-3", "--run-dir", str(other))) == 0
+    runs = [json.loads((parent / f"seed-{s}" / "metrics.json").read_text()) for s in (1, 2)]
+    assert all(m["forward_transfer_reference"].startswith("missing") for m in runs)
+
+    groups, text = report([parent, other], out=tmp_path / "rep")
+    assert [[r.config.seed for r in g.runs] for g in groups] == [[1, 2], [3]]  # lr differs: another method
+    assert groups[0].label != groups[1].label and groups[0].label.startswith("finetune [")
+    s = groups[0].summary()
+    assert s["average_success"] == mean_ci90([m["average_success"] for m in runs])
+    assert s["forward_transfer"] is None and "python -m lifelong.reference" in text
+    for name in ("report.md", "report.json", "report.png"):
+        assert (tmp_path / "rep" / name).is_file(), name
+
+    # References written after the runs ended (success 0.5 on both tasks): the report now computes forward transfer,
+    # which must equal the runs' own forward_transfer_fixed_ref_0.5.
+    for seed in (1, 2):
+        cfg = from_dict(LifelongConfig, RunFolder.open(parent / f"seed-{seed}").load_config())
+        for task in cfg.tasks:
+            path = reference_path(cfg, task, len(cfg.tasks))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"success": 0.5}))
+    groups, _ = report([parent])
+    got = [r.metrics["forward_transfer"] for r in groups[0].runs]
+    assert got == pytest.approx([m["forward_transfer_fixed_ref_0.5"] for m in runs])
+
+    assert report_main([str(tmp_path / "nowhere")]) == 2
+    assert "no such run folder" in capsys.readouterr().err
+    (parent / "seed-1" / "metrics.json").write_text("{not json")
+    assert report_main([str(parent / "seed-1")]) == 2
+    assert "unreadable metrics" in capsys.readouterr().err

@@ -1,0 +1,320 @@
+"""Compare finished runs: one table row per method, mean and 90% CI over its seeds, and a plot.
+
+``python -m lifelong.fit`` writes one run folder per seed; this command reads any number of them (or folders that
+hold them), groups the runs whose configs differ only in the seed and the hardware, and reports for each group the
+Continual World metrics (average success, forgetting, forward transfer) and the wall time, as the thesis' tables do
+(``mean +- 90% CI``). A run finished before its single-task references existed gets its forward transfer computed
+here, from its success matrix and the references now in the cache (``python -m lifelong.reference``).
+
+Usage::
+
+    python -m lifelong.report runs/tdgr-cw10-small-* runs/finetune-cw10-small-* --out runs/report
+
+writes ``report.md`` (the tables), ``report.json`` (every number) and ``report.png`` (average success over the
+stream, per method, and the final average success of every seed) into ``--out``, and prints the tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from configs import RunFolder, UsageError, from_dict, to_dict, write_json_atomic
+from lifelong.config import LifelongConfig
+from lifelong.metrics import cw_metrics, mean_ci90
+
+# Settings that say where and how fast a run went, not what it computed: runs that differ only here (and in the
+# seed) are seeds of one method.
+_NOT_IN_GROUP: dict[str, tuple[str, ...]] = {
+    "": ("seed",),
+    "data": ("workers", "cache_dir"),
+    "eval": ("workers", "reference_dir"),
+    "trainer": ("accelerator", "devices", "num_nodes", "strategy", "progress_bar", "threads"),
+}
+METRICS = ("average_success", "forgetting", "forward_transfer")
+
+
+@dataclass
+class RunRecord:
+    """One finished run: its folder, config, metrics (forward transfer filled in when possible) and wall time."""
+
+    path: Path
+    config: LifelongConfig
+    metrics: dict[str, Any]
+    seconds: float | None
+    threads: int | None
+
+    @property
+    def label(self) -> str:
+        """``tdgr (diffusion, r=0.9)``: the strategies, with the generator and replay ratio of generative ones."""
+        extras = []
+        for name in self.config.strategies:
+            opts = self.config.strategy_options.get(name) or {}
+            if "generator" in opts:
+                extras.append(str(opts["generator"]))
+            if "replay_ratio" in opts:
+                extras.append(f"r={opts['replay_ratio']}")
+        base = "+".join(self.config.strategies)
+        return f"{base} ({', '.join(extras)})" if extras else base
+
+    @property
+    def stream(self) -> str:
+        return ",".join(self.config.tasks) if self.config.tasks else self.config.benchmark
+
+    def group_key(self) -> str:
+        """A hash of the config without the seed and the hardware settings."""
+        cfg = to_dict(self.config)
+        for section, keys in _NOT_IN_GROUP.items():
+            target = cfg if not section else cfg.get(section, {})
+            for k in keys:
+                target.pop(k, None)
+        return hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode()).hexdigest()[:8]
+
+
+@dataclass
+class Group:
+    """The seeds of one method on one stream and preset."""
+
+    label: str
+    stream: str
+    preset: str
+    key: str
+    runs: list[RunRecord] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"label": self.label, "stream": self.stream, "preset": self.preset,
+                               "config_hash": self.key, "seeds": [r.config.seed for r in self.runs],
+                               "runs": [str(r.path) for r in self.runs]}
+        for k in METRICS:
+            values = [r.metrics[k] for r in self.runs if isinstance(r.metrics.get(k), (int, float))]
+            out[k] = mean_ci90(values) if len(values) == len(self.runs) else None
+        secs = [r.seconds for r in self.runs if r.seconds is not None]
+        out["hours"] = mean_ci90([s / 3600 for s in secs]) if len(secs) == len(self.runs) else None
+        out["curve"] = self.curve()
+        return out
+
+    def curve(self) -> list[float] | None:
+        """Average success over the benchmark's tasks after every bucket (row 0: before training), mean of seeds."""
+        mats = [np.asarray(r.metrics["success_matrix"], dtype=float) for r in self.runs]
+        if len({m.shape for m in mats}) != 1:
+            return None
+        return [float(v) for v in np.mean([m.mean(axis=1) for m in mats], axis=0)]
+
+
+def _is_lifelong_run(folder: Path) -> bool:
+    try:
+        return "success_matrix" in json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError, TypeError):
+        return False
+
+
+def find_runs(paths: Sequence[str | Path]) -> list[Path]:
+    """Run folders (a ``config.yaml`` beside a ``metrics.json``): those named, and the ``lifelong.fit`` runs found at
+    any depth below a named folder that is not itself a run.
+
+    Raises:
+        UsageError: a path that does not exist, or one with no finished run in or under it.
+    """
+    found: list[Path] = []
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise UsageError(f"no such run folder: {str(p)!r}")
+        if (p / RunFolder.CONFIG).is_file() and (p / "metrics.json").is_file():
+            runs = [p]
+        else:
+            runs = sorted(m.parent for m in p.rglob("metrics.json")
+                          if (m.parent / RunFolder.CONFIG).is_file() and _is_lifelong_run(m.parent))
+        if not runs:
+            unfinished = (p / RunFolder.CONFIG).is_file()
+            raise UsageError(f"{str(p)!r} holds no finished lifelong.fit run (a config.yaml beside a metrics.json)"
+                             + ("; this run has not finished: resume it with python -m lifelong.fit --resume"
+                                if unfinished else ""))
+        found += [r for r in runs if r not in found]
+    return found
+
+
+def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
+    """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
+    from lifelong.fit import benchmark_of
+    from lifelong.reference import load_reference
+    from lifelong.stream import Stream
+
+    if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:
+        return metrics  # already there, or a blurry stream (not defined)
+    stream = Stream.from_benchmark(benchmark_of(cfg), epochs_per_bucket=cfg.train.epochs_per_bucket)
+    if list(metrics.get("task_names", [])) != list(stream.task_names) or stream.bucket_tasks is None:
+        return metrics  # columns are stream positions (PackNet on CW20): left as the run wrote them
+    reference, note = load_reference(cfg, stream.task_names)
+    if reference is None:
+        return {**metrics, "forward_transfer_reference": f"missing: {note}"}
+    m = np.asarray(metrics["success_matrix"], dtype=float)
+    if not cfg.eval.before_first:
+        m[0] = 0.0
+    redone = cw_metrics(m, stream.bucket_tasks, reference, task_names=stream.task_names)
+    return {**metrics, **{k: v for k, v in redone.items() if k.startswith("forward_transfer")},
+            "forward_transfer_computed_by": "lifelong.report"}
+
+
+def load_run(path: str | Path) -> RunRecord:
+    """One finished run folder as a :class:`RunRecord`.
+
+    Raises:
+        UsageError: an unreadable ``config.yaml`` or ``metrics.json``, or metrics without a success matrix.
+    """
+    run = RunFolder.open(path)
+    try:
+        cfg = from_dict(LifelongConfig, run.load_config())
+    except Exception as err:  # noqa: BLE001 - a config error of any kind, named with its folder
+        raise UsageError(f"{run.config_path}: not a lifelong.fit config ({err})") from None
+    try:
+        metrics = json.loads(run.metrics_path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{run.metrics_path}: unreadable metrics ({err})") from None
+    if not isinstance(metrics, dict) or "success_matrix" not in metrics or "average_success" not in metrics:
+        raise UsageError(f"{run.metrics_path}: no success_matrix/average_success: not a lifelong.fit metrics file")
+    seconds = threads = None
+    timing = run.path / "timing.json"
+    if timing.is_file():
+        try:
+            seconds = json.loads(timing.read_text()).get("total_seconds")
+        except ValueError:
+            seconds = None
+    threads = cfg.trainer.threads
+    return RunRecord(path=run.path, config=cfg, metrics=_with_forward_transfer(cfg, metrics), seconds=seconds,
+                     threads=threads)
+
+
+def group_runs(records: Sequence[RunRecord]) -> list[Group]:
+    """Runs grouped by everything but seed and hardware; labels made unique with the config hash if two collide."""
+    groups: dict[str, Group] = {}
+    for r in records:
+        key = r.group_key()
+        if key not in groups:
+            groups[key] = Group(label=r.label, stream=r.stream, preset=r.config.preset, key=key)
+        groups[key].runs.append(r)
+    seen: dict[tuple[str, str, str], int] = {}
+    for g in groups.values():
+        seen[(g.label, g.stream, g.preset)] = seen.get((g.label, g.stream, g.preset), 0) + 1
+    for g in groups.values():
+        if seen[(g.label, g.stream, g.preset)] > 1:
+            g.label = f"{g.label} [{g.key}]"
+        g.runs.sort(key=lambda r: r.config.seed)
+    return list(groups.values())
+
+
+def _fmt(stat: Mapping[str, float] | None, digits: int = 3) -> str:
+    if stat is None:
+        return "n/a"
+    if stat.get("n", 1) < 2 or math.isnan(stat["ci90"]):
+        return f"{stat['mean']:.{digits}f}"
+    return f"{stat['mean']:.{digits}f} ± {stat['ci90']:.{digits}f}"
+
+
+def _value(v: Any, digits: int = 3) -> str:
+    return f"{v:.{digits}f}" if isinstance(v, (int, float)) else "n/a"
+
+
+def markdown(groups: Sequence[Group]) -> str:
+    """The method table (mean ± 90% CI over seeds) and the per-seed table."""
+    lines = ["| method | stream | preset | seeds | average success | forgetting | forward transfer | hours |",
+             "|---|---|---|---|---|---|---|---|"]
+    for g in groups:
+        s = g.summary()
+        lines.append(f"| {g.label} | {g.stream} | {g.preset} | {', '.join(str(x) for x in s['seeds'])} | "
+                     f"{_fmt(s['average_success'])} | {_fmt(s['forgetting'])} | {_fmt(s['forward_transfer'])} | "
+                     f"{_fmt(s['hours'], 2)} |")
+    lines += ["", "| method | seed | average success | forgetting | forward transfer | hours | threads | run |",
+              "|---|---|---|---|---|---|---|---|"]
+    for g in groups:
+        for r in g.runs:
+            m = r.metrics
+            hours = r.seconds / 3600 if r.seconds is not None else None
+            lines.append(f"| {g.label} | {r.config.seed} | {_value(m.get('average_success'))} | "
+                         f"{_value(m.get('forgetting'))} | {_value(m.get('forward_transfer'))} | "
+                         f"{_value(hours, 2)} | {r.threads if r.threads is not None else 'all'} | {r.path.name} |")
+    missing = {}
+    for g in groups:
+        for r in g.runs:
+            if "forgetting" in r.metrics and not isinstance(r.metrics.get("forward_transfer"), (int, float)):
+                note = str(r.metrics.get("forward_transfer_reference", "missing"))
+                missing.setdefault(note.split("; run ")[-1] if "; run " in note else note, []).append(r.path.name)
+    if missing:
+        lines += ["", "forward transfer n/a (no single-task reference in the cache):"]
+        lines += [f"- {', '.join(names)}: {fix}" for fix, names in missing.items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot(groups: Sequence[Group], path: str | Path) -> Path:
+    """Average success after every bucket (mean of seeds, one line per method) and every seed's final value."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_curve, ax_final) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 2]})
+    for i, g in enumerate(groups):
+        color = f"C{i % 10}"
+        curve = g.curve()
+        if curve is not None:
+            ax_curve.plot(range(len(curve)), curve, marker="o", color=color, label=f"{g.label} ({g.stream})")
+        finals = [r.metrics["average_success"] for r in g.runs]
+        ax_final.bar(i, float(np.mean(finals)), color=color, alpha=0.5)
+        ax_final.scatter([i] * len(finals), finals, color=color, zorder=3, s=18)
+    ax_curve.set(xlabel="bucket (0: before training)", ylabel="average success over the benchmark's tasks",
+                 ylim=(0, 1), title="average success over the stream (mean of seeds)")
+    ax_curve.legend(fontsize=8)
+    ax_final.set_xticks(range(len(groups)), [g.label for g in groups], rotation=20, ha="right", fontsize=8)
+    ax_final.set(ylim=(0, 1), ylabel="final average success", title="final (bar: mean; dots: seeds)")
+    fig.tight_layout()
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def report(paths: Sequence[str | Path], out: str | Path | None = None) -> tuple[list[Group], str]:
+    """Group the finished runs under ``paths``; write ``report.{md,json,png}`` into ``out`` if given."""
+    groups = group_runs([load_run(p) for p in find_runs(paths)])
+    text = markdown(groups)
+    if out is not None:
+        folder = Path(out)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "report.md").write_text(text)
+        write_json_atomic(folder / "report.json", {"groups": [g.summary() for g in groups]})
+        plot(groups, folder / "report.png")
+    return groups, text
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m lifelong.report",
+        description="Tables (mean ± 90%% CI over seeds) and a plot of finished lifelong.fit runs.",
+        epilog="example: python -m lifelong.report runs/tdgr-* runs/finetune-* --out runs/report",
+    )
+    p.add_argument("runs", nargs="+", help="run folders, or folders holding them at any depth")
+    p.add_argument("--out", default=None, help="folder for report.md, report.json and report.png")
+    args = p.parse_args(argv)
+    try:
+        _, text = report(args.runs, args.out)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(text, end="")
+    if args.out:
+        print(f"[lifelong.report] wrote {Path(args.out) / 'report.md'}, report.json, report.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
