@@ -165,8 +165,9 @@ def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict
             "forward_transfer_computed_by": "lifelong.report"}
 
 
-def load_run(path: str | Path) -> RunRecord:
-    """One finished run folder as a :class:`RunRecord`.
+def load_run(path: str | Path, *, reference_dir: str | Path | None = None) -> RunRecord:
+    """One finished run folder as a :class:`RunRecord`; ``reference_dir`` overrides where its single-task
+    references are looked up (default: the run's ``eval.reference_dir``, else the cache).
 
     Raises:
         UsageError: an unreadable ``config.yaml`` or ``metrics.json``, or metrics without a success matrix.
@@ -180,18 +181,19 @@ def load_run(path: str | Path) -> RunRecord:
         metrics = json.loads(run.metrics_path.read_text())
     except (OSError, ValueError) as err:
         raise UsageError(f"{run.metrics_path}: unreadable metrics ({err})") from None
+    if reference_dir is not None:
+        cfg.eval.reference_dir = str(reference_dir)
     if not isinstance(metrics, dict) or "success_matrix" not in metrics or "average_success" not in metrics:
         raise UsageError(f"{run.metrics_path}: no success_matrix/average_success: not a lifelong.fit metrics file")
-    seconds = threads = None
+    seconds = None
     timing = run.path / "timing.json"
     if timing.is_file():
         try:
             seconds = json.loads(timing.read_text()).get("total_seconds")
         except ValueError:
             seconds = None
-    threads = cfg.trainer.threads
     return RunRecord(path=run.path, config=cfg, metrics=_with_forward_transfer(cfg, metrics), seconds=seconds,
-                     threads=threads)
+                     threads=cfg.trainer.threads)
 
 
 def group_runs(records: Sequence[RunRecord]) -> list[Group]:
@@ -283,9 +285,10 @@ def plot(groups: Sequence[Group], path: str | Path) -> Path:
     return out
 
 
-def report(paths: Sequence[str | Path], out: str | Path | None = None) -> tuple[list[Group], str]:
+def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
+           reference_dir: str | Path | None = None) -> tuple[list[Group], str]:
     """Group the finished runs under ``paths``; write ``report.{md,json,png}`` into ``out`` if given."""
-    groups = group_runs([load_run(p) for p in find_runs(paths)])
+    groups = group_runs([load_run(p, reference_dir=reference_dir) for p in find_runs(paths)])
     text = markdown(groups)
     if out is not None:
         folder = Path(out)
@@ -304,9 +307,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     p.add_argument("runs", nargs="+", help="run folders, or folders holding them at any depth")
     p.add_argument("--out", default=None, help="folder for report.md, report.json and report.png")
+    p.add_argument("--reference-dir", default=None,
+                   help="single-task references to compute missing forward transfer from (default: each run's "
+                        "eval.reference_dir, else $LONGHORIZON_CACHE/reference or ~/.cache/longhorizon/reference)")
     args = p.parse_args(argv)
     try:
-        _, text = report(args.runs, args.out)
+        _, text = report(args.runs, args.out, reference_dir=args.reference_dir)
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -162,15 +162,18 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     for name in ("report.md", "report.json", "report.png"):
         assert (tmp_path / "rep" / name).is_file(), name
 
-    # References written after the runs ended (success 0.5 on both tasks): the report now computes forward transfer,
-    # which must equal the runs' own forward_transfer_fixed_ref_0.5.
+    # References written after the runs ended, into another folder (success 0.5 on both tasks): the report now
+    # computes forward transfer, which must equal the runs' own forward_transfer_fixed_ref_0.5.
+    later = tmp_path / "references-later"
     for seed in (1, 2):
         cfg = from_dict(LifelongConfig, RunFolder.open(parent / f"seed-{seed}").load_config())
+        cfg.eval.reference_dir = str(later)
         for task in cfg.tasks:
             path = reference_path(cfg, task, len(cfg.tasks))
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"success": 0.5}))
-    groups, _ = report([parent])
+    assert report([parent])[0][0].summary()["forward_transfer"] is None  # not where the runs look
+    groups, _ = report([parent], reference_dir=later)
     got = [r.metrics["forward_transfer"] for r in groups[0].runs]
     assert got == pytest.approx([m["forward_transfer_fixed_ref_0.5"] for m in runs])
 
