@@ -23,7 +23,7 @@ strategy_overrides:
     strategy_options:
       ewc:
         max_samples: 2048
-  # tdgr/dgr/cril: the thesis' 4-level U-net at widths 64-128-128-128 (unet_dim 64, mults 1,2,2,2; the thesis
+  # tdgr/dgr/cril: the thesis' 4-level U-net at widths 64-128-128-128 (unet_dim 64, mults 1,2,2,2; the reference code
   # 128-256-512-1024) trained 5,000 steps per bucket at batch 256 and lr 1e-3 (plus 5,000 warm-up steps on the
   # first), sampled with 10 deterministic DDIM steps; the learner keeps the preset's 30 epochs at lr 1e-3.
   # Calibration on this machine: 3,000 generator steps were too few (a throwaway prototype); a first width of 32 is
