@@ -307,7 +307,7 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
         layer["seed"] = seed
     options: dict[str, dict[str, Any]] = {}
     for flag, (takers, option) in STRATEGY_FLAGS.items():
-        value = getattr(args, flag)
+        value = getattr(args, flag, None)  # callers with a narrower CLI (lifelong.reference) have no such flag
         if value is None:
             continue
         named = [s for s in strategies if s in takers]

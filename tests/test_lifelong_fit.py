@@ -182,3 +182,22 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     (parent / "seed-1" / "metrics.json").write_text("{not json")
     assert report_main([str(parent / "seed-1")]) == 2
     assert "unreadable metrics" in capsys.readouterr().err
+
+
+def test_reference_command_caches_both_tasks_and_a_later_run_reports_forward_transfer(demo_cache, tmp_path, capsys):
+    from lifelong.reference import main as reference_main
+
+    refs = tmp_path / "reference"
+    args = ["--tasks", TASKS, "--preset", "smoke", "--seed", "1", "--set", f"data.cache_dir={demo_cache}",
+            "--set", f"eval.reference_dir={refs}", "--set", "trainer.progress_bar=false"]
+    assert reference_main([*args, "--run-root", str(tmp_path / "reference-runs")]) == 0
+    cached = sorted(refs.glob("*.json"))
+    assert [json.loads(p.read_text())["task"] for p in cached] == ["hammer-v3", "push-wall-v3"]
+    assert reference_main([*args, "--run-root", str(tmp_path / "reference-runs")]) == 0  # cached: nothing retrained
+    assert capsys.readouterr().out.count("cached at") == 2
+    run = tmp_path / "run"
+    assert main(common(demo_cache, tmp_path, "--seed", "1", "--run-dir", str(run))) == 0
+    m = json.loads((run / "metrics.json").read_text())
+    success = {n: v["success"] for n, v in ((p, json.loads(p.read_text())) for p in cached)}
+    assert isinstance(m["forward_transfer"], float) and sorted(m["forward_transfer_reference"].values()) == sorted(
+        success.values())
