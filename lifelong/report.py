@@ -21,6 +21,7 @@ import hashlib
 import json
 import math
 import sys
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -51,7 +52,10 @@ class RunRecord:
     config: LifelongConfig
     metrics: dict[str, Any]
     seconds: float | None
-    threads: int | None
+
+    @property
+    def threads(self) -> int | None:
+        return self.config.trainer.threads
 
     @property
     def label(self) -> str:
@@ -145,13 +149,12 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
     """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
-    from lifelong.fit import benchmark_of
+    from lifelong.fit import build_stream, build_strategies
     from lifelong.reference import load_reference
-    from lifelong.stream import Stream
 
     if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:
         return metrics  # already there, or a blurry stream (not defined)
-    stream = Stream.from_benchmark(benchmark_of(cfg), epochs_per_bucket=cfg.train.epochs_per_bucket)
+    stream = build_stream(cfg, build_strategies(cfg.strategies, cfg.strategy_options))  # the run's own stream
     if list(metrics.get("task_names", [])) != list(stream.task_names) or stream.bucket_tasks is None:
         return metrics  # columns are stream positions (PackNet on CW20): left as the run wrote them
     reference, note = load_reference(cfg, stream.task_names)
@@ -191,9 +194,8 @@ def load_run(path: str | Path, *, reference_dir: str | Path | None = None) -> Ru
         try:
             seconds = json.loads(timing.read_text()).get("total_seconds")
         except ValueError:
-            seconds = None
-    return RunRecord(path=run.path, config=cfg, metrics=_with_forward_transfer(cfg, metrics), seconds=seconds,
-                     threads=cfg.trainer.threads)
+            pass  # an unreadable timing file only loses the wall time
+    return RunRecord(path=run.path, config=cfg, metrics=_with_forward_transfer(cfg, metrics), seconds=seconds)
 
 
 def group_runs(records: Sequence[RunRecord]) -> list[Group]:
@@ -204,9 +206,7 @@ def group_runs(records: Sequence[RunRecord]) -> list[Group]:
         if key not in groups:
             groups[key] = Group(label=r.label, stream=r.stream, preset=r.config.preset, key=key)
         groups[key].runs.append(r)
-    seen: dict[tuple[str, str, str], int] = {}
-    for g in groups.values():
-        seen[(g.label, g.stream, g.preset)] = seen.get((g.label, g.stream, g.preset), 0) + 1
+    seen = Counter((g.label, g.stream, g.preset) for g in groups.values())
     for g in groups.values():
         if seen[(g.label, g.stream, g.preset)] > 1:
             g.label = f"{g.label} [{g.key}]"

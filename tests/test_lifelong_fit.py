@@ -198,6 +198,5 @@ def test_reference_command_caches_both_tasks_and_a_later_run_reports_forward_tra
     run = tmp_path / "run"
     assert main(common(demo_cache, tmp_path, "--seed", "1", "--run-dir", str(run))) == 0
     m = json.loads((run / "metrics.json").read_text())
-    success = {n: v["success"] for n, v in ((p, json.loads(p.read_text())) for p in cached)}
-    assert isinstance(m["forward_transfer"], float) and sorted(m["forward_transfer_reference"].values()) == sorted(
-        success.values())
+    success = sorted(json.loads(p.read_text())["success"] for p in cached)
+    assert isinstance(m["forward_transfer"], float) and sorted(m["forward_transfer_reference"].values()) == success
