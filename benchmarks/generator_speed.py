@@ -3,8 +3,12 @@
 same network, loss, batch size and fused Adam. Ratios are measured in one run, so shared-machine load affects
 both sides alike.
 
-    python benchmarks/generator_speed.py [--backbone diffusion] [--unet-dim 64] [--steps 300] [--states 16384]
-                                         [--sample-steps 20] [--threads 1] [--json out.json]
+    python benchmarks/generator_speed.py [--backbone diffusion] [--unet-dim 64] [--unet-mults 1,2,2,2]
+                                         [--batch-size 256] [--steps 300] [--states 16384] [--sample-steps 10]
+                                         [--threads 1] [--json out.json]
+
+The defaults are the ``small`` preset's generator (configs/lifelong/presets/small.yaml); the ``paper`` one is
+``--unet-dim 128 --unet-mults 1,2,4,8 --batch-size 32 --sampler ancestral`` (the GeneratorConfig defaults).
 """
 
 from __future__ import annotations
@@ -82,14 +86,14 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--backbone", default="diffusion", choices=["diffusion", "gan"])
     p.add_argument("--unet-dim", type=int, default=64)
-    p.add_argument("--unet-mults", default="1,2,4,8")
+    p.add_argument("--unet-mults", default="1,2,2,2")
     p.add_argument("--window", type=int, default=1)
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--batch-size", type=int, default=256)
     p.add_argument("--steps", type=int, default=300, help="timed training steps per path")
     p.add_argument("--ckpt-every", type=int, default=1000)
     p.add_argument("--states", type=int, default=16384, help="states generated in the sampling measurement")
     p.add_argument("--sampler", default="ddim", choices=["ddim", "ancestral"])
-    p.add_argument("--sample-steps", type=int, default=20)
+    p.add_argument("--sample-steps", type=int, default=10)
     p.add_argument("--diffusion-steps", type=int, default=1000)
     p.add_argument("--sample-batch", type=int, default=4096)
     p.add_argument("--obs-dim", type=int, default=39)
