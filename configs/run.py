@@ -197,21 +197,37 @@ QUIET_WARNINGS: tuple[str, ...] = (
 )
 
 
-class _DropTip(logging.Filter):
-    """Drops Lightning's advertisement for its cloud logger (an info line it prints for every Trainer)."""
+# Known-harmless library log lines, by logger: Lightning's advertisement for its cloud logger, its note on every
+# checkpoint that ``weights_only`` defaulted to False (our checkpoints hold callback state on purpose), and
+# TorchRL's line for every replay buffer it allocates.
+QUIET_LOG_LINES: dict[str, tuple[str, ...]] = {
+    "lightning.pytorch.utilities.rank_zero": ("litlogger",),
+    "lightning.fabric.utilities.rank_zero": ("litlogger",),
+    "lightning.pytorch.trainer.connectors.checkpoint_connector": ("`weights_only` was not set",),
+    "torchrl": ("Initialized LazyTensorStorage", "Initialized LazyMemmapStorage"),
+}
+
+
+class _DropLines(logging.Filter):
+    """Drops log records whose message contains one of ``fragments``."""
+
+    def __init__(self, fragments: tuple[str, ...]):
+        super().__init__()
+        self.fragments = fragments
 
     def filter(self, record: logging.LogRecord) -> bool:
-        return "litlogger" not in str(record.getMessage())
+        message = str(record.getMessage())
+        return not any(f in message for f in self.fragments)
 
 
 def quiet_library_notices() -> None:
-    """Silence :data:`QUIET_WARNINGS` and Lightning's litlogger tip; the front doors call it once at start.
+    """Silence :data:`QUIET_WARNINGS` and :data:`QUIET_LOG_LINES`; the front doors call it once at start.
 
     Lightning's own useful lines (accelerator found, checkpoint restored) still print.
     """
     for pattern in QUIET_WARNINGS:
         warnings.filterwarnings("ignore", message=pattern)
-    for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero"):
+    for name, fragments in QUIET_LOG_LINES.items():
         log = logging.getLogger(name)
-        if not any(isinstance(f, _DropTip) for f in log.filters):
-            log.addFilter(_DropTip())
+        if not any(isinstance(f, _DropLines) for f in log.filters):
+            log.addFilter(_DropLines(fragments))

@@ -246,14 +246,16 @@ def _print_summary(metrics: Mapping[str, Any], run: RunFolder) -> None:
 
 # -- the command ---------------------------------------------------------------------------------------------------
 EPILOG = """examples:
-  python -m lifelong.fit --strategy finetune --benchmark cw10 --preset small
+  python -m lifelong.fit --strategy tdgr --benchmark cw10 --preset small
+  python -m lifelong.fit --strategy dgr --benchmark bb10 --preset smoke --generator gan --replay-ratio 0.7
   python -m lifelong.fit --strategy multitask --benchmark cw10 --preset small --seed 1,2,3
   python -m lifelong.fit --strategy finetune --tasks hammer,push-wall --preset smoke --run-dir runs/try
   python -m lifelong.fit --resume runs/try                      # continue a killed run
   python -m lifelong.fit --preset smoke --tasks hammer,push --devices 2 --accelerator cpu   # DDP (gloo)
   python -m lifelong.fit --preset small --set train.lr=3e-4 --set eval.episodes=50
 
-presets change sizes only: smoke (a minute), small (2 CPU cores, CW10 Finetune < 2 h), paper (the thesis).
+presets change sizes only: smoke (a minute), small (CPU; CW10: Finetune 13 min, t-DGR 1 h 55 min on one core),
+paper (the thesis, for a GPU).
 forward transfer needs the single-task reference: python -m lifelong.reference --benchmark cw10 --preset small
 """
 
@@ -263,8 +265,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         prog="python -m lifelong.fit", description="Continual imitation learning on a Meta-World stream of buckets.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--strategy", default=None,
-                   help=f"strategy or comma-separated composition (accepted: {', '.join(STRATEGIES)}); default finetune")
+    p.add_argument("--strategy", default=None, help=f"strategy or comma-separated composition "
+                                                    f"(accepted: {', '.join(STRATEGIES)}); default finetune")
     p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); ignored with --tasks")
     p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")

@@ -105,3 +105,21 @@ def test_csv_logs_survive_a_resume(tmp_path):
     rows = list(csv.DictReader(open(run.logs / "csv" / "metrics.csv")))
     assert [(r["step"], r["loss"]) for r in rows] == [("0", "1.0"), ("1", "0.5")]
     assert rows[0]["success"] == "" and rows[1]["success"] == "0.2"
+
+
+def test_library_notices_are_dropped_and_other_lines_kept(caplog):
+    import logging
+
+    from configs import quiet_library_notices
+
+    quiet_library_notices()
+    quiet_library_notices()  # idempotent: one filter per logger
+    ckpt_log = logging.getLogger("lightning.pytorch.trainer.connectors.checkpoint_connector")
+    assert sum(type(f).__name__ == "_DropLines" for f in ckpt_log.filters) == 1
+    with caplog.at_level(logging.INFO):
+        ckpt_log.info("`weights_only` was not set, defaulting to `False`.")
+        logging.getLogger("torchrl").info("Initialized LazyTensorStorage with torch.Size([675]) shape")
+        logging.getLogger("torchrl").info("a replay buffer line worth keeping")
+        ckpt_log.info("Restored all states from the checkpoint")
+    assert [r.getMessage() for r in caplog.records] == ["a replay buffer line worth keeping",
+                                                        "Restored all states from the checkpoint"]
