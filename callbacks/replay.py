@@ -36,6 +36,7 @@ import contextlib
 import json
 import logging
 import math
+import re
 import shutil
 from collections.abc import Mapping, Sequence
 from dataclasses import fields
@@ -308,6 +309,12 @@ class ReplayStrategy(Strategy):
         return {"benchmark": stream.name, "tasks": list(stream.task_names), "obs_dim": int(obs_dim),
                 "strategy": self.name}
 
+    def expected_identity(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
+        """:meth:`meta` plus the generator's shape: a checkpoint of another backbone, window or step limit is
+        refused too (it would load, then fail or silently replace this run's generator config)."""
+        return {**self.meta(trainer, obs_dim), "backbone": self.backbone, "window": self.window,
+                "max_timestep": self.max_timestep}
+
     # -- set-up: refuse an incompatible starting generator before any training --------------------------------
     def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
         if not self.generator_checkpoint:
@@ -319,7 +326,7 @@ class ReplayStrategy(Strategy):
         if not path.is_file():
             raise UsageError(f"strategy_options.{self.name}.generator_checkpoint: no file at {str(path)!r}")
         try:
-            Generator.load(path, expected_meta=self.meta(trainer, obs_dim))
+            Generator.load(path, expected_meta=self.expected_identity(trainer, obs_dim))
         except (ValueError, RuntimeError, KeyError) as err:
             raise UsageError(f"strategy_options.{self.name}.generator_checkpoint {str(path)!r} cannot be used in "
                              f"this run: {err}") from None
@@ -331,7 +338,7 @@ class ReplayStrategy(Strategy):
 
         meta = self.meta(trainer, obs_dim)
         if self.generator_checkpoint:
-            return Generator.load(self.generator_checkpoint, expected_meta=meta)
+            return Generator.load(self.generator_checkpoint, expected_meta=self.expected_identity(trainer, obs_dim))
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(self._seed(trainer, "init"))
             # train_generator fits the normaliser on the data of every bucket it trains on
@@ -344,7 +351,8 @@ class ReplayStrategy(Strategy):
 
         if self.generator_file is None:
             raise RuntimeError(f"{self.name}: no generator has been trained yet")
-        return Generator.load(self._dir(trainer) / self.generator_file, expected_meta=self.meta(trainer, obs_dim))
+        return Generator.load(self._dir(trainer) / self.generator_file,
+                              expected_meta=self.expected_identity(trainer, obs_dim))
 
     def generator_data(self, real: TensorDict, replay: TensorDict | None) -> TensorDict:
         """What the generator trains on: the bucket's real states plus the replayed ones (Algorithm 1's ``D``)."""
@@ -362,9 +370,11 @@ class ReplayStrategy(Strategy):
         return make_windows(steps, self.window)
 
     def train_steps(self) -> int:
-        """Generator steps for this bucket (the warm-up is added on its first bucket)."""
+        """Generator steps for this bucket (the warm-up is added on the first bucket of a fresh generator, not to a
+        ``generator_checkpoint``)."""
         cfg = self.generator_cfg
-        return int(cfg.steps_per_task) + (int(cfg.warmup_steps) if self.generator_file is None else 0)
+        fresh = self.generator_file is None and not self.generator_checkpoint
+        return int(cfg.steps_per_task) + (int(cfg.warmup_steps) if fresh else 0)
 
     def _train_generator(self, trainer, learner, k, gen, data, *, tag: str, steps: int) -> Path:
         """Train ``gen`` (resumable) and keep its final checkpoint as ``<tag>-bucket-XX.ckpt``; returns the path."""
@@ -551,10 +561,9 @@ class ReplayStrategy(Strategy):
         if not _rank_zero_work(trainer) or self.generator_bucket < 0:
             return
         keep = self.generator_bucket + 1  # 1-based number of the bucket whose files stay
-        for path in root.iterdir():
-            stem = path.name.removesuffix(".ckpt")
-            number = stem.rsplit("-", 1)[-1]
-            if "bucket-" in stem and number.isdigit() and int(number) < keep:
+        for path in root.iterdir():  # generator-bucket-03.ckpt, dynamics-bucket-03.pt, bucket-03/
+            match = re.search(r"bucket-(\d+)(\.[A-Za-z]+)?$", path.name)
+            if match and int(match.group(1)) < keep:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()
         done = root / f"bucket-{keep:02d}"
         if done.is_dir():  # the finished bucket's training scratch and replay are done with, too
@@ -597,7 +606,7 @@ class ReplayStrategy(Strategy):
         for t in self.seen_tasks:
             real = self._heldout_data(trainer, t)
             with torch.no_grad():
-                q = gen.replay_quality(self.quality_data(real), seed=self._seed(trainer, "quality", k, t))
+                q = gen.replay_quality(self.quality_data(real), seed=self._seed(trainer, "quality", t))
             q = {m: float(v) for m, v in q.items() if m != "num_samples"}
             rows.append({"bucket": k + 1, "task": t, "task_name": names[t], **q})
             for m, v in q.items():

@@ -2,7 +2,7 @@
 
 After every bucket the generator's quality on held-out real demonstrations of each task seen so far is recorded
 (``callbacks.replay``: the average diffusion loss for diffusion generators); this draws one line per task over the
-buckets, so a rising line shows how much generative replay has degraded the generation of that past task.
+buckets and their average, so a rising line shows how much generative replay has degraded the generation of that past task.
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ from callbacks.plots import save_figure_atomic
 NON_METRICS = ("bucket", "task", "task_name")
 
 
-PLOTTED = ("diffusion_loss", "energy_distance", "nn_distance_real_to_gen")
-"""The panels, where present: the thesis' average diffusion loss (diffusion generators only), the energy distance
-between generated and real states, and how far each real state is from its nearest generated one (coverage)."""
+PLOTTED = ("diffusion_loss_l1", "energy_distance", "nn_distance_real_to_gen")
+"""The panels, where present: the thesis' L1 diffusion loss (diffusion generators only; the training loss may be L2,
+logged as ``diffusion_loss``), the energy distance between generated and real states, and how far each real state
+is from its nearest generated one (coverage)."""
 
 
 def quality_metrics(records: Sequence[Mapping[str, Any]]) -> list[str]:
@@ -29,7 +30,8 @@ def quality_metrics(records: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def plot_replay_quality(path: str | Path, records: Sequence[Mapping[str, Any]], task_names: Sequence[str], *,
                         title: str = "") -> None:
-    """One panel per metric: x the bucket after which it was measured, y the metric, one line per task.
+    """One panel per metric: x the bucket after which it was measured, y the metric, one line per task and a
+    black one for the average over the tasks measured after that bucket (the thesis' curve).
 
     Args:
         path: the PNG to write (atomically).
@@ -52,6 +54,10 @@ def plot_replay_quality(path: str | Path, records: Sequence[Mapping[str, Any]], 
                 ax.plot([r["bucket"] for r in rows], [r[metric] for r in rows], marker="o", markersize=3,
                         label=task_names[t].removesuffix("-v3"))
         buckets = sorted({int(r["bucket"]) for r in records})
+        mean = [(b, [r[metric] for r in records if int(r["bucket"]) == b and metric in r]) for b in buckets]
+        mean = [(b, sum(v) / len(v)) for b, v in mean if v]
+        if len(tasks) > 1 and mean:
+            ax.plot([b for b, _ in mean], [v for _, v in mean], color="black", lw=2, label="average")
         if buckets:
             ax.set_xticks(buckets)
         ax.set_xlabel("after bucket")

@@ -86,6 +86,23 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
     return out
 
 
+def config_strategies(cfg: LifelongConfig) -> list[Strategy]:
+    """:func:`build_strategies` for a whole config, checked against its data (called before a run folder is made).
+
+    Raises:
+        ConfigError: a generator built for fewer steps than the demonstrations have (``max_timestep`` below
+            ``data.max_steps``), besides everything :func:`build_strategies` refuses.
+    """
+    strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    for s in strategies:
+        limit = getattr(s, "max_timestep", None)
+        if limit is not None and cfg.data.max_steps > limit:
+            raise ConfigError(f"data.max_steps={cfg.data.max_steps} exceeds strategy_options.{s.name}.max_timestep="
+                              f"{limit}, the longest trajectory its generator is built for; raise it with --set "
+                              f"strategy_options.{s.name}.max_timestep={cfg.data.max_steps}")
+    return strategies
+
+
 def benchmark_of(cfg: LifelongConfig):
     """The ``envs.metaworld.Benchmark`` a config names (``tasks`` makes it a custom stream)."""
     from envs.metaworld import get_benchmark
@@ -218,7 +235,7 @@ def run_one(cfg: LifelongConfig, run: RunFolder, *, ckpt_path: str | Path | None
     from callbacks.evaluation import EvaluationCallback
     from lifelong.reference import load_reference
 
-    strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    strategies = config_strategies(cfg)
     stream = build_stream(cfg, strategies)
     reference, note = load_reference(cfg, stream.task_names)
     evaluation = EvaluationCallback(
@@ -396,6 +413,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             seeds = _seeds(args.seed)
             cfgs = [_config_from_args(args, s) for s in seeds]
+            for c in cfgs:  # a bad strategy option is refused before any run folder exists
+                config_strategies(c)
             if len(seeds) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
                 raise UsageError("several --seed values with DDP: launch one command per seed instead")
             prefix = f"{'+'.join(cfgs[0].strategies)}-{cfgs[0].benchmark}-{cfgs[0].preset}"

@@ -109,16 +109,17 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
            "unet_dim": p["unet_dim"], "unet_mults": (1, 2, 2, 2), "batch_size": 128, "lr": 1e-3, "ema_start": 0,
            "ema_every": 1, "ema_decay": 0.99, "std_floor": 0.01}
     timings, trajs = {}, {}
+    ckpt = out / "ckpt" / f"{preset}-seed{seed}"  # resumable per preset and seed; a rerun reuses finished training
     t0 = time.perf_counter()
     tdgr = Generator(GeneratorConfig(**cfg), obs_dim=2, num_tasks=1, max_timestep=L, meta={"toy": "zigzag"})
-    train_generator(tdgr, demos, steps=p["gen_steps"], ckpt_dir=out / "ckpt" / "tdgr", seed=seed, progress=progress)
+    train_generator(tdgr, demos, steps=p["gen_steps"], ckpt_dir=ckpt / "tdgr", seed=seed, progress=progress)
     cond = TensorDict({"timestep": torch.arange(L).repeat(n_traj)}, batch_size=[n_traj * L])
     trajs["t-DGR"] = tdgr.sample(condition=cond, seed=seed)["observation"].reshape(n_traj, L, 2).cpu()
     timings["t-DGR"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     dgr = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
-    train_generator(dgr, demos.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=out / "ckpt" / "dgr",
+    train_generator(dgr, demos.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "dgr",
                     seed=seed, progress=progress)
     trajs["DGR"] = dgr.sample(n_traj * L, seed=seed)["observation"].reshape(n_traj, L, 2).cpu()
     timings["DGR"] = time.perf_counter() - t0
@@ -126,7 +127,7 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
     t0 = time.perf_counter()
     starts = demos[demos["timestep"] == 0]
     start_gen = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
-    train_generator(start_gen, starts.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=out / "ckpt" / "cril",
+    train_generator(start_gen, starts.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "cril",
                     seed=seed, progress=progress)
     dyn = DynamicsModel(2, 2, 128)
     dyn.fit(transitions(demos), steps=p["aux_steps"], batch_size=256, lr=1e-3, seed=seed)
@@ -181,7 +182,9 @@ def _plot(file: Path, path: torch.Tensor, demos: TensorDict, trajs: dict, result
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m lifelong.toy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="runs/toy", help="output folder (toy.png, toy.json, ckpt/)")
+    parser.add_argument("--out", default="runs/toy",
+                        help="output folder (toy.png, toy.json, and ckpt/PRESET-seedN/: a rerun with the same preset "
+                             "and seed resumes or reuses its generator training)")
     parser.add_argument("--preset", default="small", choices=sorted(PRESETS), help="sizes (default: small)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--trajectories", type=int, default=20, help="generated trajectories per method")
