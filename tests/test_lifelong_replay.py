@@ -93,6 +93,18 @@ def test_replay_ratio_flag_is_validated(cache, tmp_path, capsys):
     assert fit.main(args(cache, tmp_path, "tdgr", "--replay-ratio", "1.0", "--run-dir", str(tmp_path / "r"))) == 2
     err = capsys.readouterr().err
     assert "replay ratio must be in [0, 1)" in err and "1.0" in err
+    assert not (tmp_path / "r").exists()  # refused before a run folder is made
+    assert fit.main(args(cache, tmp_path, "dgr", "--generator", "vae", "--run-dir", str(tmp_path / "g"))) == 2
+    err = capsys.readouterr().err
+    assert "'vae'" in err and "diffusion" in err and "gan" in err and not (tmp_path / "g").exists()
+
+
+def test_demonstrations_longer_than_the_generator_are_refused_up_front(cache, tmp_path, capsys):
+    code = fit.main(args(cache, tmp_path, "cril", "--set", "data.max_steps=300", "--run-dir", str(tmp_path / "r")))
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "data.max_steps=300" in err and "strategy_options.cril.max_timestep=200" in err
+    assert not (tmp_path / "r").exists()
 
 
 def _steps(lengths: dict[int, list[int]]) -> TensorDict:
@@ -207,6 +219,12 @@ def test_blurry_smoke_run_replays_the_true_tasks_seen(strategy, cache, tmp_path,
     replay = load_tensordict(strategy_dir(run) / "bucket-03" / "replay")
     per_task = {t: torch.unique(replay[TRAJECTORY][replay[TASK] == t]).numel() for t in range(3)}
     assert per_task == {0: 6, 1: 6, 2: 6}
+    # bucket 3's start pruned bucket 1's generator (and CRIL's dynamics model): only the last two remain
+    kept = sorted(p.name for p in strategy_dir(run).glob("*-bucket-*"))
+    expected = ["generator-bucket-02.ckpt", "generator-bucket-03.ckpt"]
+    if strategy == "cril":
+        expected = ["dynamics-bucket-02.pt", "dynamics-bucket-03.pt", *expected]
+    assert kept == expected
     q = json.loads((run / "replay_quality.json").read_text())
     assert sorted({r["task"] for r in q["records"] if r["bucket"] == 1}) == [0, 1]
     assert sorted({r["task"] for r in q["records"] if r["bucket"] == 3}) == [0, 1, 2]
@@ -297,6 +315,15 @@ def test_generator_from_another_benchmark_is_refused(cache, tmp_path, capsys, td
     err = capsys.readouterr().err
     assert "generator_checkpoint" in err and "faucet-close" in err
     assert not (tmp_path / "other" / "checkpoints" / "last.ckpt").exists()
+
+
+def test_generator_of_another_backbone_is_refused(cache, tmp_path, capsys, tdgr_run):
+    (ckpt,) = list(strategy_dir(tdgr_run).glob("generator-bucket-02.ckpt"))  # a diffusion generator
+    code = fit.main(args(cache, tmp_path, "tdgr", "--generator", "gan", "--set",
+                         f"strategy_options.tdgr.generator_checkpoint={ckpt}", "--run-dir", str(tmp_path / "gan")))
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "generator_checkpoint" in err and "backbone='diffusion'" in err and "backbone='gan'" in err
 
 
 def test_generator_of_another_observation_size_is_refused(cache, tmp_path, capsys):
