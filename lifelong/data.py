@@ -63,6 +63,13 @@ def _buffer_tensordict(buffer: ReplayBuffer) -> TensorDict | None:
     return None
 
 
+def buffer_rows(buffer: ReplayBuffer, index: torch.Tensor) -> TensorDict:
+    """The entries of ``buffer`` at ``index`` (all keys), for batches drawn with a caller-seeded index rather than
+    the buffer's own sampler (which would draw from global RNG state)."""
+    td = _buffer_tensordict(buffer)
+    return td[index] if td is not None else buffer.storage[index]
+
+
 @dataclass
 class BatchSource:
     """An extra named data source mixed into every training batch.
@@ -95,9 +102,7 @@ class BatchSource:
 
     def take(self, index: torch.Tensor) -> TensorDict:
         """The entries at ``index``, restricted to :data:`BATCH_KEYS`."""
-        td = _buffer_tensordict(self.buffer)
-        out = td[index] if td is not None else self.buffer.storage[index]
-        return out.select(*BATCH_KEYS)
+        return buffer_rows(self.buffer, index).select(*BATCH_KEYS)
 
 
 def _split_counts(n_batches: int, per_batch: float, cap: int | None = None) -> list[int]:

@@ -28,7 +28,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from lightning.pytorch.utilities.seed import isolate_rng
 from tensordict import TensorDict
 
-from lifelong.data import derive_seed
+from lifelong.data import buffer_rows, derive_seed, make_buffer
 from lifelong.generative.module import Generator
 from lifelong.generative.windows import OBS, TASK, TIMESTEP, task_column
 
@@ -37,11 +37,13 @@ _STATE_KEY = "train_generator"
 
 
 class StepBatches:
-    """The batches of steps ``start..steps-1``: step ``i`` draws its rows (with replacement) and all its noise from
-    a generator seeded by ``(seed, i)``, so any step's batch is the same whenever it is drawn."""
+    """The batches of steps ``start..steps-1``: step ``i`` draws its rows (with replacement) from a TorchRL
+    TensorDict replay buffer holding ``data``, and all its noise, from a generator seeded by ``(seed, i)``, so any
+    step's batch is the same whenever it is drawn."""
 
     def __init__(self, generator: Generator, data: TensorDict, *, seed: int, start: int, steps: int) -> None:
-        self.data, self.seed, self.start, self.steps = data, int(seed), int(start), int(steps)
+        self.buffer, self.size = make_buffer(data), data.shape[0]
+        self.seed, self.start, self.steps = int(seed), int(start), int(steps)
         cfg = generator.cfg
         self.backbone, self.batch = cfg.backbone, cfg.batch_size
         self.rows = cfg.batch_size * (cfg.n_critic if cfg.backbone == "gan" else 1)
@@ -53,8 +55,8 @@ class StepBatches:
 
     def batch_at(self, i: int) -> TensorDict:
         g = torch.Generator().manual_seed(derive_seed(self.seed, "generator-step", i))
-        idx = torch.randint(0, self.data.shape[0], (self.rows,), generator=g)
-        b = self.data[idx]
+        idx = torch.randint(0, self.size, (self.rows,), generator=g)
+        b = buffer_rows(self.buffer, idx)
         if self.backbone == "diffusion":
             b.set("noise", torch.randn((self.rows, *self.noise_shape), generator=g))
             b.set("diffusion_step", torch.randint(0, self.T, (self.rows,), generator=g))
