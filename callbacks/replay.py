@@ -157,6 +157,18 @@ def _rank_zero_work(trainer: pl.Trainer) -> bool:
     return trainer.is_global_zero
 
 
+class _RunLoggers:
+    """The run's Lightning loggers as the one logger ``train_generator`` takes: generator and critic losses go to
+    ``metrics.csv`` and TensorBoard as ``<strategy>/<model>/<loss>``, at the generator's own step count."""
+
+    def __init__(self, loggers: Sequence[Any]) -> None:
+        self.loggers = list(loggers)
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        for logger in self.loggers:
+            logger.log_metrics(dict(metrics), step=step)
+
+
 def _barrier(trainer: pl.Trainer) -> None:
     if trainer.world_size > 1:
         trainer.strategy.barrier()
@@ -387,7 +399,8 @@ class ReplayStrategy(Strategy):
         with _quiet_lightning():
             gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
                                   accelerator=_accelerator(learner), progress=_progress(trainer),
-                                  ckpt_every=self.ckpt_every)
+                                  ckpt_every=self.ckpt_every, log_prefix=f"{self.name}/{tag}",
+                                  logger=_RunLoggers(trainer.loggers) if trainer.loggers else None)
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- bucket events ------------------------------------------------------------------------------------------

@@ -192,6 +192,7 @@ def test_two_task_smoke_run(strategy, cache, tmp_path, request):
     assert (run / "replay_quality.png").stat().st_size > 0
     header = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
     assert "replay/" in header and "task_1" in header
+    assert f"{strategy}/generator/loss" in header  # the generator's training loss goes through the run's loggers
     # bucket 2's replay: n = r|D|/(1-r) = 0.9 * 3 / 0.1 = 27 trajectories of the one past task, L steps each
     replay = load_tensordict(strategy_dir(run) / "bucket-02" / "replay")
     demos = [collect_demonstrations(t, n=3, max_steps=200, seed=0, cache_dir=cache, progress=False) for t in TASKS[:2]]
@@ -205,6 +206,18 @@ def test_two_task_smoke_run(strategy, cache, tmp_path, request):
     labels = replay[ACTION]
     assert torch.allclose(before.act(replay[OBS], replay[TASK]), labels, atol=1e-6)
     assert (after.act(replay[OBS], replay[TASK]) - labels).abs().max() > 1e-3
+
+
+def test_gan_backbone_runs_end_to_end(cache, tmp_path):
+    run = tmp_path / "gan"
+    assert fit.main(args(cache, tmp_path, "tdgr", "--generator", "gan", "--run-dir", str(run))) == 0
+    q = json.loads((run / "replay_quality.json").read_text())
+    assert q["backbone"] == "gan" and [(r["bucket"], r["task"]) for r in q["records"]] == [(1, 0), (2, 0), (2, 1)]
+    assert all("diffusion_loss" not in r and np.isfinite(r["energy_distance"]) for r in q["records"])
+    header = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
+    assert "tdgr/generator/critic_loss" in header and "tdgr/generator/generator_loss" in header
+    replay = load_tensordict(strategy_dir(run) / "bucket-02" / "replay")
+    assert torch.unique(replay[TRAJECTORY]).numel() == 27 and torch.isfinite(replay[OBS]).all()
 
 
 @pytest.mark.parametrize("strategy", ["tdgr", "dgr", "cril"])
