@@ -265,6 +265,7 @@ def _print_summary(metrics: Mapping[str, Any], run: RunFolder) -> None:
 EPILOG = """examples:
   python -m lifelong.fit --strategy tdgr --benchmark cw10 --preset small
   python -m lifelong.fit --strategy dgr --benchmark bb10 --preset smoke --generator gan --replay-ratio 0.7
+  python -m lifelong.fit --strategy tdgr --replay-ratio 0.5,0.7,0.9 --seed 1,2 --run-dir runs/ratio  # ablation
   python -m lifelong.fit --strategy multitask --benchmark cw10 --preset small --seed 1,2,3
   python -m lifelong.fit --strategy finetune --tasks hammer,push-wall --preset smoke --run-dir runs/try
   python -m lifelong.fit --resume runs/try                      # continue a killed run
@@ -297,8 +298,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
     p.add_argument("--generator", default=None, help="generator backbone of tdgr/dgr/cril: diffusion | gan")
-    p.add_argument("--replay-ratio", type=float, default=None, metavar="R",
-                   help="tdgr/dgr/cril: fraction of every batch that is replay (thesis 0.9; ablation 0.5..0.9)")
+    p.add_argument("--replay-ratio", default=None, metavar="R",
+                   help="tdgr/dgr/cril: fraction of every batch that is replay (thesis 0.9), or comma-separated "
+                        "ratios run one after another (the thesis' ablation: 0.5,0.6,0.7,0.8,0.9)")
     p.add_argument("--ewc-lambda", type=float, default=None, metavar="LAMBDA",
                    help="ewc: the Fisher penalty multiplier (thesis 1e2)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -353,6 +355,36 @@ def _seeds(text: str | None) -> list[int | None]:
         raise UsageError(f"--seed must be an integer or comma-separated integers, got {text!r}") from None
 
 
+def _ratios(text: str | None) -> list[float | None]:
+    if text is None:
+        return [None]
+    try:
+        return [float(r) for r in str(text).split(",") if r.strip()]
+    except ValueError:
+        raise UsageError(f"--replay-ratio must be a number in [0, 1) or comma-separated numbers, got {text!r}") \
+            from None
+
+
+def _sweep(args: argparse.Namespace) -> list[tuple[str, LifelongConfig]]:
+    """``(subfolder name, config)`` for every replay ratio x seed asked for, in that order ("" for a single run)."""
+    seeds, ratios = _seeds(args.seed), _ratios(args.replay_ratio)
+    out = []
+    for r in ratios:
+        for s in seeds:
+            parts = ([f"r{r:g}"] if len(ratios) > 1 else []) + ([f"seed-{s}"] if len(seeds) > 1 else [])
+            out.append(("-".join(parts), _config_from_args(argparse.Namespace(**{**vars(args), "replay_ratio": r}), s)))
+    return out
+
+
+def replay_ratio_of(cfg: LifelongConfig) -> float | None:
+    """The replay ratio a config sets for its generative-replay strategy (None without one, or at its default)."""
+    for s in cfg.strategies:
+        if s in STRATEGY_FLAGS["replay_ratio"][0]:
+            value = (cfg.strategy_options.get(s) or {}).get("replay_ratio")
+            return None if value is None else float(value)
+    return None
+
+
 def _natural_key(path: Path) -> list[Any]:
     """Sort key that orders seed-2 before seed-10."""
     return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
@@ -367,22 +399,35 @@ def _resume(path: str, overrides: Sequence[str] = ()) -> list[tuple[LifelongConf
     root = Path(path)
     if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
         subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=_natural_key)
-        if subs:  # a multi-seed parent folder: resume every seed
+        if subs:  # a multi-seed (or replay-ratio sweep) parent folder: resume every run in it
             return [pair for s in subs for pair in _resume(str(s), overrides)]
     run = RunFolder.open(path)
     return [(compose(LifelongConfig, [run.load_config()], overrides=list(overrides)), run)]
 
 
-def _aggregate(parent: Path, results: list[dict[str, Any]]) -> None:
+def _aggregate(parent: Path, results: list[tuple[LifelongConfig, dict[str, Any]]]) -> None:
+    """Mean and 90% interval over the seeds of each replay ratio: ``aggregate.json``, or one
+    ``aggregate-r<R>.json`` per ratio for a sweep."""
     from configs import write_json_atomic
     from lifelong.metrics import aggregate_seeds
 
+    groups: dict[float | None, list[dict[str, Any]]] = {}
+    for cfg, metrics in results:
+        groups.setdefault(replay_ratio_of(cfg), []).append(metrics)
     descriptive = {"seed", "episodes_per_task", "num_buckets", "num_tasks"}
-    agg = aggregate_seeds([{k: v for k, v in r.items() if k not in descriptive} for r in results])
-    write_json_atomic(parent / "aggregate.json", {"seeds": [r.get("seed") for r in results], "metrics": agg})
-    print(f"[lifelong.fit] {parent / 'aggregate.json'}: " + ", ".join(
-        f"{k} {v['mean']:.3f} +- {v['ci90']:.3f}" for k, v in agg.items()
-        if k in ("average_success", "forgetting", "forward_transfer")), flush=True)
+    for ratio, group in groups.items():
+        if len(group) < 2:
+            continue
+        name = "aggregate.json" if len(groups) == 1 else f"aggregate-r{ratio:g}.json"
+        agg = aggregate_seeds([{k: v for k, v in r.items() if k not in descriptive} for r in group])
+        write_json_atomic(parent / name, {"seeds": [r.get("seed") for r in group], "replay_ratio": ratio,
+                                          "metrics": agg})
+        print(f"[lifelong.fit] {parent / name}: " + ", ".join(
+            f"{k} {v['mean']:.3f} +- {v['ci90']:.3f}" for k, v in agg.items()
+            if k in ("average_success", "forgetting", "forward_transfer")), flush=True)
+    if len(groups) > 1:
+        print("[lifelong.fit] replay ratio -> average success: " + ", ".join(
+            f"{r:g}: {sum(m['average_success'] for m in g) / len(g):.3f}" for r, g in groups.items()), flush=True)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -411,19 +456,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                         setattr(cfg.trainer, key, value)
             parent = Path(args.resume) if len(jobs) > 1 else None
         else:
-            seeds = _seeds(args.seed)
-            cfgs = [_config_from_args(args, s) for s in seeds]
+            sweep = _sweep(args)
+            cfgs = [c for _, c in sweep]
             for c in cfgs:  # a bad strategy option is refused before any run folder exists
                 config_strategies(c)
-            if len(seeds) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
-                raise UsageError("several --seed values with DDP: launch one command per seed instead")
+            if len(cfgs) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
+                raise UsageError("several --seed or --replay-ratio values with DDP: launch one command per run "
+                                 "instead")
             prefix = f"{'+'.join(cfgs[0].strategies)}-{cfgs[0].benchmark}-{cfgs[0].preset}"
             if len(cfgs) == 1:
                 runs = [RunFolder.create(args.run_dir, prefix=prefix)]
                 parent = None
             else:
                 parent = RunFolder.create(args.run_dir, prefix=prefix, subfolders=False).path
-                runs = [RunFolder.create(parent / f"seed-{c.seed}", prefix=prefix) for c in cfgs]
+                runs = [RunFolder.create(parent / name, prefix=prefix) for name, _ in sweep]
             for cfg, run in zip(cfgs, runs):
                 run.save_config(to_dict(cfg))
             jobs = [(cfg, run, None) for cfg, run in zip(cfgs, runs)]
@@ -432,7 +478,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             metrics = run_one(cfg, run, ckpt_path=ckpt)
             if metrics:
                 _print_summary(metrics, run)
-                results.append(metrics)
+                results.append((cfg, metrics))
         if parent is not None and len(results) > 1:
             _aggregate(parent, results)
     except UsageError as err:

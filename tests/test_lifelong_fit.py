@@ -152,6 +152,9 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     assert main(common(demo_cache, tmp_path, "--seed", "3", "--set", "train.lr=3e-3", "--run-dir", str(other))) == 0
     runs = [json.loads((parent / f"seed-{s}" / "metrics.json").read_text()) for s in (1, 2)]
     assert all(m["forward_transfer_reference"].startswith("missing") for m in runs)
+    agg = json.loads((parent / "aggregate.json").read_text())
+    assert agg["seeds"] == [1, 2] and agg["metrics"]["average_success"]["mean"] == pytest.approx(
+        sum(m["average_success"] for m in runs) / 2)
 
     groups, text = report([parent, other], out=tmp_path / "rep")
     assert [[r.config.seed for r in g.runs] for g in groups] == [[1, 2], [3]]  # lr differs: another method

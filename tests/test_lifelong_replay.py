@@ -99,6 +99,20 @@ def test_replay_ratio_flag_is_validated(cache, tmp_path, capsys):
     assert "'vae'" in err and "diffusion" in err and "gan" in err and not (tmp_path / "g").exists()
 
 
+def test_replay_ratio_sweep_runs_each_ratio_into_its_own_folder(cache, tmp_path, capsys):
+    parent = tmp_path / "sweep"
+    assert fit.main(args(cache, tmp_path, "dgr", "--replay-ratio", "0.5,0.75", "--run-dir", str(parent))) == 0
+    assert sorted(p.name for p in parent.iterdir() if p.is_dir()) == ["r0.5", "r0.75"]
+    for ratio, trajectories in ((0.5, 3), (0.75, 9)):  # n = r |D| / (1 - r) with |D| = 3
+        run = parent / f"r{ratio:g}"
+        assert "replay_ratio: " + str(ratio) in (run / "config.yaml").read_text()
+        replay = load_tensordict(strategy_dir(run) / "bucket-02" / "replay")
+        assert torch.unique(replay[TRAJECTORY]).numel() == trajectories
+    assert "replay ratio -> average success: 0.5: " in capsys.readouterr().out
+    assert fit.main(args(cache, tmp_path, "dgr", "--replay-ratio", "0.5,x")) == 2
+    assert "--replay-ratio must be a number" in capsys.readouterr().err
+
+
 def test_demonstrations_longer_than_the_generator_are_refused_up_front(cache, tmp_path, capsys):
     code = fit.main(args(cache, tmp_path, "cril", "--set", "data.max_steps=300", "--run-dir", str(tmp_path / "r")))
     assert code == 2
