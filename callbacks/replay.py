@@ -777,9 +777,13 @@ class CRILStrategy(ReplayStrategy):
         data = torch.cat(parts, 0)
         c = self.dynamics_cfg
         steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
+        done_before = 0 if first else int(c["warmup_steps"]) + int(c["steps_per_task"]) * k  # for the log's x axis
         train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
                        ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
-                       seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every)
+                       seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every,
+                       logger=_RunLoggers(trainer.loggers) if trainer.loggers else None,
+                       log_prefix=f"{self.name}/dynamics", log_every=int(self.generator_cfg.log_every),
+                       log_offset=done_before)
         out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"
         _save_atomic({"model": model.state_dict(), "meta": self.meta(trainer, obs_dim)}, out)
 
@@ -802,11 +806,13 @@ def _save_atomic(obj: Any, path: Path) -> None:
 
 
 def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batch_size: int, lr: float, ckpt: Path,
-                   seed: int, device: torch.device | str = "cpu", save_every: int = 500) -> torch.nn.Module:
+                   seed: int, device: torch.device | str = "cpu", save_every: int = 500, logger: Any = None,
+                   log_prefix: str = "dynamics", log_every: int = 50, log_offset: int = 0) -> torch.nn.Module:
     """Train a dynamics model on transitions with Adam, resumable from ``ckpt`` (saved every ``save_every`` steps).
 
     Batches are drawn from a generator seeded by ``seed`` whose state is saved with the weights, so a resumed
-    training draws the batches the uninterrupted one would have.
+    training draws the batches the uninterrupted one would have. With a ``logger`` (anything with Lightning's
+    ``log_metrics``), ``<log_prefix>/loss`` is logged every ``log_every`` steps at step ``log_offset + step``.
     """
     from lifelong.learner import make_adam
 
@@ -835,6 +841,9 @@ def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batc
         loss.backward()
         opt.step()
         step += 1
+        if logger is not None and step % max(1, int(log_every)) == 0:
+            logger.log_metrics({f"{log_prefix}/loss": float(loss.detach()), f"{log_prefix}/step": float(step)},
+                               step=int(log_offset) + step)
         if step % save_every == 0 or step == steps:
             _save_atomic({"model": model.state_dict(), "optimizer": opt.state_dict(), "rng": g.get_state(),
                           "step": step}, ckpt)

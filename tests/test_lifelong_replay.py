@@ -207,6 +207,7 @@ def test_two_task_smoke_run(strategy, cache, tmp_path, request):
     header = (run / "logs" / "csv" / "metrics.csv").read_text().splitlines()[0]
     assert "replay/" in header and "task_1" in header
     assert f"{strategy}/generator/loss" in header  # the generator's training loss goes through the run's loggers
+    assert ("cril/dynamics/loss" in header) == (strategy == "cril")
     # bucket 2's replay: n = r|D|/(1-r) = 0.9 * 3 / 0.1 = 27 trajectories of the one past task, L steps each
     replay = load_tensordict(strategy_dir(run) / "bucket-02" / "replay")
     demos = [collect_demonstrations(t, n=3, max_steps=200, seed=0, cache_dir=cache, progress=False) for t in TASKS[:2]]
