@@ -113,7 +113,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--run-root", default="runs/reference", help="where the reference runs' folders go")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = p.parse_args(argv)
+    from configs import quiet_library_notices
     from lifelong.fit import _config_from_args, benchmark_of
+
+    quiet_library_notices()
 
     try:
         ns = argparse.Namespace(strategy="finetune", benchmark=args.benchmark, tasks=args.tasks,
