@@ -48,6 +48,16 @@ def accelerator(args) -> str:
     return "cpu" if args.device == "cpu" else "gpu"
 
 
+def steps_per_second(step, steps: int, warmup: int = 10) -> float:
+    """Calls ``step()`` ``warmup`` times untimed, then ``steps`` times; returns the timed calls per second."""
+    for _ in range(warmup):
+        step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps / (time.perf_counter() - t0)
+
+
 def raw_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
     """The same network and diffusion loss in a plain loop (random batches, fused Adam); steps per second."""
     g = make(cfg, args)
@@ -62,12 +72,7 @@ def raw_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
         loss.backward()
         opt.step()
 
-    for _ in range(10):
-        step()
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        step()
-    return args.steps / (time.perf_counter() - t0)
+    return steps_per_second(step, args.steps)
 
 
 def raw_gan_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
@@ -98,12 +103,7 @@ def raw_gan_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
         g_loss.backward()
         opt_g.step()
 
-    for _ in range(10):
-        step()
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        step()
-    return args.steps / (time.perf_counter() - t0)
+    return steps_per_second(step, args.steps)
 
 
 def lightning_path(cfg: GeneratorConfig, data: TensorDict, args) -> float:
