@@ -168,6 +168,11 @@ class _RunLoggers:
         for logger in self.loggers:
             logger.log_metrics(dict(metrics), step=step)
 
+    @classmethod
+    def of(cls, trainer: pl.Trainer) -> "_RunLoggers | None":
+        """The trainer's loggers, or None when it has none (the training loops then log nothing)."""
+        return cls(trainer.loggers) if trainer.loggers else None
+
 
 def _barrier(trainer: pl.Trainer) -> None:
     if trainer.world_size > 1:
@@ -400,7 +405,7 @@ class ReplayStrategy(Strategy):
             gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
                                   accelerator=_accelerator(learner), progress=_progress(trainer),
                                   ckpt_every=self.ckpt_every, log_prefix=f"{self.name}/{tag}",
-                                  logger=_RunLoggers(trainer.loggers) if trainer.loggers else None)
+                                  logger=_RunLoggers.of(trainer))
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- bucket events ------------------------------------------------------------------------------------------
@@ -781,7 +786,7 @@ class CRILStrategy(ReplayStrategy):
         train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
                        ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
                        seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every,
-                       logger=_RunLoggers(trainer.loggers) if trainer.loggers else None,
+                       logger=_RunLoggers.of(trainer),
                        log_prefix=f"{self.name}/dynamics", log_every=int(self.generator_cfg.log_every),
                        log_offset=done_before)
         out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"

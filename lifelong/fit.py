@@ -377,7 +377,7 @@ def _sweep(args: argparse.Namespace) -> list[tuple[str, LifelongConfig]]:
 
 
 def replay_ratio_of(cfg: LifelongConfig) -> float | None:
-    """The replay ratio a config sets for its generative-replay strategy (None without one, or at its default)."""
+    """The replay ratio of a config's generative-replay strategy (None when it has none)."""
     for s in cfg.strategies:
         if s in STRATEGY_FLAGS["replay_ratio"][0]:
             value = (cfg.strategy_options.get(s) or {}).get("replay_ratio")
