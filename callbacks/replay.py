@@ -574,7 +574,12 @@ class ReplayStrategy(Strategy):
 
     # -- housekeeping -------------------------------------------------------------------------------------------
     def _prune(self, trainer: pl.Trainer) -> None:
-        """Delete artifacts older than the last finished bucket's generator (the checkpoint no longer needs them)."""
+        """Delete artifacts older than the last finished bucket's generator (the checkpoint no longer needs them).
+
+        The finished bucket's replay stays until the next bucket start: ``last.ckpt`` (saved at the finished bucket's
+        last epoch) still names it until the new bucket's first epoch is checkpointed, and a run resumed from that
+        checkpoint reads it back before the new bucket's start fires again. Its training scratch goes now.
+        """
         root = self._dir(trainer)
         if not _rank_zero_work(trainer) or self.generator_bucket < 0:
             return
@@ -584,8 +589,10 @@ class ReplayStrategy(Strategy):
             if match and int(match.group(1)) < keep:
                 shutil.rmtree(path) if path.is_dir() else path.unlink()
         done = root / f"bucket-{keep:02d}"
-        if done.is_dir():  # the finished bucket's training scratch and replay are done with, too
-            shutil.rmtree(done)
+        if done.is_dir():  # the finished bucket's training scratch and replay chunks are done with
+            for path in done.iterdir():
+                if path.name != "replay":
+                    shutil.rmtree(path) if path.is_dir() else path.unlink()
 
     # -- replay quality (the thesis' generation-quality figure) -------------------------------------------------
     def _heldout_data(self, trainer: pl.Trainer, task: int) -> TensorDict | None:

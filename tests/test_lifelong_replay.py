@@ -334,6 +334,27 @@ def test_kills_mid_generation_and_mid_generator_training_resume_to_the_same_resu
     assert torch.equal(ra[OBS], rb[OBS]) and torch.equal(ra[ACTION], rb[ACTION])
 
 
+def test_kill_between_a_bucket_start_and_its_first_checkpoint_resumes(cache, tmp_path):
+    """Bucket 3's start prunes bucket 2's files while ``last.ckpt`` (bucket 2's end) still names bucket 2's replay."""
+    three = "hammer,push-wall,faucet-close"
+    ref, cut = tmp_path / "ref", tmp_path / "cut"
+    chunk = ("--set", "strategy_options.tdgr.generation_chunk=20")
+    assert fit.main(args(cache, tmp_path, "tdgr", *chunk, "--run-dir", str(ref), tasks=three)) == 0
+    state = cut / "strategy_state"
+    _kill_when(args(cache, tmp_path, "tdgr", *chunk, "--run-dir", str(cut), tasks=three),
+               lambda: any(state.glob("*/bucket-03/replay-chunks/chunk-00002")))
+    saved = torch.load(cut / "checkpoints" / "last.ckpt", weights_only=False)
+    assert saved["epoch"] == 1, "the kill came after bucket 3's first checkpoint"
+    assert fit.main(["--resume", str(cut)]) == 0
+    a, b = (json.loads((r / "metrics.json").read_text()) for r in (ref, cut))
+    for m in (a, b):
+        m.pop("forward_transfer_reference")
+    assert a == b
+    wa = torch.load(ref / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    wb = torch.load(cut / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
 def test_generator_from_another_benchmark_is_refused(cache, tmp_path, capsys, tdgr_run):
     (ckpt,) = list(strategy_dir(tdgr_run).glob("generator-bucket-02.ckpt"))
     # refused, before any training, by a run on other tasks
