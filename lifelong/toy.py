@@ -15,7 +15,8 @@ but without order (large per-timestep distance, gaps), CRIL drifts off after a t
 
     python -m lifelong.toy --out runs/toy --preset smoke|small|paper [--seed 0]
 
-Writes ``toy.png`` (the ground truth beside each method's trajectories, colour from dark to light along j) and
+Writes ``toy.png`` (the ground truth beside each method's trajectories, colour from dark to light along j, and
+the per-timestep distance of the three methods against j) and
 ``toy.json`` (the figures above, per timestep and summarised) into ``--out``.
 """
 
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -111,6 +113,7 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
     timings, trajs = {}, {}
     ckpt = out / "ckpt" / f"{preset}-seed{seed}"  # resumable per preset and seed; a rerun reuses finished training
     t0 = time.perf_counter()
+    torch.manual_seed(seed)  # each network's initial weights, so a seed gives the same figures in any folder
     tdgr = Generator(GeneratorConfig(**cfg), obs_dim=2, num_tasks=1, max_timestep=L, meta={"toy": "zigzag"})
     train_generator(tdgr, demos, steps=p["gen_steps"], ckpt_dir=ckpt / "tdgr", seed=seed, progress=progress)
     cond = TensorDict({"timestep": torch.arange(L).repeat(n_traj)}, batch_size=[n_traj * L])
@@ -118,6 +121,7 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
     timings["t-DGR"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
+    torch.manual_seed(seed + 1)
     dgr = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
     train_generator(dgr, demos.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "dgr",
                     seed=seed, progress=progress)
@@ -126,9 +130,11 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
 
     t0 = time.perf_counter()
     starts = demos[demos["timestep"] == 0]
+    torch.manual_seed(seed + 2)
     start_gen = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
     train_generator(start_gen, starts.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "cril",
                     seed=seed, progress=progress)
+    torch.manual_seed(seed + 3)
     dyn = DynamicsModel(2, 2, 128)
     dyn.fit(transitions(demos), steps=p["aux_steps"], batch_size=256, lr=1e-3, seed=seed)
     policy = _policy(demos, p["aux_steps"], seed)
@@ -156,7 +162,7 @@ def _plot(file: Path, path: torch.Tensor, demos: TensorDict, trajs: dict, result
     import matplotlib.pyplot as plt
 
     L = path.shape[0]
-    fig, axes = plt.subplots(1, 4, figsize=(18, 4.0), sharex=True, sharey=True)
+    fig, axes = plt.subplots(1, 5, figsize=(22, 4.0), gridspec_kw={"width_ratios": [1, 1, 1, 1, 1.1]})
     colours = plt.cm.viridis(torch.linspace(0, 1, L).numpy())
     ax = axes[0]
     some = demos["observation"].reshape(-1, L, 2)[:10]
@@ -171,9 +177,17 @@ def _plot(file: Path, path: torch.Tensor, demos: TensorDict, trajs: dict, result
             ax.scatter(tr[:, 0], tr[:, 1], c=colours, s=6)
         ax.plot(path[:, 0], path[:, 1], "k:", lw=0.8)
         ax.set_title(f"{name}: dist/step {m['mean_distance']:.2f}, coverage {m['coverage']:.2f}")
-    for ax in axes:
+    for ax in axes[:4]:
         ax.set_xlim(-0.3, 2.3)
         ax.set_ylim(-0.2, 0.95)
+    ax = axes[4]  # the per-timestep figure: how far generated point j is from path point j
+    for name in ("CRIL", "DGR", "t-DGR"):
+        ax.plot(range(L), results["methods"][name]["per_timestep_distance"], label=name)
+    ax.axhline(NOISE, color="k", ls=":", lw=0.8, label="demo noise std")
+    ax.set_xlabel("timestep j")
+    ax.set_ylabel("mean |generated j - path j|")
+    ax.set_title("per-timestep distance")
+    ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(file, dpi=110)
     plt.close(fig)
@@ -190,8 +204,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trajectories", type=int, default=20, help="generated trajectories per method")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
+    from configs import quiet_library_notices
+
+    quiet_library_notices()
     torch.set_num_threads(args.threads)
-    res = run(Path(args.out), args.preset, args.seed, n_traj=args.trajectories, progress=True)
+    res = run(Path(args.out), args.preset, args.seed, n_traj=args.trajectories, progress=sys.stderr.isatty())
     print(f"{'method':<8} {'mean dist to path point j':>26} {'coverage':>9} {'train s':>8}")
     for name, m in res["methods"].items():
         print(f"{name:<8} {m['mean_distance']:>26.3f} {m['coverage']:>9.2f} {m['train_seconds']:>8.1f}")

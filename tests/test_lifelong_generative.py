@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import warnings
 
@@ -434,3 +435,20 @@ def test_samples_keep_the_spread_of_many_dimensional_states_within_a_timestep(tm
     # The data's own spread is 0.05. This short training reaches about 0.46 (10 DDIM steps; 0.14 after 2,000 steps
     # at width 32), where a denoiser of width 8, a rank-8 bottleneck for 12 dimensions, stays at 1.34.
     assert spread < 0.7, spread
+
+
+def test_toy_command_is_reproducible_and_orders_the_methods(tmp_path):
+    from lifelong import toy
+
+    runs = [tmp_path / "a", tmp_path / "b"]
+    for out in runs:
+        assert toy.main(["--preset", "smoke", "--out", str(out), "--seed", "3", "--trajectories", "8"]) == 0
+    a, b = (json.loads((r / "toy.json").read_text()) for r in runs)
+    for res in (a, b):
+        for m in res["methods"].values():
+            m.pop("train_seconds")
+    assert a == b  # the same seed in another folder: the same networks, samples and figures
+    m = a["methods"]
+    assert set(m) == {"CRIL", "DGR", "t-DGR"} and all(len(v["per_timestep_distance"]) == a["path_length"] for v in m.values())
+    assert m["t-DGR"]["mean_distance"] < m["DGR"]["mean_distance"]  # the timestep keeps t-DGR's points in order
+    assert (runs[0] / "toy.png").stat().st_size > 0
