@@ -62,7 +62,7 @@ from lifelong.data import (
     save_tensordict,
 )
 from lifelong.strategy import Strategy, StreamDispatcher
-from lifelong.stream import StreamBucket
+from lifelong.stream import Stream, StreamBucket
 
 if TYPE_CHECKING:
     from lifelong.generative import Generator
@@ -329,24 +329,42 @@ class ReplayStrategy(Strategy):
     def expected_identity(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
         """:meth:`meta` plus the generator's shape: a checkpoint of another backbone, window or step limit is
         refused too (it would load, then fail or silently replace this run's generator config)."""
-        return {**self.meta(trainer, obs_dim), "backbone": self.backbone, "window": self.window,
-                "max_timestep": self.max_timestep}
+        return self.identity_for(StreamDispatcher.find(trainer).stream, obs_dim)
+
+    def identity_for(self, stream: Stream, obs_dim: int | None = None) -> dict[str, Any]:
+        """:meth:`expected_identity` from a stream alone (``obs_dim`` left out when None: before the data loads)."""
+        out = {"benchmark": stream.name, "tasks": list(stream.task_names), "strategy": self.name}
+        if obs_dim is not None:
+            out["obs_dim"] = int(obs_dim)
+        return {**out, "backbone": self.backbone, "window": self.window, "max_timestep": self.max_timestep}
 
     # -- set-up: refuse an incompatible starting generator before any training --------------------------------
-    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+    def check_generator_checkpoint(self, expected: Mapping[str, Any]) -> None:
+        """Refuse a ``generator_checkpoint`` that is missing, is not a generator checkpoint, or whose identity
+        differs from ``expected`` (:meth:`expected_identity`, or the part of it known before the data is loaded).
+
+        Raises:
+            UsageError: naming the option, the file and what is wrong.
+        """
         if not self.generator_checkpoint:
             return
         from lifelong.generative import Generator
 
-        obs_dim = self.obs_dim(trainer, 0)
         path = Path(self.generator_checkpoint)
         if not path.is_file():
             raise UsageError(f"strategy_options.{self.name}.generator_checkpoint: no file at {str(path)!r}")
         try:
-            Generator.load(path, expected_meta=self.expected_identity(trainer, obs_dim))
+            Generator.load(path, expected_meta=expected)
         except (ValueError, RuntimeError, KeyError) as err:
             raise UsageError(f"strategy_options.{self.name}.generator_checkpoint {str(path)!r} cannot be used in "
                              f"this run: {err}") from None
+        except Exception as err:  # not a torch checkpoint at all (a text file, a truncated download)
+            raise UsageError(f"strategy_options.{self.name}.generator_checkpoint {str(path)!r} is not a generator "
+                             f"checkpoint (torch.load failed: {type(err).__name__}: {err})") from None
+
+    def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
+        if self.generator_checkpoint:
+            self.check_generator_checkpoint(self.expected_identity(trainer, self.obs_dim(trainer, 0)))
 
     # -- generators -------------------------------------------------------------------------------------------
     def new_generator(self, trainer: pl.Trainer, learner: Learner, obs_dim: int) -> Generator:

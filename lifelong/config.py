@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, check_choice, compose, deep_merge, load_yaml
+from configs import CONFIG_ROOT, ConfigError, check_choice, compose, deep_merge, load_yaml
 
 LIFELONG_CONFIGS = CONFIG_ROOT / "lifelong"
 PRESET_NAMES: tuple[str, ...] = ("smoke", "small", "paper")
@@ -101,6 +101,30 @@ class LifelongConfig:
     # Per-strategy size differences, applied when that strategy is selected (e.g. multitask's epochs).
     strategy_overrides: dict[str, Any] = field(default_factory=dict)
 
+    def validate(self) -> None:
+        """Refuse sizes no run can use, naming the key, its value and what is accepted.
+
+        Raises:
+            ConfigError: e.g. ``config key 'train.epochs_per_bucket' must be >= 1, got 0``.
+        """
+        checks = [
+            ("data.demos_per_task", self.data.demos_per_task >= 1, "must be >= 1"),
+            ("data.max_steps", self.data.max_steps >= 1, "must be >= 1"),
+            ("train.epochs_per_bucket", self.train.epochs_per_bucket >= 1, "must be >= 1"),
+            ("train.batch_size", self.train.batch_size >= 1, "must be >= 1"),
+            ("train.lr", self.train.lr > 0, "must be > 0"),
+            ("train.hidden", self.train.hidden >= 1, "must be >= 1"),
+            ("train.layers", self.train.layers >= 1, "must be >= 1"),
+            ("eval.episodes", self.eval.episodes >= 1, "must be >= 1"),
+            ("eval.max_steps", self.eval.max_steps >= 1, "must be >= 1"),
+            ("trainer.devices", self.trainer.devices >= 1, "must be >= 1"),
+            ("trainer.num_nodes", self.trainer.num_nodes >= 1, "must be >= 1"),
+        ]
+        for key, ok, why in checks:
+            if not ok:
+                section, name = key.split(".")
+                raise ConfigError(f"config key {key!r} {why}, got {getattr(getattr(self, section), name)!r}")
+
 
 def preset_path(preset: str) -> Path:
     """The YAML file of a size preset; raises UsageError listing the accepted presets."""
@@ -143,4 +167,6 @@ def load_config(
             merged = deep_merge(merged, over)
     merged["preset"] = preset
     merged["strategies"] = list(strategies)
-    return compose(LifelongConfig, [merged], overrides=list(overrides))
+    cfg = compose(LifelongConfig, [merged], overrides=list(overrides))
+    cfg.validate()
+    return cfg

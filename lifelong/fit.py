@@ -92,9 +92,14 @@ def config_strategies(cfg: LifelongConfig) -> list[Strategy]:
     Raises:
         ConfigError: a generator built for fewer steps than the demonstrations have (``max_timestep`` below
             ``data.max_steps``), besides everything :func:`build_strategies` refuses.
+        UsageError: a ``generator_checkpoint`` that is missing, unreadable, or made for another run shape.
     """
     strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = None
     for s in strategies:
+        if getattr(s, "generator_checkpoint", None):  # the file and every identity key but obs_dim (needs data)
+            stream = stream or build_stream(cfg, strategies)
+            s.check_generator_checkpoint(s.identity_for(stream))
         limit = getattr(s, "max_timestep", None)
         if limit is not None and cfg.data.max_steps > limit:
             raise ConfigError(f"data.max_steps={cfg.data.max_steps} exceeds strategy_options.{s.name}.max_timestep="
@@ -350,19 +355,31 @@ def _seeds(text: str | None) -> list[int | None]:
     if text is None:
         return [None]
     try:
-        return [int(s) for s in text.split(",") if s.strip()]
+        seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise UsageError(f"--seed must be an integer or comma-separated integers, got {text!r}") from None
+    return _distinct(seeds, "--seed", text, "an integer or comma-separated integers")
 
 
 def _ratios(text: str | None) -> list[float | None]:
     if text is None:
         return [None]
     try:
-        return [float(r) for r in str(text).split(",") if r.strip()]
+        ratios = [float(r) for r in str(text).split(",") if r.strip()]
     except ValueError:
         raise UsageError(f"--replay-ratio must be a number in [0, 1) or comma-separated numbers, got {text!r}") \
             from None
+    return _distinct(ratios, "--replay-ratio", text, "a number in [0, 1) or comma-separated numbers")
+
+
+def _distinct(values: list, flag: str, text: str, accepted: str) -> list:
+    """``values`` parsed from ``flag``'s ``text``, refused when empty or repeated (two runs would share a folder)."""
+    if not values:
+        raise UsageError(f"{flag} must be {accepted}, got {text!r}")
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise UsageError(f"{flag} names {repeated[0]:g} twice in {text!r}; give each value once")
+    return values
 
 
 def _sweep(args: argparse.Namespace) -> list[tuple[str, LifelongConfig]]:

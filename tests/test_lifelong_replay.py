@@ -113,6 +113,23 @@ def test_replay_ratio_sweep_runs_each_ratio_into_its_own_folder(cache, tmp_path,
     assert "--replay-ratio must be a number" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("extra, message", [
+    (("--replay-ratio", ","), "--replay-ratio must be a number"),
+    (("--replay-ratio", "0.5,0.5"), "--replay-ratio names 0.5 twice"),
+    (("--seed", "1,1"), "--seed names 1 twice"),
+    (("--set", "train.epochs_per_bucket=0"), "'train.epochs_per_bucket' must be >= 1, got 0"),
+    (("--set", "strategy_options.tdgr.generator_checkpoint=notes.txt"), "'notes.txt' is not a generator checkpoint"),
+    (("--set", "strategy_options.tdgr.generator_checkpoint=missing.ckpt"), "no file at 'missing.ckpt'"),
+])
+def test_bad_sweeps_sizes_and_checkpoints_are_refused_before_a_run_folder(cache, tmp_path, capsys, extra, message,
+                                                                         monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "notes.txt").write_text("# not a checkpoint\n")
+    assert fit.main(args(cache, tmp_path, "tdgr", *extra, "--run-dir", str(tmp_path / "r"))) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
+
+
 def test_demonstrations_longer_than_the_generator_are_refused_up_front(cache, tmp_path, capsys):
     code = fit.main(args(cache, tmp_path, "cril", "--set", "data.max_steps=300", "--run-dir", str(tmp_path / "r")))
     assert code == 2
