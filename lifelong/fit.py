@@ -317,6 +317,9 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
     from envs.metaworld import BENCHMARK_NAMES, UnknownNameError, canonical_task
 
     strategies = [s.strip() for s in (args.strategy or "finetune").split(",") if s.strip()]
+    if not strategies:
+        raise UsageError(f"--strategy names no strategy in {args.strategy!r}; choose from {', '.join(STRATEGIES)} "
+                         "(a comma list composes them)")
     for s in strategies:
         check_choice(s, STRATEGIES, what="strategy")
     layer: dict[str, Any] = {}
