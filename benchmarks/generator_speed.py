@@ -167,11 +167,13 @@ def main(argv: list[str] | None = None) -> dict:
     if args.device != "cpu":
         data = data.to(args.device)
     n_params = sum(p.numel() for p in make(cfg, args).parameters() if p.requires_grad)
-    out = {"backbone": args.backbone, "unet_dim": args.unet_dim, "unet_mults": args.unet_mults,
-           "gan_hidden": args.gan_hidden, "gan_critic_hidden": args.gan_critic_hidden,
-           "window": args.window, "trainable_parameters": n_params, "batch_size": args.batch_size,
-           "threads": args.threads, "sampler": args.sampler,
-           "sample_steps": args.sample_steps if args.sampler == "ddim" else args.diffusion_steps}
+    if args.backbone == "diffusion":  # only the sizes of the backbone measured
+        sizes = {"unet_dim": args.unet_dim, "unet_mults": args.unet_mults, "sampler": args.sampler,
+                 "sample_steps": args.sample_steps if args.sampler == "ddim" else args.diffusion_steps}
+    else:
+        sizes = {"gan_hidden": args.gan_hidden, "gan_critic_hidden": args.gan_critic_hidden}
+    out = {"backbone": args.backbone, **sizes, "window": args.window, "trainable_parameters": n_params,
+           "batch_size": args.batch_size, "threads": args.threads}
     out["states_per_s"] = sampling(cfg, data, args)
     out["train_steps_per_s_lightning"] = lightning_path(cfg, data.cpu(), args)
     raw = raw_loop if args.backbone == "diffusion" else raw_gan_loop

@@ -302,7 +302,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
-    p.add_argument("--generator", default=None, help="generator backbone of tdgr/dgr/cril: diffusion | gan")
+    p.add_argument("--generator", default=None, type=str.lower,
+                   help="generator backbone of tdgr/dgr/cril: diffusion | gan")
     p.add_argument("--replay-ratio", default=None, metavar="R",
                    help="tdgr/dgr/cril: fraction of every batch that is replay (thesis 0.9), or comma-separated "
                         "ratios run one after another (the thesis' ablation: 0.5,0.6,0.7,0.8,0.9)")
