@@ -322,9 +322,14 @@ class ReplayStrategy(Strategy):
 
     def meta(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
         """What a generator checkpoint must match to be reused: benchmark, tasks and observation size."""
-        stream = StreamDispatcher.find(trainer).stream
-        return {"benchmark": stream.name, "tasks": list(stream.task_names), "obs_dim": int(obs_dim),
-                "strategy": self.name}
+        return self.stream_meta(StreamDispatcher.find(trainer).stream, obs_dim)
+
+    def stream_meta(self, stream: Stream, obs_dim: int | None = None) -> dict[str, Any]:
+        """:meth:`meta` from a stream alone (``obs_dim`` left out when None: before the data loads)."""
+        out = {"benchmark": stream.name, "tasks": list(stream.task_names)}
+        if obs_dim is not None:
+            out["obs_dim"] = int(obs_dim)
+        return {**out, "strategy": self.name}
 
     def expected_identity(self, trainer: pl.Trainer, obs_dim: int) -> dict[str, Any]:
         """:meth:`meta` plus the generator's shape: a checkpoint of another backbone, window or step limit is
@@ -333,10 +338,8 @@ class ReplayStrategy(Strategy):
 
     def identity_for(self, stream: Stream, obs_dim: int | None = None) -> dict[str, Any]:
         """:meth:`expected_identity` from a stream alone (``obs_dim`` left out when None: before the data loads)."""
-        out = {"benchmark": stream.name, "tasks": list(stream.task_names), "strategy": self.name}
-        if obs_dim is not None:
-            out["obs_dim"] = int(obs_dim)
-        return {**out, "backbone": self.backbone, "window": self.window, "max_timestep": self.max_timestep}
+        return {**self.stream_meta(stream, obs_dim), "backbone": self.backbone, "window": self.window,
+                "max_timestep": self.max_timestep}
 
     # -- set-up: refuse an incompatible starting generator before any training --------------------------------
     def check_generator_checkpoint(self, expected: Mapping[str, Any]) -> None:

@@ -356,28 +356,22 @@ def _config_from_args(args: argparse.Namespace, seed: int | None) -> LifelongCon
 
 
 def _seeds(text: str | None) -> list[int | None]:
-    if text is None:
-        return [None]
-    try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
-    except ValueError:
-        raise UsageError(f"--seed must be an integer or comma-separated integers, got {text!r}") from None
-    return _distinct(seeds, "--seed", text, "an integer or comma-separated integers")
+    return _distinct_list(text, int, "--seed", "an integer or comma-separated integers")
 
 
 def _ratios(text: str | None) -> list[float | None]:
+    return _distinct_list(text, float, "--replay-ratio", "a number in [0, 1) or comma-separated numbers")
+
+
+def _distinct_list(text: str | None, parse, flag: str, accepted: str) -> list:
+    """``flag``'s comma list parsed item by item (``[None]`` when the flag is absent); refused when an item does not
+    parse, when it names nothing, or when it repeats a value (two runs would share a folder)."""
     if text is None:
         return [None]
     try:
-        ratios = [float(r) for r in str(text).split(",") if r.strip()]
+        values = [parse(v) for v in str(text).split(",") if v.strip()]
     except ValueError:
-        raise UsageError(f"--replay-ratio must be a number in [0, 1) or comma-separated numbers, got {text!r}") \
-            from None
-    return _distinct(ratios, "--replay-ratio", text, "a number in [0, 1) or comma-separated numbers")
-
-
-def _distinct(values: list, flag: str, text: str, accepted: str) -> list:
-    """``values`` parsed from ``flag``'s ``text``, refused when empty or repeated (two runs would share a folder)."""
+        raise UsageError(f"{flag} must be {accepted}, got {text!r}") from None
     if not values:
         raise UsageError(f"{flag} must be {accepted}, got {text!r}")
     repeated = sorted({v for v in values if values.count(v) > 1})
