@@ -1,0 +1,17 @@
+# Memory Gym: Mortar Mayhem, Mystery Path, Searing Spotlights (thesis chapter 3, Table "benchmark").
+table: memory-gym
+chapter: memory
+title: "Memory Gym (thesis Table 3.1: success rate, vanilla Transformer against AttentionTuner)"
+axes:
+  task: [mortar-mayhem, mystery-path, searing-spotlights]
+  method: [vanilla, attention-tuner]
+metrics: [success]
+reference: {method: vanilla}
+seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
+thesis:
+  - {task: mortar-mayhem, method: vanilla, success: [20.8, 42.2]}
+  - {task: mortar-mayhem, method: attention-tuner, success: [99.8, 0.4]}
+  - {task: mystery-path, method: vanilla, success: [97.3, 0.7]}
+  - {task: mystery-path, method: attention-tuner, success: [98.7, 0.4]}
+  - {task: searing-spotlights, method: vanilla, success: [62.2, 5.5]}
+  - {task: searing-spotlights, method: attention-tuner, success: [64.2, 3.4]}

@@ -1,0 +1,227 @@
+"""``python -m experiments``: run, watch and report the thesis' tables.
+
+::
+
+    python -m experiments list
+    python -m experiments run cw10 --preset small [--seeds 1,2,3] [--only strategy=finetune,tdgr] [--dry-run]
+    python -m experiments status cw10 --preset small
+    python -m experiments report cw10 --preset small [--out DIR]
+    python -m experiments record cw10 --preset small
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from configs import UsageError
+from experiments.state import STATES, run_dir, state_of
+from experiments.table import PRESETS, Table, load_table, parse_only, table_names
+
+EPILOG = """\
+examples:
+  python -m experiments run cw10 --preset small --only strategy=finetune,tdgr --seeds 1,2,3
+  python -m experiments run ltmb --preset smoke --dry-run         # print every command it would run
+  python -m experiments run bb10 --preset small --address auto   # an existing Ray cluster (ray start --head)
+  python -m experiments status cw10 --preset small               # done / running / failed / not started
+  python -m experiments report cw10 --preset small               # docs/results/cw10-small/report.{md,json,png}
+  python -m experiments record cw10 --preset small               # copy finished runs to docs/results/<chapter>/
+
+Running the same command again skips finished runs, resumes stopped ones and starts the rest.
+tables: {tables}
+"""
+
+
+def _seeds(text: str | None) -> list[int] | None:
+    if text is None:
+        return None
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise UsageError(f"--seeds {text!r}: expected comma-separated integers, e.g. 1,2,3") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds {text!r}: give distinct integers, e.g. 1,2,3")
+    return seeds
+
+
+def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m experiments", formatter_class=argparse.RawDescriptionHelpFormatter,
+                                description="The thesis' tables as data: run every run of a table on Ray (embedded "
+                                            "or a cluster), see where they stand, and report them as the thesis "
+                                            "does.", epilog=EPILOG.replace("{tables}", ", ".join(table_names())))
+    sub = p.add_subparsers(dest="command", required=True, metavar="{list,run,status,report,record}")
+    sub.add_parser("list", help="the tables, their axes and run counts")
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("table", help="a table name (see `list`) or a path to a table file")
+        q.add_argument("--preset", default="small", help=f"size preset: {', '.join(PRESETS)} (default small)")
+        q.add_argument("--seeds", default=None, help="comma-separated seeds (default: the table's for the preset)")
+        q.add_argument("--only", action="append", default=[], metavar="KEY=VALUE[,VALUE]",
+                       help="keep only runs with these axis values (repeatable), e.g. --only strategy=tdgr")
+        q.add_argument("--run-root", default="runs/experiments",
+                       help="where run folders live: RUN_ROOT/<chapter>/<run> (default runs/experiments; on a "
+                            "cluster, a folder every node sees)")
+        q.add_argument("--records", default="docs/results",
+                       help="committed records: a run with RECORDS/<chapter>/<run>/metrics.json counts as done "
+                            "(default docs/results; 'none' to ignore them)")
+
+    q = sub.add_parser("run", help="run (or resume) every run of a table, then write its report",
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    common(q)
+    q.add_argument("--cpus-per-run", type=int, default=1, help="CPUs (threads) each run asks Ray for (default 1)")
+    q.add_argument("--gpus-per-run", type=float, default=0.0,
+                   help="GPUs each run asks Ray for; >0 runs them with --accelerator gpu (default 0: CPU)")
+    q.add_argument("--address", default=None,
+                   help="an existing Ray cluster ('auto' or HOST:PORT); default: Ray embedded on this machine")
+    q.add_argument("--dry-run", action="store_true", help="print every command it would run, run nothing")
+    q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
+    for name, text in (("status", "where every run of a table stands, and the time spent and left"),
+                       ("report", "the table: markdown, JSON and a figure"),
+                       ("record", "copy the table's finished runs (no checkpoints) into RECORDS/<chapter>/")):
+        q = sub.add_parser(name, help=text)
+        common(q)
+        if name == "report":
+            q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
+        if name == "status":
+            q.add_argument("--cpus-per-run", type=int, default=1, help="for the time-left estimate (default 1)")
+    return p.parse_args(argv)
+
+
+def _specs(args: argparse.Namespace) -> tuple[Table, list]:
+    table = load_table(args.table)
+    return table, table.runs(args.preset, seeds=_seeds(args.seeds), only=parse_only(args.only))
+
+
+def _records(args: argparse.Namespace) -> Path | None:
+    return None if str(args.records).lower() == "none" else Path(args.records)
+
+
+def _out(args: argparse.Namespace, table: Table) -> Path:
+    return Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}"
+
+
+def _references(args: argparse.Namespace, table: Table) -> Path | None:
+    """Single-task references for forward transfer: RECORDS/lifelong/reference-<benchmark>-<preset>."""
+    records = _records(args)
+    if table.chapter != "lifelong" or records is None:
+        return None
+    for bench in table.axes.get("benchmark", []):
+        p = records / "lifelong" / f"reference-{bench}-{args.preset}"
+        if p.is_dir():
+            return p
+    return None
+
+
+def cmd_list() -> int:
+    for name in table_names():
+        t = load_table(name)
+        axes = "; ".join(f"{k}: {', '.join(map(str, v))}" for k, v in t.axes.items())
+        print(f"{name:22s} {t.chapter:9s} {len(t.runs('small'))} runs at small  {t.title}\n{'':32s}{axes}")
+    return 0
+
+
+def cmd_status(args: argparse.Namespace) -> int:
+    from experiments.runner import estimate_remaining, format_seconds
+
+    table, specs = _specs(args)
+    states = [state_of(s, args.run_root, _records(args)) for s in specs]
+    width = max(len(s.spec.run_id) for s in states)
+    for st in states:
+        secs = f"  {format_seconds(st.seconds)}" if st.seconds else ""
+        where = f"  ({st.folder})" if st.state != "not started" else ""
+        print(f"{st.spec.run_id:{width}s}  {st.state:11s}{secs}{where}")
+        if st.state == "failed" and st.error:
+            print("\n".join("    " + ln for ln in st.error.splitlines()[-5:]))
+    counts = {k: sum(1 for s in states if s.state == k) for k in STATES}
+    spent = sum(s.seconds or 0.0 for s in states if s.state in ("done", "running"))
+    slots = max(1, (os.cpu_count() or 1) // max(1, args.cpus_per_run))
+    left = estimate_remaining(states, slots)
+    print(f"{table.name} {args.preset}: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v)
+          + f"; {format_seconds(spent)} spent, "
+          + (f"about {format_seconds(left)} left at {slots} at a time" if left is not None
+             else "time left unknown until a run finishes"))
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from experiments.report import write_report
+
+    table, specs = _specs(args)
+    states = [state_of(s, args.run_root, _records(args)) for s in specs]
+    out = _out(args, table)
+    text, _ = write_report(table, args.preset, states, out, references=_references(args, table))
+    print(text, end="")
+    print(f"[experiments] wrote {out / 'report.md'}, report.json, report.png")
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    from experiments.records import copy_record
+    from experiments.state import record_dir
+
+    table, specs = _specs(args)
+    records = _records(args)
+    if records is None:
+        raise UsageError("record needs --records DIR")
+    n = 0
+    for spec in specs:
+        src = run_dir(args.run_root, spec)
+        if (src / "metrics.json").is_file():
+            dst = copy_record(src, record_dir(records, spec))
+            print(f"[experiments] recorded {spec.run_id} -> {dst}")
+            n += 1
+    print(f"[experiments] {n} runs recorded under {records}")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from experiments.runner import Progress, run_all
+
+    table, specs = _specs(args)
+    records = _records(args)
+    if args.dry_run:
+        for spec in specs:
+            st = state_of(spec, args.run_root, records)
+            folder = run_dir(args.run_root, spec)
+            if st.state in ("done", "running"):
+                print(f"# {spec.run_id}: {st.state}, skipped")
+                continue
+            cmd = spec.command(folder, threads=args.cpus_per_run, resume=st.state in ("stopped", "failed")
+                               and (folder / "config.yaml").is_file(),
+                               accelerator="gpu" if args.gpus_per_run > 0 else "cpu")
+            print(shlex.join(cmd))
+        return 0
+    progress = Progress(table.name, len(specs))
+    states = run_all(specs, run_root=args.run_root, records=records, cpus_per_run=args.cpus_per_run,
+                     gpus_per_run=args.gpus_per_run, address=args.address, progress=progress)
+    from experiments.report import write_report
+
+    out = _out(args, table)
+    text, _ = write_report(table, args.preset, states, out, references=_references(args, table))
+    print(text, end="")
+    print(f"[experiments] wrote {out / 'report.md'}, report.json, report.png")
+    return 0 if all(s.state == "done" for s in states) else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+        if args.command == "list":
+            return cmd_list()
+        if args.preset not in PRESETS:
+            raise UsageError(f"--preset {args.preset!r} (accepted: {', '.join(PRESETS)})")
+        return {"run": cmd_run, "status": cmd_status, "report": cmd_report, "record": cmd_record}[args.command](args)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("\n[experiments] stopped; run the same command again to go on", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,86 @@
+"""Records: a finished run folder, copied without its checkpoints and with paths written relative to it.
+
+A record is what ``docs/results/<chapter>/<run>/`` keeps of a run: its config, metrics, logs and plots, no
+checkpoints or strategy state, and no path of the machine it ran on (the run folder's own path becomes ``.``, the
+cache root ``$LONGHORIZON_CACHE``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+# What a record leaves out: model weights and replay state (large, and rebuilt by resuming the run), the lock.
+SKIP_DIRS = {"checkpoints", "strategy_state", "__pycache__"}
+SKIP_FILES = {"harness.lock"}
+SKIP_SUFFIXES = {".ckpt", ".pt", ".pth", ".tmp"}
+TEXT_SUFFIXES = {".json", ".yaml", ".yml", ".csv", ".log", ".txt", ".md"}
+
+
+def cache_roots() -> list[str]:
+    roots = [os.environ.get("LONGHORIZON_CACHE", ""), str(Path("~/.cache/longhorizon").expanduser())]
+    return [r.rstrip("/") for r in roots if r]
+
+
+def scrub_text(text: str, folder: Path, extra: dict[str, str] | None = None) -> str:
+    """``text`` with the run folder's absolute path written as ``.`` and the cache root as
+    ``$LONGHORIZON_CACHE`` (longest first, so a folder inside the cache is written relative to itself)."""
+    pairs = {str(folder.resolve()): ".", str(folder.absolute()): "."}
+    for root in cache_roots():
+        pairs[root] = "$LONGHORIZON_CACHE"
+    pairs.update(extra or {})
+    for old in sorted(pairs, key=len, reverse=True):
+        if old in (".", ""):
+            continue
+        new = pairs[old]
+        text = text.replace(old + "/", "" if new == "." else new + "/").replace(old, new)
+    return text
+
+
+def copy_record(src: str | Path, dst: str | Path, *, extra: dict[str, str] | None = None) -> Path:
+    """Copy the finished run ``src`` to the record folder ``dst`` (replacing it).
+
+    Raises:
+        FileNotFoundError: ``src`` has no ``metrics.json`` (not a finished run).
+    """
+    src, dst = Path(src), Path(dst)
+    if not (src / "metrics.json").is_file():
+        raise FileNotFoundError(f"{src}: no metrics.json (the run has not finished)")
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    for path in sorted(src.rglob("*")):
+        rel = path.relative_to(src)
+        if any(part in SKIP_DIRS for part in rel.parts) or path.name in SKIP_FILES or path.suffix in SKIP_SUFFIXES:
+            continue
+        target = tmp / rel
+        if path.is_dir():
+            target.mkdir(parents=True, exist_ok=True)
+            continue
+        target.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix in TEXT_SUFFIXES:
+            target.write_text(scrub_text(path.read_text(errors="replace"), src, extra))
+        else:
+            shutil.copy2(path, target)
+    if dst.exists():
+        shutil.rmtree(dst)
+    tmp.rename(dst)
+    return dst
+
+
+def scrub_folder(folder: str | Path, replacements: dict[str, str]) -> list[Path]:
+    """Rewrite the text files of an existing record in place with ``replacements`` (old path -> new text);
+    returns the files changed."""
+    changed = []
+    folder = Path(folder)
+    for path in sorted(folder.rglob("*")):
+        if path.is_file() and path.suffix in TEXT_SUFFIXES:
+            text = path.read_text(errors="replace")
+            new = text
+            for old in sorted(replacements, key=len, reverse=True):
+                new = new.replace(old, replacements[old])
+            if new != text:
+                path.write_text(new)
+                changed.append(path)
+    return changed

@@ -1,0 +1,364 @@
+"""A table's report, as the thesis reports: mean +- 90% interval over seeds, Welch's t-test against the reference
+row, the thesis' value beside each cell; markdown, JSON and a figure (bars with intervals, learning curves with the
+median and interquartile range over seeds).
+
+Every number comes from the runs' own ``metrics.json`` (in the run root, else in the committed records); a run that
+failed or has not run is a cell that says so, never a blank.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from configs import write_json_atomic
+from experiments.state import RunState
+from experiments.table import GENERATIVE, RunSpec, Table, _text
+
+DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
+           "tdgr": "t-DGR", "cril": "CRIL", "l2": "L2", "vanilla": "Vanilla Transformer",
+           "attention-tuner": "AttentionTuner"}
+METRIC_NAMES = {"average_success": "success", "forgetting": "forgetting", "forward_transfer": "FT",
+                "success": "success", "success_final": "success (final weights)",
+                "success_selected": "success (selected weights)"}
+
+
+def mean_ci90(values: Sequence[float]) -> dict[str, float]:
+    """Mean and half-width of the 90% confidence interval (Student t, two-sided)."""
+    from scipy import stats
+
+    x = np.asarray(values, dtype=float)
+    mean = float(x.mean())
+    if x.size < 2:
+        return {"mean": mean, "ci90": float("nan"), "n": int(x.size)}
+    sem = float(x.std(ddof=1)) / math.sqrt(x.size)
+    return {"mean": mean, "ci90": float(stats.t.ppf(0.95, x.size - 1)) * sem, "n": int(x.size)}
+
+
+def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """Welch's two-sided t-test p-value, or ``None`` with fewer than two values a side or no variance at all."""
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2:
+        return None
+    if np.std(a) == 0 and np.std(b) == 0:
+        return None if float(np.mean(a)) == float(np.mean(b)) else 0.0
+    return float(stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False).pvalue)
+
+
+def _lifelong_metrics(state: RunState, references: Path | None) -> dict[str, Any] | None:
+    """A lifelong run's metrics, with forward transfer filled in from the single-task references if missing."""
+    metrics = state.metrics()
+    if metrics is None or isinstance(metrics.get("forward_transfer"), (int, float)) or references is None:
+        return metrics
+    from lifelong.report import load_run
+
+    try:
+        return load_run(state.folder, reference_dir=references).metrics
+    except Exception:  # noqa: BLE001 - forward transfer only; the run's own metrics still count
+        return metrics
+
+
+def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float | None:
+    if chapter == "memory":
+        if name == "success":
+            v = metrics.get("success_rate")
+        elif name == "success_final":
+            v = (metrics.get("final") or {}).get("success_rate", metrics.get("success_rate")
+                                                 if not metrics.get("selected") else None)
+        elif name == "success_selected":
+            v = metrics.get("success_rate") if metrics.get("selected") else None
+        else:
+            v = metrics.get(name)
+    else:
+        v = metrics.get(name)
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else None
+
+
+def curve_of(chapter: str, state: RunState, metrics: Mapping[str, Any]) -> tuple[list[float], list[float]] | None:
+    """(x, y) of one run's learning curve: lifelong, average success after every bucket (0: before training);
+    memory, success rate of the rollouts during training (else held-out action accuracy) against the step."""
+    if chapter == "lifelong":
+        m = metrics.get("success_matrix")
+        if not m:
+            return None
+        rows = np.asarray(m, dtype=float).mean(axis=1)
+        return list(range(len(rows))), [float(v) for v in rows]
+    path = state.folder / "logs" / "csv" / "metrics.csv"
+    if not path.is_file():
+        return None
+    points: dict[str, list[tuple[float, float]]] = {"eval/success": [], "val/acc": []}
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            for key in points:
+                if row.get(key) not in (None, "") and row.get("step") not in (None, ""):
+                    points[key].append((float(row["step"]), float(row[key])))
+    for key in points:
+        if len(points[key]) >= 2:
+            xs, ys = zip(*sorted(points[key]))
+            return list(xs), list(ys)
+    return None
+
+
+def _label(table: Table, spec: RunSpec) -> str:
+    method = DISPLAY.get(spec.method, spec.method)
+    if table.chapter == "lifelong":
+        gen = spec.axes.get("generator")
+        if spec.method in ("tdgr", "dgr", "cril") and gen:
+            method = f"{method} ({gen})"
+    return method
+
+
+def build_rows(table: Table, states: Sequence[RunState], *, references: Path | None = None) -> list[dict[str, Any]]:
+    """One row per combination of axes but the seed: metric statistics, per-seed values, p against the
+    reference, the thesis' value, and where each run stands."""
+    groups: dict[tuple, list[RunState]] = {}
+    for st in states:
+        groups.setdefault(st.spec.group(), []).append(st)
+    rows: list[dict[str, Any]] = []
+    values_by_group: dict[tuple, dict[str, dict[str, float]]] = {}
+    curves_by_group: dict[tuple, list[tuple[list[float], list[float]]]] = {}
+    for key, members in groups.items():
+        vals: dict[str, dict[str, float]] = {m: {} for m in table.metrics}
+        curves = []
+        for st in members:
+            if st.state != "done":
+                continue
+            metrics = _lifelong_metrics(st, references) if table.chapter == "lifelong" else st.metrics()
+            if metrics is None:
+                continue
+            for m in table.metrics:
+                v = metric_value(table.chapter, metrics, m)
+                if v is not None:
+                    vals[m][str(st.spec.seed)] = v
+            c = curve_of(table.chapter, st, metrics)
+            if c is not None:
+                curves.append(c)
+        values_by_group[key] = vals
+        curves_by_group[key] = curves
+    for key, members in groups.items():
+        spec = members[0].spec
+        ref_axes = table.reference_axes(spec.axes)
+        ref_key = tuple(sorted((k, _text(v)) for k, v in ref_axes.items()))
+        is_reference = ref_key == key
+        row: dict[str, Any] = {
+            "label": _label(table, spec),
+            "method": spec.method,
+            "generator": spec.axes.get("generator") if spec.method in GENERATIVE else None,
+            "benchmark": spec.axes.get("benchmark") if table.chapter == "lifelong" else None,
+            "task": spec.axes.get("task") if table.chapter == "memory" else None,
+            "variant": {k: v for k, v in spec.variant.items()},
+            "axes": dict(spec.axes),
+            "is_reference": is_reference,
+            "runs": {str(st.spec.seed): {"state": st.state, "run": st.spec.run_id,
+                                         **({"error": (st.error or "").splitlines()[-1:]} if st.state == "failed"
+                                            else {}),
+                                         "hours": round(st.seconds / 3600, 3) if st.seconds and st.state == "done"
+                                         else None}
+                     for st in sorted(members, key=lambda s: s.spec.seed)},
+            "metrics": {},
+        }
+        for m in table.metrics:
+            values = values_by_group[key][m]
+            stat: dict[str, Any] = {"mean": None, "ci90": None, "n": 0, "values": values}
+            if values:
+                stat.update(mean_ci90(list(values.values())))
+            ref_values = values_by_group.get(ref_key, {}).get(m, {})
+            stat["p_vs_reference"] = None if is_reference else welch_p(list(values.values()), list(ref_values.values()))
+            thesis = table.thesis_value(spec.axes, m)
+            stat["thesis"] = None if thesis is None else {"mean": thesis[0] / 100,
+                                                          "ci90": None if math.isnan(thesis[1]) else thesis[1] / 100}
+            row["metrics"][m] = stat
+        row["curves"] = _median_iqr(curves_by_group[key])
+        hours = [r["hours"] for r in row["runs"].values() if r["hours"] is not None]
+        row["hours"] = float(np.mean(hours)) if hours else None
+        rows.append(row)
+    order = {(_text(v)): i for i, v in enumerate(table.axes[table.method_axis])}
+    rows.sort(key=lambda r: tuple([_sort(table, r)] + [order.get(r["method"], 99)]))
+    return rows
+
+
+def _sort(table: Table, row: Mapping[str, Any]) -> tuple:
+    out = []
+    for name, values in table.axes.items():
+        if name == table.method_axis:
+            continue
+        texts = [_text(v) for v in values]
+        v = _text(row["axes"].get(name))
+        out.append(texts.index(v) if v in texts else -1)
+    return tuple(out)
+
+
+def _median_iqr(curves: Sequence[tuple[list[float], list[float]]]) -> dict[str, list[float]] | None:
+    if not curves:
+        return None
+    grid = sorted(set.intersection(*[set(x) for x, _ in curves]))
+    if not grid:
+        return None
+    ys = np.array([[dict(zip(x, y))[g] for g in grid] for x, y in curves])
+    q25, med, q75 = np.percentile(ys, [25, 50, 75], axis=0)
+    return {"x": [float(g) for g in grid], "median": med.tolist(), "q25": q25.tolist(), "q75": q75.tolist(),
+            "n": len(curves)}
+
+
+def _pct(x: float | None, ci: float | None = None) -> str:
+    if x is None:
+        return ""
+    if ci is None or (isinstance(ci, float) and math.isnan(ci)):
+        return f"{100 * x:.1f}"
+    return f"{100 * x:.1f} ± {100 * ci:.1f}"
+
+
+def _cell(row: Mapping[str, Any], metric: str) -> str:
+    stat = row["metrics"][metric]
+    if stat["n"]:
+        return _pct(stat["mean"], stat["ci90"])
+    states = {r["state"] for r in row["runs"].values()}
+    if "failed" in states:
+        return "failed"
+    if "running" in states:
+        return "running"
+    return "not run" if metric not in ("forward_transfer",) or states != {"done"} else "n/a"
+
+
+def _p(p: float | None) -> str:
+    return "" if p is None else (f"{p:.3f}" if p >= 0.001 else f"{p:.1e}")
+
+
+def _varying(table: Table) -> list[str]:
+    """The axes that take several values in the table, but the method and (lifelong) the generator, which the
+    row label already names."""
+    return [n for n, vs in table.axes.items()
+            if n != table.method_axis and len(vs) > 1 and not (table.chapter == "lifelong" and n == "generator")]
+
+
+def _axis_cell(table: Table, row: Mapping[str, Any], name: str) -> str:
+    spec = table.axis_specs[name]
+    if spec.applies_to is not None and row["method"] not in spec.applies_to:
+        return ""
+    return _text(row["axes"].get(name))
+
+
+def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> str:
+    varying = _varying(table)
+    ref = ", ".join(f"{k}={_text(v)}" for k, v in table.reference.items())
+    lines = [f"# {table.name} ({preset})", ""]
+    if table.title:
+        lines += [table.title, ""]
+    lines += [f"Mean ± 90% confidence interval over seeds (Student t), in percent; p: Welch's t-test against "
+              f"the reference row ({ref}) with the same other axes; thesis: the published value.", ""]
+    head = ["method", *varying]
+    for m in table.metrics:
+        head += [METRIC_NAMES.get(m, m), "thesis", "p"]
+    head += ["seeds", "hours"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        cells = [r["label"] + (" (ref)" if r["is_reference"] else "")]
+        cells += [_axis_cell(table, r, n) for n in varying]
+        for m in table.metrics:
+            s = r["metrics"][m]
+            t = s["thesis"]
+            cells += [_cell(r, m), _pct(t["mean"], t["ci90"]) if t else "", _p(s["p_vs_reference"])]
+        done = sum(1 for x in r["runs"].values() if x["state"] == "done")
+        cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Per seed (percent; run folder names under `<chapter>/`):", ""]
+    head = ["method", *varying, "seed", *[METRIC_NAMES.get(m, m) for m in table.metrics], "state", "run"]
+    lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in rows:
+        for seed, info in r["runs"].items():
+            vals = [_pct(r["metrics"][m]["values"].get(seed)) for m in table.metrics]
+            lines.append("| " + " | ".join([r["label"], *[_axis_cell(table, r, n) for n in varying], seed, *vals,
+                                             info["state"], info["run"]]) + " |")
+    failed = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i["state"] == "failed"]
+    if failed:
+        lines += ["", "Failed runs (last log line):", ""]
+        lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in failed]
+    if table.notes:
+        lines += ["", table.notes]
+    return "\n".join(lines) + "\n"
+
+
+def plot(table: Table, preset: str, rows: Sequence[Mapping[str, Any]], path: Path) -> Path:
+    """Bars with 90% intervals for the first metric (thesis values as black marks) and the learning curves
+    (median and interquartile range over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    metric = table.metrics[0]
+    fig, (ax_bar, ax_curve) = plt.subplots(1, 2, figsize=(13, 4.5), gridspec_kw={"width_ratios": [1, 1]})
+    varying = _varying(table)
+    for i, r in enumerate(rows):
+        s = r["metrics"][metric]
+        color = f"C{i % 10}"
+        if s["n"]:
+            err = None if s["ci90"] is None or math.isnan(s["ci90"]) else [[s["ci90"]], [s["ci90"]]]
+            ax_bar.bar(i, s["mean"], yerr=err, color=color, alpha=0.7, capsize=3)
+            ax_bar.scatter([i] * len(s["values"]), list(s["values"].values()), color="k", s=8, zorder=3)
+        else:
+            ax_bar.text(i, 0.02, _cell(r, metric), rotation=90, ha="center", va="bottom", fontsize=7)
+        if s["thesis"]:
+            ax_bar.plot([i - 0.4, i + 0.4], [s["thesis"]["mean"]] * 2, color="k", lw=2)
+        c = r.get("curves")
+        if c:
+            label = r["label"] + "".join(f" {n}={_axis_cell(table, r, n)}" for n in varying if _axis_cell(table, r, n))
+            ax_curve.plot(c["x"], c["median"], color=color, label=label)
+            ax_curve.fill_between(c["x"], c["q25"], c["q75"], color=color, alpha=0.2)
+    names = [r["label"] + "".join(f"\n{_axis_cell(table, r, n)}" for n in varying) for r in rows]
+    ax_bar.set_xticks(range(len(rows)), names, rotation=60, ha="right", fontsize=7)
+    ax_bar.set(ylim=(0, 1.05), ylabel=METRIC_NAMES.get(metric, metric),
+               title=f"{table.name} {preset}: mean ± 90% CI (dots: seeds; black bar: thesis)")
+    if table.chapter == "lifelong":
+        ax_curve.set(xlabel="bucket (0: before training)", ylabel="average success over the tasks",
+                     title="after every bucket: median and IQR over seeds", ylim=(0, 1.05))
+    else:
+        ax_curve.set(xlabel="training step", ylabel="success during training (else held-out accuracy)",
+                     title="median and IQR over seeds", ylim=(0, 1.05))
+    if ax_curve.lines:
+        ax_curve.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
+                 references: Path | None = None) -> tuple[str, dict[str, Any]]:
+    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON."""
+    rows = build_rows(table, states, references=references)
+    text = markdown(table, preset, rows)
+    data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
+            "reference": table.reference, "metrics": table.metrics,
+            "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "report.md").write_text(text)
+    write_json_atomic(folder / "report.json", _finite(json.loads(json.dumps(data, default=_jsonable))))
+    plot(table, preset, rows, folder / "report.png")
+    return text, data
+
+
+def _finite(x: Any) -> Any:
+    """NaN (an interval over one seed) as ``null``: JSON has no NaN."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_finite(v) for v in x]
+    return x
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    return str(x)

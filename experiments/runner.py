@@ -1,0 +1,296 @@
+"""Run a table's runs as Ray tasks, each the front-door command in its own run folder.
+
+Every run is one Ray task asking for ``cpus_per_run`` CPUs (and ``gpus_per_run`` GPUs), which starts
+``python -m lifelong.fit`` or ``python -m memory.fit`` as a child process with ``--set <threads key>=cpus_per_run``:
+a run started here is exactly a run a user could start by hand. The task holds the run folder's lock
+(:class:`experiments.state.RunLock`) and hands it to the child, so no two processes ever write one folder, and the
+child dies with the task (``PR_SET_PDEATHSIG`` on Linux), which dies with its Ray node, which dies with the
+harness when Ray was started embedded: killing the harness loses at most the runs' own last epochs.
+
+Running a table again skips its finished runs, resumes the stopped ones with ``--resume`` and starts the rest. A
+run whose command fails is retried once (resumed where it left off), then marked ``failed`` with its log's tail.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from configs import UsageError
+from experiments.state import (LOG_FILE, RunLock, RunState, log_tail, read_harness, run_dir, state_of,
+                               write_harness)
+from experiments.table import RunSpec
+
+ATTEMPTS = 2  # the first try and one retry
+HEARTBEAT_SECONDS = 30.0
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def child_env(threads: int) -> dict[str, str]:
+    env = dict(os.environ)
+    for key in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        env[key] = str(threads)
+    env.setdefault("MPLBACKEND", "Agg")
+    env.setdefault("SDL_AUDIODRIVER", "dummy")
+    env.setdefault("SDL_VIDEODRIVER", "dummy")
+    return env
+
+
+def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int) -> dict[str, Any]:
+    """Run (or resume) one run in ``folder`` to its end; the body of a Ray task, usable without Ray too.
+
+    Returns:
+        ``{"run_id", "rc", "seconds", "host"}``; ``rc`` is ``None`` when another process holds the run.
+    """
+    path = Path(folder)
+    path.mkdir(parents=True, exist_ok=True)
+    lock = RunLock(path)
+    for _ in range(10):  # another process may be looking at the lock for an instant (``status``)
+        if lock.acquire():
+            break
+        time.sleep(0.2)
+    else:
+        return {"run_id": spec.run_id, "rc": None, "seconds": 0.0, "host": socket.gethostname(), "busy": True}
+    try:
+        resume = (path / "config.yaml").is_file()
+        cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator)
+        start = time.time()
+        prior = read_harness(path)
+        spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" else 0.0
+        write_harness(path, state="running", attempt=attempt, host=socket.gethostname(), node=_ray_node(),
+                      started=start, command=["python", *cmd[1:]], resumed=resume, error=None)
+        with open(path / LOG_FILE, "ab") as log:
+            log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
+            log.flush()
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    env=child_env(threads), pass_fds=(lock.fd,) if lock.fd is not None else (),
+                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+            while True:
+                try:
+                    rc = proc.wait(timeout=HEARTBEAT_SECONDS)
+                    break
+                except subprocess.TimeoutExpired:
+                    write_harness(path, heartbeat=time.time())
+        seconds = time.time() - start
+        finished = rc == 0 and (path / "metrics.json").is_file()
+        if rc == 0 and not finished:
+            rc = 1  # a front door that exits 0 without metrics did not finish the run
+        write_harness(path, state="done" if finished else "failed", rc=rc, seconds=spent + seconds,
+                      finished=time.time(), error=None if finished else log_tail(path))
+        return {"run_id": spec.run_id, "rc": rc, "seconds": seconds, "host": socket.gethostname()}
+    finally:
+        lock.release()
+
+
+def _ray_node() -> str | None:
+    """The Ray node this task runs on (``None`` outside Ray)."""
+    try:
+        import ray
+
+        return ray.get_runtime_context().get_node_id() if ray.is_initialized() else None
+    except Exception:  # noqa: BLE001 - only informative
+        return None
+
+
+@dataclass
+class Progress:
+    """A live line (a terminal) or plain lines (a pipe): done / running / failed / left, elapsed, remaining."""
+
+    table: str
+    total: int
+    stream: Any = sys.stderr
+    live: bool | None = None
+
+    def __post_init__(self) -> None:
+        if self.live is None:
+            self.live = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.start = time.time()
+        self._last = ""
+
+    def line(self, counts: dict[str, int], remaining: float | None) -> str:
+        left = counts.get("not started", 0) + counts.get("stopped", 0)
+        eta = f", about {format_seconds(remaining)} left" if remaining is not None else ""
+        return (f"[experiments] {self.table}: {counts.get('done', 0)}/{self.total} done, "
+                f"{counts.get('running', 0)} running, {counts.get('failed', 0)} failed, {left} left; "
+                f"{format_seconds(time.time() - self.start)} elapsed{eta}")
+
+    def update(self, counts: dict[str, int], remaining: float | None, *, event: str | None = None) -> None:
+        text = self.line(counts, remaining)
+        if self.live:
+            if event:
+                self.stream.write("\r\033[K" + event + "\n")
+            self.stream.write("\r\033[K" + text)
+        else:
+            if event:
+                self.stream.write(event + "\n")
+            if text != self._last and event:
+                self.stream.write(text + "\n")
+        self.stream.flush()
+        self._last = text
+
+    def close(self) -> None:
+        if self.live:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def format_seconds(s: float | None) -> str:
+    if s is None:
+        return "n/a"
+    s = int(round(s))
+    h, rem = divmod(s, 3600)
+    m, sec = divmod(rem, 60)
+    return f"{h} h {m:02d} min" if h else (f"{m} min {sec:02d} s" if m else f"{sec} s")
+
+
+def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
+    """Time left: the mean duration of the finished runs of each method (else of all), times the runs left,
+    spread over ``slots`` parallel runs."""
+    done = [s for s in states if s.state == "done" and s.seconds]
+    if not done:
+        return None
+    by_method: dict[str, list[float]] = {}
+    for s in done:
+        by_method.setdefault(s.spec.method, []).append(float(s.seconds))
+    overall = sum(float(s.seconds) for s in done) / len(done)
+    total = 0.0
+    for s in states:
+        if s.state in ("done",):
+            continue
+        mean = sum(by_method.get(s.spec.method, [overall])) / len(by_method.get(s.spec.method, [overall]))
+        if s.state == "running" and s.seconds:
+            total += max(0.0, mean - float(s.seconds))
+        else:
+            total += mean
+    return total / max(1, slots)
+
+
+def init_ray(address: str | None, *, num_cpus: int | None = None) -> Any:
+    """Connect to the Ray cluster at ``address``, or start Ray embedded on this machine (all its CPUs).
+
+    Raises:
+        UsageError: Ray is not installed, or no cluster answers at ``address``.
+    """
+    try:
+        import ray
+    except ImportError:
+        raise UsageError("the experiments harness needs Ray: pip install 'ray>=2.40'") from None
+    if ray.is_initialized():
+        return ray
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    os.environ.setdefault("RAY_ACCEL_ENV_VAR_OVERRIDE_ON_ZERO", "0")
+    kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False, "logging_level": "ERROR",
+                              "configure_logging": True}
+    try:
+        if address:
+            ray.init(address=address, **kwargs)
+        else:
+            ray.init(address="local", num_cpus=num_cpus or os.cpu_count() or 1,
+                     object_store_memory=80 * 1024 * 1024, **kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        where = f"at {address!r}" if address else "embedded"
+        raise UsageError(f"could not start Ray {where}: {err}") from None
+    return ray
+
+
+def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
+            gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
+            on_event: Callable[[str], None] | None = None) -> list[RunState]:
+    """Run every spec not yet done, on Ray; return the final states.
+
+    Raises:
+        UsageError: bad resources, or Ray cannot start.
+    """
+    if cpus_per_run < 1:
+        raise UsageError(f"--cpus-per-run {cpus_per_run}: must be at least 1")
+    if gpus_per_run < 0:
+        raise UsageError(f"--gpus-per-run {gpus_per_run}: must be 0 or more")
+    states = {s.run_id: state_of(s, run_root, records) for s in specs}
+    todo = [s for s in specs if states[s.run_id].state not in ("done", "running")]
+    ray = init_ray(address)
+    cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
+    if cluster_cpus < cpus_per_run:
+        raise UsageError(f"--cpus-per-run {cpus_per_run}: the Ray cluster has {cluster_cpus} CPUs")
+    if gpus_per_run > ray.cluster_resources().get("GPU", 0):
+        raise UsageError(f"--gpus-per-run {gpus_per_run:g}: the Ray cluster has "
+                         f"{ray.cluster_resources().get('GPU', 0):g} GPUs")
+    slots = max(1, cluster_cpus // cpus_per_run)
+    accelerator = "gpu" if gpus_per_run > 0 else "cpu"
+    task = ray.remote(execute).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)
+    by_id = {s.run_id: s for s in specs}
+    attempts: dict[str, int] = {}
+    pending: dict[Any, str] = {}
+
+    def submit(spec: RunSpec) -> None:
+        attempts[spec.run_id] = attempts.get(spec.run_id, 0) + 1
+        folder = str(run_dir(run_root, spec).resolve())
+        ref = task.remote(spec, folder, cpus_per_run, accelerator, attempts[spec.run_id])
+        pending[ref] = spec.run_id
+
+    def counts() -> dict[str, int]:
+        c: dict[str, int] = {}
+        for st in states.values():
+            c[st.state] = c.get(st.state, 0) + 1
+        return c
+
+    def report(event: str | None = None) -> None:
+        if event and on_event:
+            on_event(event)
+        if progress:
+            progress.update(counts(), estimate_remaining(list(states.values()), slots), event=event)
+
+    for spec in todo:
+        submit(spec)
+    # A run is shown as running once Ray has it (queued runs wait for a free slot).
+    report(f"[experiments] {len(todo)} to run ({sum(1 for s in todo if states[s.run_id].state == 'stopped')} "
+           f"to resume), {len(specs) - len(todo)} done or running elsewhere; {slots} at a time")
+    started = time.time()
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1, timeout=2.0)
+        for ref in ready:
+            run_id = pending.pop(ref)
+            spec = by_id[run_id]
+            try:
+                result = ray.get(ref)
+            except Exception as err:  # noqa: BLE001 - a Ray worker that died: counted as a failed attempt
+                result = {"run_id": run_id, "rc": -1, "seconds": 0.0, "error": repr(err)}
+            if result.get("busy"):
+                states[run_id] = state_of(spec, run_root, records)
+                report(f"[experiments] {run_id}: held by another process, left to it")
+                continue
+            if result["rc"] == 0:
+                states[run_id] = state_of(spec, run_root, records)
+                report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
+            elif attempts[run_id] < ATTEMPTS:
+                report(f"[experiments] {run_id}: exited with {result['rc']}; retrying (resumes where it stopped)")
+                submit(spec)
+            else:
+                states[run_id] = state_of(spec, run_root, records)
+                tail = states[run_id].error or ""
+                report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
+                       + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
+        # refresh the running/left counts of runs Ray has started
+        for ref, run_id in pending.items():
+            st = state_of(by_id[run_id], run_root, records)
+            states[run_id] = st
+        if progress and progress.live:
+            report()
+    if progress:
+        progress.close()
+    del started
+    return [states[s.run_id] for s in specs]

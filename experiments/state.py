@@ -1,0 +1,174 @@
+"""Where a table's runs stand, read from their run folders alone (so ``status`` works from any terminal).
+
+A run is
+
+* ``done``: its ``metrics.json`` is in its run folder or in its committed record;
+* ``running``: a harness holds the lock of its run folder (``harness.lock``; released by the kernel when the
+  process holding it dies, so a killed harness never leaves a run marked as running);
+* ``failed``: the harness' last attempts ended with an error (``harness.json``; the next ``run`` tries again);
+* ``stopped``: it has a ``config.yaml`` but no metrics and nobody runs it (``run`` resumes it with ``--resume``);
+* ``not started``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from configs import write_json_atomic
+from experiments.table import RunSpec
+
+STATES = ("done", "running", "failed", "stopped", "not started")
+HARNESS_FILE = "harness.json"
+LOCK_FILE = "harness.lock"
+LOG_FILE = "harness.log"
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - not POSIX: no cross-process lock, runs are never shown as running
+    fcntl = None  # type: ignore[assignment]
+
+
+def run_dir(run_root: str | Path, spec: RunSpec) -> Path:
+    return Path(run_root) / spec.chapter / spec.run_id
+
+
+def record_dir(records: str | Path, spec: RunSpec) -> Path:
+    return Path(records) / spec.chapter / spec.run_id
+
+
+class RunLock:
+    """An exclusive, non-blocking lock on a run folder, held for as long as its file descriptor is open.
+
+    The descriptor is handed to the front-door process (``pass_fds``), so the lock lives exactly as long as the
+    run's own process, whoever started it.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.path = Path(folder) / LOCK_FILE
+        self.fd: int | None = None
+
+    def acquire(self) -> bool:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        if fcntl is None:
+            self.fd = fd
+            return True
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            return False
+        self.fd = fd
+        return True
+
+    def release(self) -> None:
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None
+
+
+def is_locked(folder: Path) -> bool:
+    """Whether some process holds ``folder``'s run lock now."""
+    if fcntl is None or not (Path(folder) / LOCK_FILE).exists():
+        return False
+    lock = RunLock(folder)
+    if lock.acquire():
+        lock.release()
+        return False
+    return True
+
+
+def read_harness(folder: Path) -> dict[str, Any]:
+    try:
+        data = json.loads((Path(folder) / HARNESS_FILE).read_text())
+        return data if isinstance(data, dict) else {}
+    except (OSError, ValueError):
+        return {}
+
+
+def write_harness(folder: Path, **fields: Any) -> dict[str, Any]:
+    data = {**read_harness(folder), **fields}
+    write_json_atomic(Path(folder) / HARNESS_FILE, data)
+    return data
+
+
+def log_tail(folder: Path, lines: int = 20) -> str:
+    path = Path(folder) / LOG_FILE
+    try:
+        with path.open("rb") as f:
+            f.seek(0, os.SEEK_END)
+            f.seek(max(0, f.tell() - 16_384))
+            text = f.read().decode(errors="replace")
+    except OSError:
+        return ""
+    text = text.replace("\r", "\n")
+    return "\n".join([ln for ln in text.splitlines() if ln.strip()][-lines:])
+
+
+@dataclass
+class RunState:
+    """One run's state, where its files are, and how long it took (or has taken so far)."""
+
+    spec: RunSpec
+    state: str
+    folder: Path
+    metrics_path: Path | None
+    seconds: float | None
+    error: str | None = None
+
+    def metrics(self) -> dict[str, Any] | None:
+        if self.metrics_path is None:
+            return None
+        try:
+            return json.loads(self.metrics_path.read_text())
+        except (OSError, ValueError):
+            return None
+
+
+def run_seconds(folder: Path, metrics: dict[str, Any] | None = None) -> float | None:
+    """A finished run's wall time: ``timing.json`` (lifelong), ``metrics.json`` timing (memory), else the
+    harness' own measurement."""
+    timing = Path(folder) / "timing.json"
+    try:
+        if timing.is_file():
+            return float(json.loads(timing.read_text())["total_seconds"])
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    if metrics and isinstance(metrics.get("timing"), dict):
+        total = metrics["timing"].get("total_seconds")
+        if isinstance(total, (int, float)):
+            return float(total)
+    seconds = read_harness(folder).get("seconds")
+    return float(seconds) if isinstance(seconds, (int, float)) else None
+
+
+def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) -> RunState:
+    folder = run_dir(run_root, spec)
+    if (folder / "metrics.json").is_file():
+        return RunState(spec, "done", folder, folder / "metrics.json", run_seconds(folder, _json(folder)))
+    if records is not None:
+        rec = record_dir(records, spec)
+        if (rec / "metrics.json").is_file():
+            return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, _json(rec)))
+    if is_locked(folder):
+        started = read_harness(folder).get("started")
+        elapsed = time.time() - started if isinstance(started, (int, float)) else None
+        return RunState(spec, "running", folder, None, elapsed)
+    info = read_harness(folder)
+    if info.get("state") == "failed":
+        return RunState(spec, "failed", folder, None, None, error=info.get("error") or log_tail(folder))
+    if (folder / "config.yaml").is_file():
+        return RunState(spec, "stopped", folder, None, None)
+    return RunState(spec, "not started", folder, None, None)
+
+
+def _json(folder: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((Path(folder) / "metrics.json").read_text())
+    except (OSError, ValueError):
+        return None

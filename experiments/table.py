@@ -1,0 +1,381 @@
+"""A table of results as data: the runs it needs (a product of axes), its metrics and the thesis' numbers.
+
+A table file (``configs/experiments/<name>.yaml``) names one chapter's front door, the axes whose product gives its
+runs, the metric columns, the reference row every other row is tested against, and the thesis' published value of
+every cell. Every run of a table is exactly a command a user could type (:meth:`RunSpec.command`), in a run folder
+whose name says what it computed (:attr:`RunSpec.run_id`), so two tables that need the same run share it.
+
+Example::
+
+    table = load_table("cw10")
+    specs = table.runs("small", seeds=[1, 2], only={"strategy": ["finetune", "tdgr"]})
+    specs[0].command("runs/experiments/lifelong/finetune-cw10-small-1", threads=1)
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from configs import CONFIG_ROOT, UsageError
+
+TABLE_ROOT = CONFIG_ROOT / "experiments"
+PRESETS = ("smoke", "small", "paper")
+CHAPTERS = {"lifelong": "lifelong.fit", "memory": "memory.fit"}
+# The config key a run's CPU threads are set by: a hardware key, allowed on --resume.
+THREADS_KEY = {"lifelong": "trainer.threads", "memory": "train.threads"}
+GENERATIVE = ("tdgr", "dgr", "cril")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One axis of a table: how its value reaches the command line, and when it does not matter.
+
+    Args:
+        name: the axis name (``strategy``, ``replay_ratio``, ...), used by ``--only`` and in ``variant``.
+        flag: the front door's flag for it (``--replay-ratio``), or ``None``.
+        set: a ``--set`` key for it (``{strategy}`` is replaced by the run's strategy), or ``None``.
+        default: the value the front door uses when the flag is not given; a run at the default leaves the
+            flag out and its run folder name does not mention the axis.
+        applies_to: the values of the method axis this axis means something for (``None``: all); for the
+            others the axis collapses to its default.
+        identity: a built-in axis that always names the run (strategy, benchmark, task, method).
+    """
+
+    name: str
+    flag: str | None = None
+    set: str | None = None
+    default: Any = None
+    applies_to: tuple[str, ...] | None = None
+    identity: bool = False
+
+    def arguments(self, value: Any, method: str) -> list[str]:
+        if not self.identity and _same(value, self.default):
+            return []
+        if self.flag:
+            return [self.flag, _text(value)]
+        if self.set:
+            return ["--set", f"{self.set.format(strategy=method)}={_yaml_value(value)}"]
+        raise UsageError(f"axis {self.name!r} has neither a flag nor a set key")
+
+
+# The axes each front door knows; a table file may add its own (``{set: KEY, default: V}``) or override these.
+BUILTIN_AXES: dict[str, dict[str, Axis]] = {
+    "lifelong": {
+        "strategy": Axis("strategy", flag="--strategy", identity=True),
+        "generator": Axis("generator", flag="--generator", default="diffusion", applies_to=GENERATIVE),
+        "benchmark": Axis("benchmark", flag="--benchmark", identity=True),
+        "tasks": Axis("tasks", flag="--tasks", identity=True),  # a custom stream: "hammer,push-wall"
+        "replay_ratio": Axis("replay_ratio", flag="--replay-ratio", default=0.9, applies_to=GENERATIVE),
+        "replay_length": Axis("replay_length", set="strategy_options.{strategy}.replay_length", default="global",
+                              applies_to=GENERATIVE),
+        "ewc_lambda": Axis("ewc_lambda", flag="--ewc-lambda", default=100.0, applies_to=("ewc",)),
+    },
+    "memory": {
+        "task": Axis("task", flag="--task", identity=True),
+        "method": Axis("method", flag="--method", identity=True),
+        "annotated_fraction": Axis("annotated_fraction", flag="--annotated-fraction", default=1.0,
+                                   applies_to=("attention-tuner",)),
+        "annotation_noise": Axis("annotation_noise", flag="--annotation-noise", default=0.0,
+                                 applies_to=("attention-tuner",)),
+        "noise_q": Axis("noise_q", set="data.noise_q", default=False, applies_to=("attention-tuner",)),
+        "layers": Axis("layers", set="tuner.layers", default=[0], applies_to=("attention-tuner",)),
+        "heads": Axis("heads", set="tuner.heads", default="one", applies_to=("attention-tuner",)),
+    },
+}
+METHOD_AXIS = {"lifelong": "strategy", "memory": "method"}
+# The order of a run folder's name: lifelong ``tdgr-gan-cw10-small-1``, memory ``hallway-small-vanilla-1``
+# (the names the committed records already have).
+NAME_ORDER = {"lifelong": ("strategy", "generator", "benchmark", "tasks", "@preset"),
+              "memory": ("task", "@preset", "method")}
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
+        return float(a) == float(b)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return a == b
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, (list, tuple)):
+        return "+".join(_text(v) for v in value)
+    return str(value)
+
+
+def _yaml_value(value: Any) -> str:
+    if isinstance(value, (list, tuple, bool)):
+        return yaml.safe_dump(value, default_flow_style=True).strip()
+    return _text(value)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a table: a front-door command in a run folder named by what it computes.
+
+    Attributes:
+        chapter: ``lifelong`` or ``memory``.
+        preset: ``smoke``, ``small`` or ``paper``.
+        seed: the run seed.
+        axes: every axis' value for this run (collapsed axes at their default).
+        variant: the axes that differ from their defaults (what the table varies beyond method and stream).
+        arguments: the front-door flags, without the run folder and hardware settings.
+        run_id: the run folder's name, e.g. ``tdgr-cw10-small-replay_length=per_task-1``.
+    """
+
+    chapter: str
+    preset: str
+    seed: int
+    axes: Mapping[str, Any]
+    variant: Mapping[str, Any]
+    arguments: tuple[str, ...]
+    run_id: str
+    extra_set: tuple[str, ...] = ()
+
+    @property
+    def method(self) -> str:
+        return str(self.axes[METHOD_AXIS[self.chapter]])
+
+    @property
+    def module(self) -> str:
+        return CHAPTERS[self.chapter]
+
+    def group(self) -> tuple[tuple[str, str], ...]:
+        """What identifies this run's row: every axis but the seed."""
+        return tuple(sorted((k, _text(v)) for k, v in self.axes.items()))
+
+    def command(self, run_dir: str | Path, *, threads: int, resume: bool = False, python: str = "python",
+                accelerator: str | None = None) -> list[str]:
+        """The command line that runs (or, with ``resume``, continues) this run in ``run_dir``."""
+        hardware = ["--set", f"{THREADS_KEY[self.chapter]}={threads}"]
+        if accelerator:
+            hardware = ["--accelerator", accelerator, *hardware]
+        if resume:
+            return [python, "-m", self.module, "--resume", str(run_dir), *hardware]
+        return [python, "-m", self.module, *self.arguments, "--run-dir", str(run_dir), *hardware]
+
+
+@dataclass
+class Table:
+    """A table file, loaded and checked.
+
+    Attributes:
+        name: the table's name (its file stem).
+        chapter: the front door its runs use.
+        title: a one-line title (where in the thesis it is).
+        axes: axis name -> the values the table takes.
+        metrics: the metric columns, in order.
+        reference: the axis values of the row every other row is tested against (Welch's t-test).
+        seeds: preset -> the default seeds.
+        thesis: the thesis' cells: each a mapping of axis values plus ``metric: [mean, ci90]`` in percent.
+        set: ``--set`` overrides given to every run of the table.
+        notes: a one-paragraph description printed with the report.
+    """
+
+    name: str
+    chapter: str
+    title: str
+    axes: dict[str, list[Any]]
+    axis_specs: dict[str, Axis]
+    metrics: list[str]
+    reference: dict[str, Any]
+    seeds: dict[str, list[int]]
+    thesis: list[dict[str, Any]] = field(default_factory=list)
+    set: list[str] = field(default_factory=list)
+    notes: str = ""
+    source: Path | None = None
+
+    @property
+    def method_axis(self) -> str:
+        return METHOD_AXIS[self.chapter]
+
+    def runs(self, preset: str, *, seeds: Sequence[int] | None = None,
+             only: Mapping[str, Sequence[str]] | None = None) -> list[RunSpec]:
+        """Every run of the table at ``preset`` (deduplicated), optionally restricted by ``only``.
+
+        Args:
+            preset: the size preset.
+            seeds: the seeds (default: the table's seeds for ``preset``).
+            only: axis -> the values to keep (as text, as typed after ``--only``).
+
+        Raises:
+            UsageError: an unknown preset, an axis or value the table does not have.
+        """
+        if preset not in PRESETS:
+            raise UsageError(f"unknown preset {preset!r} (accepted: {', '.join(PRESETS)})")
+        seeds = list(seeds) if seeds is not None else list(self.seeds.get(preset, self.seeds.get("small", [1])))
+        if not seeds:
+            raise UsageError("no seeds to run")
+        only = {k: [str(v) for v in vs] for k, vs in (only or {}).items()}
+        for key, values in only.items():
+            if key == "seed":
+                continue
+            if key not in self.axes:
+                raise UsageError(f"--only {key}=...: table {self.name!r} has no axis {key!r} "
+                                 f"(its axes: {', '.join([*self.axes, 'seed'])})")
+            known = {_text(v) for v in self.axes[key]}
+            bad = [v for v in values if v not in known]
+            if bad:
+                raise UsageError(f"--only {key}={','.join(bad)}: not a value of table {self.name!r} "
+                                 f"(accepted: {', '.join(sorted(known))})")
+        if "seed" in only:
+            seeds = [s for s in seeds if str(s) in only["seed"]]
+        names = list(self.axes)
+        out: dict[str, RunSpec] = {}
+        for combo in itertools.product(*(self.axes[n] for n in names)):
+            values = dict(zip(names, combo))
+            if any(_text(values[k]) not in vs for k, vs in only.items() if k != "seed"):
+                continue
+            method = str(values[self.method_axis])
+            for n in names:  # an axis that does not apply to this method collapses to its default
+                spec = self.axis_specs[n]
+                if spec.applies_to is not None and method not in spec.applies_to:
+                    values[n] = spec.default
+            for seed in seeds:
+                run = self._spec(values, preset, int(seed))
+                out.setdefault(run.run_id, run)
+        return list(out.values())
+
+    def _spec(self, values: dict[str, Any], preset: str, seed: int) -> RunSpec:
+        method = str(values[self.method_axis])
+        args: list[str] = []
+        variant: dict[str, Any] = {}
+        for n, v in values.items():
+            spec = self.axis_specs[n]
+            args += spec.arguments(v, method)
+            if not spec.identity and not _same(v, spec.default):
+                variant[n] = v
+        args += ["--preset", preset, "--seed", str(seed)]
+        for s in self.set:
+            args += ["--set", s.format(strategy=method)]
+        parts: list[str] = []
+        for key in NAME_ORDER[self.chapter]:
+            if key == "@preset":
+                parts.append(preset)
+            elif key in values and (self.axis_specs[key].identity or not _same(values[key], self.axis_specs[key].default)):
+                parts.append(_text(values[key]).replace(",", "+"))
+        parts += [f"{k}={_text(v)}" for k, v in variant.items() if k not in NAME_ORDER[self.chapter]]
+        parts += [s.format(strategy=method).replace("/", "_") for s in self.set]
+        parts.append(str(seed))
+        return RunSpec(chapter=self.chapter, preset=preset, seed=seed, axes=dict(values), variant=variant,
+                       arguments=tuple(args), run_id="-".join(parts), extra_set=tuple(self.set))
+
+    def thesis_value(self, axes: Mapping[str, Any], metric: str) -> list[float] | None:
+        """The thesis' ``[mean, ci90]`` (percent) for the row with these axis values, or ``None``.
+
+        The most specific entry whose every axis value matches wins (an entry without an axis matches any value).
+        """
+        best, best_n = None, -1
+        for entry in self.thesis:
+            keys = [k for k in entry if k in self.axis_specs]
+            if all(_text(entry[k]) == _text(axes.get(k, self.axis_specs[k].default)) for k in keys):
+                if metric in entry and len(keys) > best_n:
+                    best, best_n = entry[metric], len(keys)
+        if best is None:
+            return None
+        if isinstance(best, (int, float)):
+            return [float(best), float("nan")]
+        return [float(best[0]), float(best[1]) if len(best) > 1 else float("nan")]
+
+    def reference_axes(self, axes: Mapping[str, Any]) -> dict[str, Any]:
+        """The axis values of the reference row for a row with ``axes`` (the same row but for the reference's
+        axes; axes that do not apply to the reference method collapse to their default)."""
+        out = {**axes, **self.reference}
+        method = str(out[self.method_axis])
+        for n, spec in self.axis_specs.items():
+            if n in out and spec.applies_to is not None and method not in spec.applies_to:
+                out[n] = spec.default
+        return out
+
+
+def table_names(root: Path = TABLE_ROOT) -> list[str]:
+    return sorted(p.stem for p in root.glob("*.yaml"))
+
+
+def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
+    """Load a table by name (``cw10``) or from a YAML file.
+
+    Raises:
+        UsageError: no such table, or a malformed file (the message names the key).
+    """
+    path = Path(name_or_path)
+    if path.suffix not in (".yaml", ".yml"):
+        path = root / f"{name_or_path}.yaml"
+    if not path.is_file():
+        raise UsageError(f"unknown table {str(name_or_path)!r} (accepted: {', '.join(table_names(root))}, "
+                         "or a path to a table file)")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise UsageError(f"{path}: not valid YAML ({err})") from None
+    if not isinstance(data, dict):
+        raise UsageError(f"{path}: a table file holds a mapping")
+    known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "notes"}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise UsageError(f"{path}: unknown key {unknown[0]!r} (accepted: {', '.join(sorted(known))})")
+    chapter = data.get("chapter")
+    if chapter not in CHAPTERS:
+        raise UsageError(f"{path}: chapter {chapter!r} (accepted: {', '.join(CHAPTERS)})")
+    specs = dict(BUILTIN_AXES[chapter])
+    axes: dict[str, list[Any]] = {}
+    for name, raw in (data.get("axes") or {}).items():
+        if isinstance(raw, Mapping):
+            base = specs.get(name, Axis(name))
+            extra = {k: raw[k] for k in ("flag", "set", "default", "applies_to") if k in raw}
+            if "applies_to" in extra and extra["applies_to"] is not None:
+                extra["applies_to"] = tuple(extra["applies_to"])
+            specs[name] = Axis(**{**base.__dict__, **extra})
+            values = raw.get("values")
+        else:
+            values = raw
+        if name not in specs:
+            raise UsageError(f"{path}: axis {name!r} is not built in for {chapter} (built in: "
+                             f"{', '.join(BUILTIN_AXES[chapter])}); give it as {{values: [...], set: KEY, "
+                             "default: V}}")
+        if not isinstance(values, list) or not values:
+            raise UsageError(f"{path}: axis {name!r} needs a non-empty list of values")
+        axes[name] = values
+    method_axis = METHOD_AXIS[chapter]
+    streams = ["benchmark", "tasks"] if chapter == "lifelong" else ["task"]
+    if method_axis not in axes or not any(s in axes for s in streams):
+        raise UsageError(f"{path}: a {chapter} table needs the axes {method_axis!r} and "
+                         f"{' or '.join(repr(s) for s in streams)}")
+    reference = dict(data.get("reference") or {})
+    for k in reference:
+        if k not in axes:
+            raise UsageError(f"{path}: reference names {k!r}, not an axis of the table")
+    metrics = list(data.get("metrics") or [])
+    if not metrics:
+        raise UsageError(f"{path}: metrics: name at least one metric column")
+    seeds = {str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {"small": [1, 2, 3]}).items()}
+    return Table(name=str(data.get("table") or path.stem), chapter=chapter, title=str(data.get("title", "")),
+                 axes=axes, axis_specs={n: specs[n] for n in axes}, metrics=metrics, reference=reference,
+                 seeds=seeds, thesis=list(data.get("thesis") or []), set=[str(s) for s in data.get("set") or []],
+                 notes=str(data.get("notes", "")).strip(), source=path)
+
+
+def parse_only(items: Sequence[str]) -> dict[str, list[str]]:
+    """``["strategy=finetune,tdgr", "seed=1"]`` -> ``{"strategy": ["finetune", "tdgr"], "seed": ["1"]}``.
+
+    Raises:
+        UsageError: an item without ``=`` or with no values.
+    """
+    out: dict[str, list[str]] = {}
+    for item in items:
+        key, sep, values = item.partition("=")
+        vals = [v.strip() for v in values.split(",") if v.strip()]
+        if not sep or not key.strip() or not vals:
+            raise UsageError(f"--only {item!r}: expected KEY=VALUE[,VALUE...], e.g. --only strategy=finetune,tdgr")
+        out.setdefault(key.strip(), []).extend(vals)
+    return out

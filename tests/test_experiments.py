@@ -1,0 +1,245 @@
+"""The experiments harness: tables as data, runs on Ray (embedded and a real two-node cluster), stop and go on,
+failed runs, and the report of the committed CW10 records."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from configs import UsageError
+from experiments.__main__ import main
+from experiments.table import load_table, parse_only
+
+REPO = Path(__file__).resolve().parents[1]
+RECORDS = REPO / "docs" / "results"
+
+TWO_TASK_TABLE = """
+table: two-task
+chapter: lifelong
+title: two smoke tasks
+axes:
+  strategy: [finetune, tdgr]
+  tasks: ["hammer,push-wall"]
+metrics: [average_success, forgetting]
+reference: {strategy: tdgr}
+seeds: {smoke: [1, 2]}
+set: ["trainer.progress_bar=false"]
+"""
+
+
+def _env(cache: Path) -> dict[str, str]:
+    return {**os.environ, "LONGHORIZON_CACHE": str(cache), "RAY_USAGE_STATS_ENABLED": "0",
+            "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+
+
+def _harness(*args: str, cache: Path, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "experiments", *args], cwd=REPO, env=_env(cache),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def _rows(report: Path) -> dict[str, dict]:
+    data = json.loads((report / "report.json").read_text())
+    return {r["label"]: {m: s["values"] for m, s in r["metrics"].items()} for r in data["rows"]}
+
+
+# ----------------------------------------------------------------------------------------------- tables as data
+def test_every_table_loads_and_names_runs_like_the_committed_records():
+    for name in ("cw10", "bb10", "cw20", "replay-ratio", "ltmb", "memory-gym", "annotation-fraction",
+                 "annotation-noise", "placement"):
+        table = load_table(name)
+        for preset in ("smoke", "small", "paper"):
+            assert table.runs(preset), (name, preset)
+    ids = {s.run_id for s in load_table("cw10").runs("small")}
+    assert {"tdgr-cw10-small-1", "dgr-cw10-small-3", "finetune-cw10-small-2", "tdgr-gan-cw10-small-1"} <= ids
+    # a non-generative strategy does not multiply by the generator axis: 4 x 3 + 3 x 2 x 3
+    assert len(ids) == 4 * 3 + 3 * 2 * 3
+    ratio = {s.run_id: s for s in load_table("replay-ratio").runs("small")}
+    assert "tdgr-cw10-small-1" in ratio  # r = 0.9 is the default: the very runs of the cw10 table
+    spec = ratio["dgr-cw10-small-replay_ratio=0.5-2"]
+    assert spec.arguments[:2] == ("--strategy", "dgr") and ("--replay-ratio", "0.5") == spec.arguments[4:6]
+    assert spec.variant == {"replay_ratio": 0.5}
+    mem = {s.run_id: s for s in load_table("placement").runs("small")}
+    heads = mem["hallway-small-attention-tuner-layers=1-heads=all-3"]
+    assert "tuner.layers=[1]" in heads.arguments and "tuner.heads=all" in heads.arguments
+    assert load_table("memory-gym").runs("small")[0].run_id == "mortar-mayhem-small-vanilla-1"
+
+
+def test_thesis_values_and_reference_rows():
+    cw10 = load_table("cw10")
+    assert cw10.thesis_value({"strategy": "tdgr", "generator": "diffusion", "benchmark": "cw10"},
+                             "average_success") == [81.9, 3.3]
+    assert cw10.thesis_value({"strategy": "tdgr", "generator": "gan", "benchmark": "cw10"},
+                             "forgetting") == [79.8, 4.2]
+    assert cw10.thesis_value({"strategy": "multitask", "generator": "diffusion"}, "forgetting") is None
+    ratio = load_table("replay-ratio")
+    assert ratio.thesis_value({"strategy": "dgr", "replay_ratio": 0.7}, "average_success") == [62.5, 3.6]
+    assert ratio.reference_axes({"strategy": "dgr", "benchmark": "cw10", "replay_ratio": 0.7}) == {
+        "strategy": "tdgr", "benchmark": "cw10", "replay_ratio": 0.7}
+
+
+def test_bad_input_is_named_with_what_is_accepted(capsys):
+    with pytest.raises(UsageError, match="accepted: .*cw10"):
+        load_table("cw11")
+    with pytest.raises(UsageError, match="no axis 'strat'"):
+        load_table("cw10").runs("small", only=parse_only(["strat=tdgr"]))
+    with pytest.raises(UsageError, match="tdgrr.*accepted: .*tdgr"):
+        load_table("cw10").runs("small", only=parse_only(["strategy=tdgrr"]))
+    with pytest.raises(UsageError, match="KEY=VALUE"):
+        parse_only(["strategy"])
+    assert main(["run", "cw10", "--preset", "tiny", "--dry-run"]) == 2
+    assert "tiny" in capsys.readouterr().err
+    assert main(["run", "cw10", "--seeds", "1,x", "--dry-run"]) == 2
+    assert "1,x" in capsys.readouterr().err
+
+
+def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_path):
+    assert main(["run", "cw10", "--preset", "small", "--only", "strategy=finetune,packnet", "--run-root",
+                 str(tmp_path), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [ln for ln in out if ln.startswith("# finetune-cw10-small-")] == [
+        f"# finetune-cw10-small-{s}: done, skipped" for s in (1, 2, 3)]
+    packnet = [ln for ln in out if "--strategy packnet" in ln]
+    assert len(packnet) == 3 and all("--set trainer.threads=1" in ln and "--preset small" in ln for ln in packnet)
+    assert f"--run-dir {tmp_path}/lifelong/packnet-cw10-small-2" in packnet[1]
+
+
+# ------------------------------------------------------------------------------------------------------ report
+def test_report_regenerates_the_cw10_small_table_from_the_committed_records(tmp_path, capsys):
+    assert main(["report", "cw10", "--preset", "small", "--out", str(tmp_path), "--only",
+                 "strategy=finetune,dgr,tdgr", "--only", "generator=diffusion",
+                 "--run-root", str(tmp_path / "none")]) == 0
+    text = capsys.readouterr().out
+    data = json.loads((tmp_path / "report.json").read_text())
+    rows = {(r["method"], r["generator"]): r for r in data["rows"]}
+    tdgr = rows[("tdgr", "diffusion")]["metrics"]["average_success"]
+    assert tdgr["n"] == 3 and tdgr["mean"] == pytest.approx((0.7467 + 0.6 + 0.6833) / 3, abs=1e-3)
+    assert tdgr["thesis"] == {"mean": pytest.approx(0.819), "ci90": pytest.approx(0.033)}
+    assert tdgr["p_vs_reference"] is None  # the reference row itself
+    dgr = rows[("dgr", "diffusion")]["metrics"]["average_success"]
+    assert 0 < dgr["p_vs_reference"] < 1 and set(dgr["values"]) == {"1", "2", "3"}
+    ft = rows[("finetune", None)]["metrics"]["forward_transfer"]
+    assert ft["n"] == 3  # filled in from the committed single-task references
+    assert "| t-DGR (diffusion) (ref) | 67.7 ± 12.4 | 81.9 ± 3.3 |" in text
+    assert (tmp_path / "report.png").stat().st_size > 10_000
+    curve = rows[("tdgr", "diffusion")]["curves"]
+    assert curve["n"] == 3 and len(curve["median"]) == 11
+
+
+# ---------------------------------------------------------------------------------- runs on Ray: stop, go on
+@pytest.fixture(scope="module")
+def lifelong_cache(tmp_path_factory) -> Path:
+    return tmp_path_factory.mktemp("lh-cache")
+
+
+def _wait(proc: subprocess.Popen, timeout: float) -> str:
+    out, _ = proc.communicate(timeout=timeout)
+    return out
+
+
+def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
+    table = tmp_path / "two-task.yaml"
+    table.write_text(TWO_TASK_TABLE)
+    common = ["--preset", "smoke", "--records", "none"]
+    whole = _harness("run", str(table), *common, "--run-root", str(tmp_path / "a"), "--out",
+                     str(tmp_path / "a-report"), cache=lifelong_cache)
+    out = _wait(whole, 900)
+    assert whole.returncode == 0, out
+    assert "4/4 done" in out and "| Finetune |" in out
+
+    root = tmp_path / "b"
+    killed = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
+                      cache=lifelong_cache)
+    deadline = time.time() + 600
+    while time.time() < deadline:  # kill it once a run has finished and another has checkpoints
+        done = list(root.glob("lifelong/*/metrics.json"))
+        ckpts = [p for p in root.glob("lifelong/*/checkpoints/last.ckpt") if not (p.parents[1] / "metrics.json").exists()]
+        if done and ckpts:
+            break
+        time.sleep(0.5)
+    killed.send_signal(signal.SIGKILL)
+    killed.communicate(timeout=60)
+    time.sleep(3)
+    from experiments.state import is_locked
+
+    folders = list(root.glob("lifelong/*"))
+    assert folders and not any(is_locked(f) for f in folders), "a run outlived the killed harness"
+    assert len(list(root.glob("lifelong/*/metrics.json"))) < 4, "killed too late to test anything"
+
+    status = _harness("status", str(table), *common, "--run-root", str(root), cache=lifelong_cache)
+    text = _wait(status, 120)
+    assert "done" in text and ("stopped" in text or "not started" in text), text
+
+    again = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
+                     cache=lifelong_cache)
+    out = _wait(again, 900)
+    assert again.returncode == 0, out
+    assert "to resume" in out and "4/4 done" in out
+    assert _rows(tmp_path / "b-report") == _rows(tmp_path / "a-report")
+    resumed = [json.loads(p.read_text()) for p in root.glob("lifelong/*/harness.json")]
+    assert any(h["resumed"] for h in resumed)
+
+
+def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
+    table = tmp_path / "bad.yaml"
+    table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=-1"]')
+                     .replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
+    proc = _harness("run", str(table), "--preset", "smoke", "--seeds", "1", "--records", "none", "--run-root",
+                    str(tmp_path / "runs"), "--out", str(tmp_path / "report"), cache=lifelong_cache)
+    out = _wait(proc, 300)
+    assert proc.returncode == 1, out
+    assert "retrying" in out and "failed (exit 2)" in out and "train.lr" in out
+    assert "| Finetune | failed |" in out
+    data = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert data["rows"][0]["runs"]["1"]["state"] == "failed"
+    harness = json.loads(next((tmp_path / "runs").glob("lifelong/*/harness.json")).read_text())
+    assert harness["attempt"] == 2 and harness["state"] == "failed" and "train.lr" in harness["error"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_two_node_ray_cluster_runs_a_table(tmp_path, lifelong_cache):
+    ray_bin = Path(sys.executable).with_name("ray")
+    if not ray_bin.exists():
+        ray_bin = Path(shutil.which("ray") or "ray")
+    port = _free_port()
+    env = _env(lifelong_cache)
+    opts = ["--num-cpus=1", "--object-store-memory=80000000", "--disable-usage-stats", "--block"]
+    head = subprocess.Popen([str(ray_bin), "start", "--head", f"--port={port}", "--include-dashboard=false", *opts],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+    nodes = [head]
+    try:
+        time.sleep(8)
+        nodes.append(subprocess.Popen([str(ray_bin), "start", f"--address=127.0.0.1:{port}", *opts], env=env,
+                                      stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
+        time.sleep(8)
+        table = tmp_path / "two.yaml"
+        table.write_text(TWO_TASK_TABLE.replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
+        proc = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root",
+                        str(tmp_path / "runs"), "--out", str(tmp_path / "report"), "--address",
+                        f"127.0.0.1:{port}", cache=lifelong_cache)
+        out = _wait(proc, 600)
+        assert proc.returncode == 0, out
+        assert "2/2 done" in out
+        used = {json.loads(p.read_text())["node"] for p in (tmp_path / "runs").glob("lifelong/*/harness.json")}
+        assert len(used) == 2, f"both runs went to one node: {used}"
+    finally:
+        for p in reversed(nodes):
+            p.send_signal(signal.SIGTERM)
+        for p in nodes:
+            try:
+                p.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                p.kill()
