@@ -3,9 +3,10 @@
 Every run is one Ray task asking for ``cpus_per_run`` CPUs (and ``gpus_per_run`` GPUs), which starts
 ``python -m lifelong.fit`` or ``python -m memory.fit`` as a child process with ``--set <threads key>=cpus_per_run``:
 a run started here is exactly a run a user could start by hand. The task holds the run folder's lock
-(:class:`experiments.state.RunLock`) and hands it to the child, so no two processes ever write one folder, and the
-child dies with the task (``PR_SET_PDEATHSIG`` on Linux), which dies with its Ray node, which dies with the
-harness when Ray was started embedded: killing the harness loses at most the runs' own last epochs.
+(:class:`experiments.state.RunLock`) while its child runs, so no two harnesses ever run one folder; the child dies
+with the task (``PR_SET_PDEATHSIG`` on Linux), which dies with its Ray node, which dies with the harness when Ray
+was started embedded: killing the harness loses at most the runs' own last epochs. (A run started by hand with
+the front door holds no lock: do not run the harness on a folder that is in use by hand.)
 
 Running a table again skips its finished runs, resumes the stopped ones with ``--resume`` and starts the rest. A
 run whose command fails is retried once (resumed where it left off), then marked ``failed`` with its log's tail.
@@ -78,8 +79,7 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
             log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
             log.flush()
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=child_env(threads), pass_fds=(lock.fd,) if lock.fd is not None else (),
-                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+                                    env=child_env(threads), preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
             while True:
                 try:
                     rc = proc.wait(timeout=HEARTBEAT_SECONDS)

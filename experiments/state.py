@@ -42,11 +42,8 @@ def record_dir(records: str | Path, spec: RunSpec) -> Path:
 
 
 class RunLock:
-    """An exclusive, non-blocking lock on a run folder, held for as long as its file descriptor is open.
-
-    The descriptor is handed to the front-door process (``pass_fds``), so the lock lives exactly as long as the
-    run's own process, whoever started it.
-    """
+    """An exclusive, non-blocking lock on a run folder (``flock``), held while its file descriptor is open and
+    released by the kernel when the holding process dies, however it dies."""
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / LOCK_FILE

@@ -159,20 +159,25 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     killed = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
                       cache=lifelong_cache)
     deadline = time.time() + 600
-    while time.time() < deadline:  # kill it once a run has finished and another has checkpoints
-        done = list(root.glob("lifelong/*/metrics.json"))
-        ckpts = [p for p in root.glob("lifelong/*/checkpoints/last.ckpt") if not (p.parents[1] / "metrics.json").exists()]
-        if done and ckpts:
+    while time.time() < deadline:  # kill it in the middle of a t-DGR run (after its first bucket's checkpoint)
+        if [p for p in root.glob("lifelong/tdgr-*/checkpoints/last.ckpt")
+                if not (p.parents[1] / "metrics.json").exists()]:
             break
-        time.sleep(0.5)
+        time.sleep(0.2)
     killed.send_signal(signal.SIGKILL)
     killed.communicate(timeout=60)
-    time.sleep(3)
     from experiments.state import is_locked
 
     folders = list(root.glob("lifelong/*"))
+    deadline = time.time() + 60  # Ray's node notices its driver is gone within seconds
+    while any(is_locked(f) for f in folders) and time.time() < deadline:
+        time.sleep(1)
     assert folders and not any(is_locked(f) for f in folders), "a run outlived the killed harness"
-    assert len(list(root.glob("lifelong/*/metrics.json"))) < 4, "killed too late to test anything"
+    time.sleep(2)
+    assert not [ln for ln in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+                .splitlines() if "lifelong.fit" in ln and str(root) in ln], "a front door outlived the harness"
+    unfinished = sorted(f.name for f in folders if not (f / "metrics.json").exists())
+    assert unfinished, "killed too late to test anything"
 
     status = _harness("status", str(table), *common, "--run-root", str(root), cache=lifelong_cache)
     text = _wait(status, 120)
@@ -182,10 +187,13 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
                      cache=lifelong_cache)
     out = _wait(again, 900)
     assert again.returncode == 0, out
-    assert "to resume" in out and "4/4 done" in out
+    assert "4/4 done" in out
     assert _rows(tmp_path / "b-report") == _rows(tmp_path / "a-report")
-    resumed = [json.loads(p.read_text()) for p in root.glob("lifelong/*/harness.json")]
-    assert any(h["resumed"] for h in resumed)
+    for name in unfinished:  # every run the kill interrupted after its config was written went on with --resume
+        h = json.loads((root / "lifelong" / name / "harness.json").read_text())
+        assert h["state"] == "done" and (h["resumed"] or not (root / "lifelong" / name / "config.yaml").exists())
+        assert "--resume" in " ".join(h["command"]) or not h["resumed"]
+    assert any(json.loads((root / "lifelong" / n / "harness.json").read_text())["resumed"] for n in unfinished)
 
 
 def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
