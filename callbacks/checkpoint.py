@@ -2,22 +2,34 @@
 
 Lightning writes a checkpoint straight to its final path, so a run killed mid-write leaves a truncated ``last.ckpt``.
 :class:`AtomicCheckpointIO` writes to a temporary file in the same folder and renames it into place, so the file
-on disk is always either the previous complete checkpoint or the new complete one.
+on disk is always either the previous complete checkpoint or the new complete one. It also keeps the ``last.ckpt``
+it replaces as ``last.prev.ckpt``: a resume point to fall back on when something outside the run (a full disk, a
+copy that stopped) damages the current one.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from configs.resume import CONFIG_KEY
+from configs.run import LAST, PREVIOUS, link_atomic
+
 
 class AtomicCheckpointIO(TorchCheckpointIO):
-    """Save with write-to-temporary-then-rename; load and remove as :class:`TorchCheckpointIO` does."""
+    """Save with write-to-temporary-then-rename, keeping the replaced ``last.ckpt`` as ``last.prev.ckpt``; load and
+    remove as :class:`TorchCheckpointIO` does.
+
+    The previous file gets its second name before the new one is renamed over it, so a kill at any moment leaves a
+    complete ``last.ckpt`` in place.
+    """
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
@@ -27,12 +39,55 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             torch.save(checkpoint, f)
             f.flush()
             os.fsync(f.fileno())
+        if path.name == LAST and path.is_file():
+            link_atomic(path, path.with_name(PREVIOUS))
         os.replace(tmp, path)
+
+
+class SavedConfig(pl.Callback):
+    """Carries the run's saved config in every checkpoint (``checkpoint["run_config"]``), so that a damaged
+    ``config.yaml`` can be restored from the checkpoint a run resumes from.
+
+    Args:
+        config: the config as saved in the run folder's ``config.yaml``.
+    """
+
+    def __init__(self, config: Mapping[str, Any]) -> None:
+        self.config = dict(config)
+
+    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule, checkpoint: dict[str, Any]) -> None:
+        checkpoint[CONFIG_KEY] = self.config
+
+
+class RunCheckpoint(ModelCheckpoint):
+    """A :class:`ModelCheckpoint` whose state survives a moved run folder.
+
+    Lightning drops the best score and the best-k table when the folder in a checkpoint differs from this one, so a
+    resumed copy of a run would compare its next validation against no best at all (and overwrite ``best.ckpt`` with
+    worse weights). Paths of the old folder are mapped onto this one instead.
+    """
+
+    @property
+    def state_key(self) -> str:
+        # ModelCheckpoint's own key, so that checkpoints written before this class existed restore into it
+        return super().state_key.replace(type(self).__qualname__, ModelCheckpoint.__qualname__, 1)
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        old = state_dict.get("dirpath")
+        if old and self.dirpath and old != self.dirpath:
+            def moved(p: Any) -> Any:
+                return os.path.join(self.dirpath, os.path.relpath(p, old)) if isinstance(p, str) and p else p
+
+            state_dict = {**state_dict, "dirpath": self.dirpath,
+                          **{k: moved(state_dict.get(k)) for k in ("best_model_path", "kth_best_model_path",
+                                                                   "last_model_path") if k in state_dict},
+                          "best_k_models": {moved(k): v for k, v in (state_dict.get("best_k_models") or {}).items()}}
+        super().load_state_dict(state_dict)
 
 
 def last_checkpoint_callback(dirpath: str | Path) -> ModelCheckpoint:
     """A :class:`ModelCheckpoint` that keeps ``last.ckpt`` current after every training epoch (the resume point)."""
-    return ModelCheckpoint(
+    return RunCheckpoint(
         dirpath=str(dirpath),
         filename="last",
         save_last=False,
@@ -49,7 +104,7 @@ def best_checkpoint_callback(dirpath: str | Path, monitor: str, *, mode: str = "
     It saves after validation, so ``monitor`` must be a metric logged in ``validation_step``. Its best score travels
     in ``last.ckpt`` (the callback's state), so a resumed run goes on comparing against the same best.
     """
-    return ModelCheckpoint(
+    return RunCheckpoint(
         dirpath=str(dirpath),
         filename="best",
         monitor=monitor,

@@ -7,15 +7,20 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 * :mod:`configs.run` creates or reopens a run folder (resolved config, checkpoints, logs, metrics) and builds the
   Lightning loggers.
 * :mod:`configs.errors` holds :class:`UsageError`, which the front doors turn into exit code 2.
+* :mod:`configs.integrity` checks run-folder files that may have been damaged from outside (:class:`DamagedFileError`),
+  and :mod:`configs.resume` picks the point ``--resume`` continues from (``--from-previous``: an earlier one).
 """
 
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
 from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides
+from configs.integrity import DamagedFileError
+from configs.resume import resume_point
 from configs.run import RunFolder, make_loggers, quiet_library_notices, write_json_atomic
 
 __all__ = [
     "CONFIG_ROOT",
     "ConfigError",
+    "DamagedFileError",
     "RunFolder",
     "UsageError",
     "check_choice",
@@ -27,6 +32,7 @@ __all__ = [
     "make_loggers",
     "parse_overrides",
     "quiet_library_notices",
+    "resume_point",
     "to_dict",
     "write_json_atomic",
 ]

@@ -3,8 +3,8 @@
 Layout::
 
     RUN_DIR/
-      config.yaml        the resolved config (every preset layer and override applied)
-      checkpoints/       last.ckpt (resume point) plus the per-bucket or per-epoch checkpoints
+      config.yaml        the resolved config (every preset layer and override applied), sealed by its last line
+      checkpoints/       last.ckpt (resume point), last.prev.ckpt (the one before it), per-bucket or best checkpoints
       logs/              Lightning loggers (CSV always, TensorBoard when installed)
       metrics.json       final metrics, written atomically
       *.csv, *.png       tables and plots written by callbacks
@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import tempfile
 import time
 import warnings
@@ -24,6 +25,7 @@ from typing import Any
 import yaml
 
 from configs.errors import UsageError
+from configs.integrity import CONFIG_HEADER, DamagedFileError, config_problem, seal_config_text, unsealed_config_problem
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
@@ -36,6 +38,22 @@ def write_json_atomic(path: str | Path, data: Any) -> None:
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+LAST, PREVIOUS = "last.ckpt", "last.prev.ckpt"
+
+
+def link_atomic(path: str | Path, name: str | Path) -> None:
+    """Give ``path`` the second name ``name`` (a hard link, or a copy where links are not supported), atomically:
+    ``name`` is always either what it was or a complete second name of ``path``."""
+    path, name = Path(path), Path(name)
+    tmp = name.with_name(f".{name.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(path, tmp)
+    except OSError:
+        shutil.copyfile(path, tmp)
+    os.replace(tmp, name)
 
 
 class RunFolder:
@@ -117,22 +135,35 @@ class RunFolder:
         return run
 
     def save_config(self, config: dict[str, Any]) -> None:
-        """Write the resolved config (atomically)."""
+        """Write the resolved config (atomically), sealed with the SHA-256 of its text on the last line."""
         fd, tmp = tempfile.mkstemp(dir=self.path, prefix=".config.", suffix=".tmp")
         with os.fdopen(fd, "w") as f:
-            yaml.safe_dump(config, f, sort_keys=False)
+            f.write(seal_config_text(yaml.safe_dump(config, sort_keys=False)))
         os.replace(tmp, self.config_path)
 
     def load_config(self) -> dict[str, Any]:
-        """Read the resolved config back."""
+        """Read the resolved config back.
+
+        Raises:
+            DamagedFileError: the text does not match its seal, or (an unsealed file of an older run) does not parse.
+        """
         from configs.compose import load_yaml
 
+        text = self.config_path.read_text(errors="replace")
+        problem = config_problem(text) or (None if text.startswith(CONFIG_HEADER) else unsealed_config_problem(text))
+        if problem:
+            raise DamagedFileError(self.config_path, problem)
         return load_yaml(self.config_path)
 
     def last_checkpoint(self) -> Path | None:
         """The checkpoint to resume from, or ``None`` if the run was killed before its first one."""
-        last = self.checkpoints / "last.ckpt"
+        last = self.checkpoints / LAST
         return last if last.is_file() else None
+
+    @property
+    def previous_checkpoint(self) -> Path:
+        """Where the ``last.ckpt`` before the current one is kept (a fall-back when the current one is damaged)."""
+        return self.checkpoints / PREVIOUS
 
     def write_metrics(self, metrics: dict[str, Any]) -> None:
         """Write ``metrics.json`` atomically."""
