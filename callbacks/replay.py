@@ -49,6 +49,7 @@ from tensordict import TensorDict
 from tqdm.auto import tqdm
 
 from configs import ConfigError, UsageError, check_choice
+from configs.integrity import checked, read_torch
 from lifelong.data import (
     ACTION,
     LENGTH,
@@ -206,6 +207,10 @@ def _write_json(path: Path, data: Any) -> None:
     from configs import write_json_atomic
 
     write_json_atomic(path, data)
+
+
+def _read_json(path: Path) -> Any:
+    return json.loads(checked(path).read_text())
 
 
 # -- the strategies ---------------------------------------------------------------------------------------------
@@ -389,7 +394,7 @@ class ReplayStrategy(Strategy):
 
         if self.generator_file is None:
             raise RuntimeError(f"{self.name}: no generator has been trained yet")
-        return Generator.load(self._dir(trainer) / self.generator_file,
+        return Generator.load(checked(self._dir(trainer) / self.generator_file),
                               expected_meta=self.expected_identity(trainer, obs_dim))
 
     def generator_data(self, real: TensorDict, replay: TensorDict | None) -> TensorDict:
@@ -419,6 +424,8 @@ class ReplayStrategy(Strategy):
         from lifelong.generative import train_generator
 
         work = self._bucket_dir(trainer, k) / f"{tag}-train"
+        if (work / "last.ckpt").exists():
+            checked(work / "last.ckpt")  # a damaged one is named here, not in the zip reader
         if trainer.is_global_zero:
             print(f"[{self.name}] bucket {k + 1}: training the {tag} for {steps} steps on {data.shape[0]} samples",
                   flush=True)
@@ -520,8 +527,8 @@ class ReplayStrategy(Strategy):
                      "generator": self.generator_file}
         folder = self._bucket_dir(trainer, k)
         done, done_sig = folder / "replay", folder / "replay.json"
-        if done.is_dir() and done_sig.is_file() and json.loads(done_sig.read_text()) == signature:
-            return load_tensordict(done)  # a resumed run re-firing this bucket start: the replay is already made
+        if done.is_dir() and done_sig.is_file() and _read_json(done_sig) == signature:
+            return load_tensordict(checked(done))  # a resumed run re-firing this bucket start: the replay is already made
         units = self.units(plan)
         obs_dim = self.obs_dim(trainer, k)
         gen = self.load_generator(trainer, obs_dim).to(learner.device)
@@ -529,7 +536,7 @@ class ReplayStrategy(Strategy):
         work = folder / "replay-chunks"
         work.mkdir(exist_ok=True)
         sig_path = work / "plan.json"
-        if not sig_path.is_file() or json.loads(sig_path.read_text()) != signature:
+        if not sig_path.is_file() or _read_json(sig_path) != signature:
             shutil.rmtree(work)
             work.mkdir()
             _write_json(sig_path, signature)
@@ -539,7 +546,7 @@ class ReplayStrategy(Strategy):
                                        disable=not _progress(trainer), leave=False)):
             path = work / f"chunk-{c:05d}"
             if path.is_dir():
-                parts.append(load_tensordict(path))
+                parts.append(load_tensordict(checked(path)))
                 continue
             chunk = units[start : start + self.generation_chunk]
             with torch.no_grad():
@@ -583,7 +590,7 @@ class ReplayStrategy(Strategy):
         """This bucket's replay buffer (labelled states), read from the artifact folder."""
         if self.replay_file is None:
             return None
-        return load_tensordict(self._dir(trainer) / self.replay_file)
+        return load_tensordict(checked(self._dir(trainer) / self.replay_file))
 
     def batch_sources(self, learner: Learner) -> dict[str, BatchSource]:
         if self.replay_file is None:
@@ -674,6 +681,10 @@ class ReplayStrategy(Strategy):
                                 "replay quality on held-out demonstrations")
 
     # -- state ----------------------------------------------------------------------------------------------------
+    def resume_files(self, state: Mapping[str, Any]) -> list[str]:
+        """The generator a resumed run replays from and trains on, and the replay it trains with."""
+        return [f for f in (state.get("generator_file"), state.get("replay_file")) if f]
+
     def state_dict(self) -> dict[str, Any]:
         return {"seen_tasks": list(self.seen_tasks), "task_lengths": {int(k): int(v) for k, v in self.task_lengths.items()},
                 "generator_file": self.generator_file, "generator_bucket": self.generator_bucket,
@@ -791,7 +802,7 @@ class CRILStrategy(ReplayStrategy):
     def load_dynamics(self, trainer, obs_dim: int, learner: Learner):
         """The dynamics model of the last finished bucket (refused if it was trained for another run's data)."""
         model = self.new_dynamics(trainer, learner, obs_dim)
-        state = torch.load(self._dir(trainer) / self.dynamics_file, map_location="cpu", weights_only=False)
+        state = read_torch(self._dir(trainer) / self.dynamics_file)
         if state.get("meta") != self.meta(trainer, obs_dim):
             raise ValueError(f"dynamics checkpoint {self.dynamics_file} was trained for {state.get('meta')}, this run "
                              f"needs {self.meta(trainer, obs_dim)}")
@@ -824,6 +835,9 @@ class CRILStrategy(ReplayStrategy):
         super().on_bucket_end(trainer, learner, bucket_index, bucket)
         self.dynamics_file = f"dynamics-bucket-{bucket_index + 1:02d}.pt"
 
+    def resume_files(self, state: Mapping[str, Any]) -> list[str]:
+        return [*super().resume_files(state), *([state["dynamics_file"]] if state.get("dynamics_file") else [])]
+
     def state_dict(self) -> dict[str, Any]:
         return {**super().state_dict(), "dynamics_file": self.dynamics_file}
 
@@ -855,7 +869,7 @@ def train_dynamics(model: torch.nn.Module, data: TensorDict, *, steps: int, batc
     g = torch.Generator().manual_seed(int(seed))
     step = 0
     if ckpt.is_file():
-        state = torch.load(ckpt, map_location="cpu", weights_only=False)
+        state = read_torch(ckpt)
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         g.set_state(state["rng"])

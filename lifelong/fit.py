@@ -24,6 +24,7 @@ from tensordict import TensorDict
 from callbacks.guards import NonFiniteLossError
 from configs import (
     ConfigError,
+    DamagedFileError,
     RunFolder,
     UsageError,
     check_choice,
@@ -32,6 +33,7 @@ from configs import (
     from_dict,
     make_loggers,
     quiet_library_notices,
+    resume_point,
     to_dict,
 )
 from lifelong.config import PRESET_NAMES, LifelongConfig, load_config
@@ -60,6 +62,7 @@ STRATEGY_FLAGS: dict[str, tuple[tuple[str, ...], str]] = {
     "ewc_lambda": (("ewc",), "lam"),
 }
 
+COMMAND = "python -m lifelong.fit"
 RUN_DIR_ENV = "LONGHORIZON_RUN_DIR"  # set by rank 0 so that DDP children reopen the same run folder
 CKPT_ENV = "LONGHORIZON_CKPT"
 
@@ -179,7 +182,7 @@ def fit_stream(
     Returns:
         The trainer and the trained learner.
     """
-    from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
+    from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard
     from callbacks.optimizer import ResetOptimizer
 
@@ -217,6 +220,7 @@ def fit_stream(
             *([ResetOptimizer()] if cfg.train.reset_optimizer else []),
             *strategies,
             *callbacks,
+            SavedConfig(run.load_config() if run.config_path.is_file() else to_dict(cfg)),
             last_checkpoint_callback(run.checkpoints),
         ],
         plugins=[AtomicCheckpointIO()],
@@ -274,6 +278,7 @@ EPILOG = """examples:
   python -m lifelong.fit --strategy multitask --benchmark cw10 --preset small --seed 1,2,3
   python -m lifelong.fit --strategy finetune --tasks hammer,push-wall --preset smoke --run-dir runs/try
   python -m lifelong.fit --resume runs/try                      # continue a killed run
+  python -m lifelong.fit --resume runs/try --from-previous      # ... from an earlier point when a file is damaged
   python -m lifelong.fit --preset smoke --tasks hammer,push --devices 2 --accelerator cpu   # DDP (gloo)
   python -m lifelong.fit --preset small --set train.lr=3e-4 --set eval.episodes=50
 
@@ -299,6 +304,11 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="continue the run in RUN_DIR from last.ckpt with its saved config (--accelerator, --devices, "
                         "--num-nodes and --set of trainer.threads, trainer.progress_bar, eval.workers, data.workers "
                         "may change)")
+    p.add_argument("--from-previous", action="store_true",
+                   help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a "
+                        "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier point that "
+                        "does without it (last.prev.ckpt, else the latest bucket-XX.ckpt), restoring config.yaml "
+                        "from the checkpoint; without it such a run is refused, naming the file")
     p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
@@ -409,15 +419,66 @@ def _natural_key(path: Path) -> list[Any]:
 RESUME_KEYS = frozenset({"trainer.threads", "trainer.progress_bar", "eval.workers", "data.workers"})
 
 
-def _resume(path: str, overrides: Sequence[str] = ()) -> list[tuple[LifelongConfig, RunFolder]]:
+def describe_resume_point(ckpt: Mapping[str, Any]) -> str:
+    """Where a checkpoint stands in the stream: ``after epoch 3, step 42: bucket 1/2 done``."""
+    from configs.resume import describe_checkpoint
+
+    d = (ckpt.get("callbacks") or {}).get(StreamDispatcher.__qualname__) or {}
+    if not d:
+        return describe_checkpoint(ckpt)
+    n, started, ended = d.get("num_buckets"), int(d.get("started", -1)), int(d.get("ended", -1))
+    where = f"bucket {ended + 1}/{n} done" if started == ended else f"in bucket {started + 1}/{n}"
+    return f"{describe_checkpoint(ckpt)}: {where}"
+
+
+def resume_hooks(run: RunFolder) -> dict[str, Any]:
+    """How ``--resume`` checks a lifelong run folder (:func:`configs.resume.plan_resume`): the bucket checkpoints
+    are earlier resume points, a checkpoint needs the strategy files its strategies' state names (until the stream
+    is trained to its end), and everything else under ``strategy_state/`` is checked too."""
+    from configs.integrity import artifact_units
+
+    state_root = run.path / "strategy_state"
+    built: list[tuple[Mapping[str, Any], list[Strategy]]] = []
+
+    def strategies(config: Mapping[str, Any]) -> list[Strategy]:
+        if not built or built[0][0] is not config:
+            cfg = compose(LifelongConfig, [dict(config)])
+            built[:] = [(config, build_strategies(cfg.strategies, cfg.strategy_options))]
+        return built[0][1]
+
+    def needs(config: Mapping[str, Any], ckpt: Mapping[str, Any], newest: Mapping[str, Any]) -> list[Path]:
+        states = ckpt.get("callbacks") or {}
+        d = states.get(StreamDispatcher.__qualname__) or {}
+        if d and int(d.get("ended", -1)) >= int(d.get("num_buckets", 0)) - 1:
+            return []  # trained to the end: a resume only writes the metrics again
+        return [s.artifact_folder(state_root) / f for s in strategies(config)
+                for f in s.resume_files(states.get(s.state_key) or {})]
+
+    return {"earlier": sorted(run.checkpoints.glob("bucket-*.ckpt"), key=_natural_key, reverse=True),
+            "needs": needs, "scan": lambda config: artifact_units(state_root), "describe": describe_resume_point}
+
+
+def _resume(path: str, overrides: Sequence[str] = (), *, from_previous: bool = False
+            ) -> list[tuple[LifelongConfig, RunFolder, Path | None]]:
     check_resume_overrides(overrides, RESUME_KEYS)
     root = Path(path)
     if not (root / RunFolder.CONFIG).is_file() and root.is_dir():
         subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=_natural_key)
         if subs:  # a multi-seed (or replay-ratio sweep) parent folder: resume every run in it
-            return [pair for s in subs for pair in _resume(str(s), overrides)]
+            return [job for s in subs for job in _resume(str(s), overrides, from_previous=from_previous)]
     run = RunFolder.open(path)
-    return [(compose(LifelongConfig, [run.load_config()], overrides=list(overrides)), run)]
+    saved, ckpt = resume_point(run, from_previous=from_previous, command=COMMAND, **resume_hooks(run))
+    return [(compose(LifelongConfig, [saved], overrides=list(overrides)), run, ckpt)]
+
+
+def _explained(err: DamagedFileError, run: RunFolder | None) -> DamagedFileError:
+    """A damaged file found during the run, with what ``--resume`` would do about it (the resume check's message)."""
+    if err.advice or run is None:
+        return err
+    from configs.resume import plan_resume
+
+    plan = plan_resume(run, **resume_hooks(run))
+    return plan.refusal(COMMAND) if plan.damaged else err
 
 
 def _aggregate(parent: Path, results: list[tuple[LifelongConfig, dict[str, Any]]]) -> None:
@@ -448,7 +509,10 @@ def _aggregate(parent: Path, results: list[tuple[LifelongConfig, dict[str, Any]]
 def main(argv: Sequence[str] | None = None) -> int:
     quiet_library_notices()
     args = parse_args(argv)
+    current: RunFolder | None = None
     try:
+        if args.from_previous and not args.resume:
+            raise UsageError("--from-previous goes with --resume RUN_DIR (it picks an earlier resume point)")
         child_dir = os.environ.get(RUN_DIR_ENV) if os.environ.get("LOCAL_RANK", "0") != "0" else None
         if child_dir:  # a DDP child launched by Lightning: same folder, same config, same resume point
             run = RunFolder.open(child_dir)
@@ -463,7 +527,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                        if v is not None and v != []]
             if ignored:
                 raise UsageError(f"--resume continues the run with its saved config.yaml; drop {', '.join(ignored)}")
-            jobs = [(cfg, run, run.last_checkpoint()) for cfg, run in _resume(args.resume, args.set)]
+            jobs = _resume(args.resume, args.set, from_previous=args.from_previous)
             for cfg, _, _ in jobs:  # hardware may change across a resume; the method may not
                 for key, value in (("accelerator", args.accelerator), ("devices", args.devices),
                                    ("num_nodes", args.num_nodes)):
@@ -490,12 +554,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             jobs = [(cfg, run, None) for cfg, run in zip(cfgs, runs)]
         results = []
         for cfg, run, ckpt in jobs:
+            current = run
             metrics = run_one(cfg, run, ckpt_path=ckpt)
             if metrics:
                 _print_summary(metrics, run)
                 results.append((cfg, metrics))
         if parent is not None and len(results) > 1:
             _aggregate(parent, results)
+    except DamagedFileError as err:
+        print(f"error: {_explained(err, current)}", file=sys.stderr)
+        return 2
     except UsageError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

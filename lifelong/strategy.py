@@ -19,7 +19,7 @@ set (on_task_start, on_task_end, get_auxiliary_loss, adjust_gradients):
 * ``adapt_stream(stream) -> stream``: reshape the stream before training (Multitask merges it into one bucket);
 * ``state_dict``/``load_state_dict`` and ``state_key`` (two instances can coexist); large state (buffers) goes into
   ``artifact_dir(trainer)`` beside the checkpoints (``lifelong.data.save_tensordict``), and only its path goes
-  into the state dict;
+  into the state dict; ``resume_files(state)`` names those files, so ``--resume`` checks them before it starts;
 * data access: ``trainer.datamodule.bucket_data(i)`` / ``.bucket_buffer(i)`` give bucket ``i``'s real data
   (e.g. to train a generator); ``self.position(trainer)`` gives ``(bucket_index, epoch_in_bucket)`` for
   phase-based methods (PackNet's retraining epochs, added to each bucket by ``adapt_stream``);
@@ -147,10 +147,18 @@ class Strategy(StreamCallback):
         root = StreamDispatcher.find(trainer).artifact_root
         if root is None:
             raise RuntimeError("this run has no run folder for strategy artifacts")
-        safe = "".join(c if c.isalnum() or c in "-_." else "_" for c in self.state_key)
-        path = Path(root) / safe
+        path = self.artifact_folder(root)
         path.mkdir(parents=True, exist_ok=True)
         return path
+
+    def artifact_folder(self, root: str | Path) -> Path:
+        """:meth:`artifact_dir` under the artifact root ``root`` (``RUN_DIR/strategy_state``), without a trainer."""
+        return Path(root) / "".join(c if c.isalnum() or c in "-_." else "_" for c in self.state_key)
+
+    def resume_files(self, state: Mapping[str, Any]) -> list[str]:
+        """The files (relative to :meth:`artifact_dir`) that resuming from a checkpoint holding ``state`` (this
+        strategy's state dict) reads. Default: none."""
+        return []
 
 
 def check_composition(strategies: Sequence[Strategy]) -> None:

@@ -3,10 +3,11 @@
 Presets are composed in order: ``configs/memory/base.yaml`` (the thesis' settings), ``tasks/<task>.yaml``,
 ``methods/<method>.yaml``, ``presets/<preset>.yaml`` (its ``per_task.<task>`` section last), then the flags
 (``--annotated-fraction``, ``--annotation-noise``, ``--accelerator``) and ``--set key=value`` overrides. The resolved
-config is saved in the run folder, and ``--resume RUN_DIR`` continues from it after a kill with the same results.
+config is saved in the run folder, and ``--resume RUN_DIR`` continues from it after a kill with the same results
+(``--from-previous``: from an earlier checkpoint when a file of the run folder is damaged).
 
-Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic; ``best.ckpt`` too with
-``train.select=val-loss``), ``logs/`` (CSV, TensorBoard when
+Run folder: ``config.yaml``, ``checkpoints/last.ckpt`` (every epoch, atomic; the one before it as ``last.prev.ckpt``;
+``best.ckpt`` too with ``train.select=val-loss``), ``logs/`` (CSV, TensorBoard when
 installed), ``metrics.json`` (success rate, held-out accuracy, settings), ``curves.png`` (success during training,
 losses and held-out accuracy against the step) and ``attention.png`` (every head's learned
 attention beside the expert matrix E, for a held-out trajectory).
@@ -26,6 +27,7 @@ from typing import Any, Literal
 
 from configs import (
     CONFIG_ROOT,
+    DamagedFileError,
     RunFolder,
     UsageError,
     check_choice,
@@ -33,11 +35,13 @@ from configs import (
     compose,
     load_yaml,
     quiet_library_notices,
+    resume_point,
     to_dict,
 )
 from configs.errors import ConfigError
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
+COMMAND = "python -m memory.fit"
 
 # train.select: the weights a run is evaluated with.
 SELECT = ("last", "val-loss")
@@ -51,8 +55,10 @@ examples:
   python -m memory.fit --task hallway --method attention-tuner --preset paper --annotation-noise 1.0 --accelerator gpu
   python -m memory.fit --task counting --method attention-tuner --preset small --set train.lr=3e-4 --set data.n=2000
   python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --set train.threads=2
+  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --from-previous
 
-exit codes: 0 done, 2 bad usage (unknown name, malformed config: the message names the key)
+exit codes: 0 done, 2 bad usage (unknown name, malformed config: the message names the key; a damaged run-folder
+file: the message names it and what to do)
 """
 
 
@@ -299,10 +305,35 @@ class SeededBatchSampler:
 
 
 def _ckpt_next_epoch(path: Path) -> int:
-    import torch
+    from configs.integrity import read_torch
 
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = read_torch(path)
     return int(ckpt["loops"]["fit_loop"]["epoch_progress"]["current"]["processed"])
+
+
+def _best_score(ckpt: dict[str, Any]) -> float | None:
+    """The best ``val/loss_il`` a checkpoint's best-checkpoint callback had seen (None: none, or no such callback)."""
+    state = next((v for k, v in (ckpt.get("callbacks") or {}).items() if SELECT_MONITOR in k), {})
+    score = state.get("best_model_score")
+    return None if score is None else float(score)
+
+
+def resume_hooks(run_dir: RunFolder) -> dict[str, Any]:
+    """How ``--resume`` checks a memory run folder (:func:`configs.resume.plan_resume`).
+
+    With ``train.select=val-loss`` a checkpoint needs ``best.ckpt`` unless a later epoch beat its best score (the
+    newest checkpoint's best is lower): resuming from it redoes that epoch, which writes ``best.ckpt`` again.
+    """
+    best = run_dir.checkpoints / "best.ckpt"
+
+    def selects_best(config: Any) -> bool:
+        return (config.get("train") or {}).get("select") == "val-loss"
+
+    def needs(config: Any, ckpt: Any, newest: Any) -> list[Path]:
+        score = _best_score(ckpt)
+        return [best] if selects_best(config) and score is not None and score == _best_score(newest) else []
+
+    return {"needs": needs, "scan": lambda config: [best] if selects_best(config) and best.exists() else []}
 
 
 def prepare_data(cfg: MemoryConfig, *, progress: bool = True):
@@ -348,7 +379,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     import torch
     from torch.utils.data import DataLoader
 
-    from callbacks.checkpoint import AtomicCheckpointIO, best_checkpoint_callback, last_checkpoint_callback
+    from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, best_checkpoint_callback, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard
     from configs import make_loggers
     from memory.data import TASKS
@@ -386,7 +417,8 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     val_batches = [val_idx[i : i + cfg.train.batch_size].tolist() for i in range(0, len(val_idx), cfg.train.batch_size)]
     val_loader = (DataLoader(val_batches, batch_size=None, collate_fn=ds.collate,
                              generator=torch.Generator().manual_seed(cfg.seed)) if len(val_idx) else None)
-    callbacks: list[Any] = [last_checkpoint_callback(run_dir.checkpoints), EpochSeed(cfg.seed), NaNGuard()]
+    callbacks: list[Any] = [last_checkpoint_callback(run_dir.checkpoints), EpochSeed(cfg.seed), NaNGuard(),
+                            SavedConfig(run_dir.load_config() if run_dir.config_path.is_file() else to_dict(cfg))]
     if cfg.train.select == "val-loss":
         callbacks.append(best_checkpoint_callback(run_dir.checkpoints, SELECT_MONITOR))
     if cfg.eval.every_n_epochs > 0:
@@ -474,13 +506,14 @@ def load_best(module, path: Path) -> dict[str, Any]:
 
     Raises:
         FileNotFoundError: no best checkpoint (the run never validated), naming the path.
+        DamagedFileError: the best checkpoint cannot be read.
     """
-    import torch
+    from configs.integrity import read_torch
 
     if not path.is_file():
         raise FileNotFoundError(f"train.select is 'val-loss' but there is no best checkpoint at {path} "
                                 f"(no validation epoch ran)")
-    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    ckpt = read_torch(path)
     module.load_state_dict(ckpt["state_dict"])
     state = next((v for k, v in ckpt.get("callbacks", {}).items() if SELECT_MONITOR in k), {})
     score = state.get("best_model_score")
@@ -525,6 +558,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run-dir", default=None, help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue a killed run from its last checkpoint, with its saved config (only --accelerator and hardware --set keys may change: train.threads, eval.workers, ...)")
+    p.add_argument("--from-previous", action="store_true",
+                   help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a stopped "
+                        "copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier checkpoint that does "
+                        "without it (last.prev.ckpt), restoring config.yaml from the checkpoint; without it such a run "
+                        "is refused, naming the file")
     p.add_argument("--annotated-fraction", type=float, default=None, metavar="F",
                    help="keep pairs on only this fraction of trajectories (0..1; thesis ablation: 0.001..1)")
     p.add_argument("--annotation-noise", type=float, default=None, metavar="SIGMA",
@@ -539,6 +577,8 @@ def main(argv: list[str] | None = None) -> int:
     quiet_library_notices()
     args = parser().parse_args(argv)
     try:
+        if args.from_previous and not args.resume:
+            raise UsageError("--from-previous goes with --resume RUN_DIR (it picks an earlier resume point)")
         if args.resume:
             given = [f for f in ("task", "method", "preset", "seed", "run_dir", "annotated_fraction",
                                  "annotation_noise") if getattr(args, f) is not None]
@@ -546,7 +586,8 @@ def main(argv: list[str] | None = None) -> int:
                 raise UsageError(f"--resume takes the config saved in the run folder; drop "
                                  f"{', '.join('--' + g.replace('_', '-') for g in given)}")
             folder = RunFolder.open(args.resume)
-            cfg = resume_config(folder.load_config(), args.overrides, accelerator=args.accelerator)
+            saved, _ = resume_point(folder, from_previous=args.from_previous, command=COMMAND, **resume_hooks(folder))
+            cfg = resume_config(saved, args.overrides, accelerator=args.accelerator)
             resume = True
         else:
             if not args.task or not args.method:
@@ -569,7 +610,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"memory.fit: error: {err}", file=sys.stderr)
         return 2
     print(f"memory.fit: run folder {folder.path}", file=sys.stderr)
-    metrics = run(cfg, folder, resume=resume)
+    try:
+        metrics = run(cfg, folder, resume=resume)
+    except DamagedFileError as err:  # found during the run: with what --resume would do about it
+        from configs.resume import plan_resume
+
+        plan = plan_resume(folder, **resume_hooks(folder))
+        print(f"memory.fit: error: {plan.refusal(COMMAND) if plan.damaged else err}", file=sys.stderr)
+        return 2
     print(f"memory.fit: success rate {metrics['success_rate']:.3f} over {metrics['eval']['trials']} trials, "
           f"held-out accuracy {metrics['val_acc']}, metrics in {folder.metrics_path}", file=sys.stderr)
     return 0
