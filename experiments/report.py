@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from configs import write_json_atomic
+from configs.stats import mean_ci90, welch_p
 from experiments.state import RunState
 from experiments.table import GENERATIVE, RunSpec, Table, _text
 
@@ -27,29 +28,6 @@ DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "pac
 METRIC_NAMES = {"average_success": "success", "forgetting": "forgetting", "forward_transfer": "FT",
                 "success": "success", "success_final": "success (final weights)",
                 "success_selected": "success (selected weights)"}
-
-
-def mean_ci90(values: Sequence[float]) -> dict[str, float]:
-    """Mean and half-width of the 90% confidence interval (Student t, two-sided)."""
-    from scipy import stats
-
-    x = np.asarray(values, dtype=float)
-    mean = float(x.mean())
-    if x.size < 2:
-        return {"mean": mean, "ci90": float("nan"), "n": int(x.size)}
-    sem = float(x.std(ddof=1)) / math.sqrt(x.size)
-    return {"mean": mean, "ci90": float(stats.t.ppf(0.95, x.size - 1)) * sem, "n": int(x.size)}
-
-
-def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
-    """Welch's two-sided t-test p-value, or ``None`` with fewer than two values a side or no variance at all."""
-    from scipy import stats
-
-    if len(a) < 2 or len(b) < 2:
-        return None
-    if np.std(a) == 0 and np.std(b) == 0:
-        return None if float(np.mean(a)) == float(np.mean(b)) else 0.0
-    return float(stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False).pvalue)
 
 
 def _lifelong_metrics(state: RunState, references: Path | None) -> dict[str, Any] | None:
@@ -115,24 +93,40 @@ def _label(table: Table, spec: RunSpec) -> str:
     return method
 
 
-def build_rows(table: Table, states: Sequence[RunState], *, references: Path | None = None) -> list[dict[str, Any]]:
+def build_rows(table: Table, states: Sequence[RunState], *, references: Path | None = None,
+               metrics_of: Mapping[str, Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
     """One row per combination of axes but the seed: metric statistics, per-seed values, p against the
-    reference, the thesis' value, and where each run stands."""
+    reference, the thesis' value, and where each run stands.
+
+    Args:
+        table: the table.
+        states: its runs' states.
+        references: single-task references to fill in a lifelong run's missing forward transfer from.
+        metrics_of: run folder -> metrics already loaded (used instead of reading ``metrics.json``).
+    """
     groups: dict[tuple, list[RunState]] = {}
     for st in states:
         groups.setdefault(st.spec.group(), []).append(st)
     rows: list[dict[str, Any]] = []
     values_by_group: dict[tuple, dict[str, dict[str, float]]] = {}
     curves_by_group: dict[tuple, list[tuple[list[float], list[float]]]] = {}
+    notes: dict[tuple, list[str]] = {}
     for key, members in groups.items():
         vals: dict[str, dict[str, float]] = {m: {} for m in table.metrics}
         curves = []
         for st in members:
             if st.state != "done":
                 continue
-            metrics = _lifelong_metrics(st, references) if table.chapter == "lifelong" else st.metrics()
+            if metrics_of is not None and str(st.folder) in metrics_of:
+                metrics = metrics_of[str(st.folder)]
+            else:
+                metrics = _lifelong_metrics(st, references) if table.chapter == "lifelong" else st.metrics()
             if metrics is None:
                 continue
+            note = metrics.get("forward_transfer_reference")
+            if "forward_transfer" in table.metrics and isinstance(note, str) and not isinstance(
+                    metrics.get("forward_transfer"), (int, float)) and "forgetting" in metrics:
+                notes.setdefault(key, []).append(f"{st.spec.run_id}: {note}")
             for m in table.metrics:
                 v = metric_value(table.chapter, metrics, m)
                 if v is not None:
@@ -176,6 +170,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                                                           "ci90": None if math.isnan(thesis[1]) else thesis[1] / 100}
             row["metrics"][m] = stat
         row["curves"] = _median_iqr(curves_by_group[key])
+        row["notes"] = notes.get(key, [])
         hours = [r["hours"] for r in row["runs"].values() if r["hours"] is not None]
         row["hours"] = float(np.mean(hours)) if hours else None
         rows.append(row)
@@ -280,6 +275,10 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
     if failed:
         lines += ["", "Failed runs (last log line):", ""]
         lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in failed]
+    missing = [n for r in rows for n in r.get("notes", [])]
+    if missing:
+        lines += ["", "Forward transfer n/a where no single-task reference exists (`python -m lifelong.reference` "
+                  "writes them):", ""] + [f"- {n}" for n in missing]
     if table.notes:
         lines += ["", table.notes]
     return "\n".join(lines) + "\n"

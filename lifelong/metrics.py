@@ -18,11 +18,12 @@ is reported there.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
+
+from configs.stats import mean_ci90
 
 FIXED_REFERENCE = 0.5
 
@@ -116,38 +117,6 @@ def cw_metrics(
         out["forward_transfer_per_position"] = [float(v) for v in ft]
         out["forward_transfer_reference"] = {n: float(v) for n, v in zip(names, reference)}
     return out
-
-
-def _t_quantile_95(df: int) -> float:
-    """Two-sided 90% Student-t quantile (the 95th percentile) for ``df`` degrees of freedom."""
-    table = {1: 6.314, 2: 2.920, 3: 2.353, 4: 2.132, 5: 2.015, 6: 1.943, 7: 1.895, 8: 1.860, 9: 1.833, 10: 1.812,
-             11: 1.796, 12: 1.782, 13: 1.771, 14: 1.761, 15: 1.753, 20: 1.725, 25: 1.708, 30: 1.697}
-    if df in table:
-        return table[df]
-    if df > 30:
-        return 1.645 + 1.6 / df  # within 0.003 of the exact quantile for df > 30
-    lower = max(k for k in table if k < df)
-    upper = min(k for k in table if k > df)
-    w = (df - lower) / (upper - lower)
-    return table[lower] * (1 - w) + table[upper] * w
-
-
-def mean_ci90(values: Sequence[float]) -> dict[str, float]:
-    """Mean and half-width of the 90% confidence interval (Student t), as the thesis reports ``mean +- ci``.
-
-    Examples:
-        >>> r = mean_ci90([0.8, 0.9, 1.0])
-        >>> round(r["mean"], 3), round(r["ci90"], 3)
-        (0.9, 0.169)
-    """
-    x = np.asarray(values, dtype=float)
-    if x.size == 0:
-        raise ValueError("no values to aggregate")
-    mean = float(x.mean())
-    if x.size == 1:
-        return {"mean": mean, "ci90": float("nan"), "n": 1}
-    sem = float(x.std(ddof=1)) / math.sqrt(x.size)
-    return {"mean": mean, "ci90": _t_quantile_95(x.size - 1) * sem, "n": int(x.size)}
 
 
 def aggregate_seeds(runs: Sequence[Mapping[str, Any]]) -> dict[str, dict[str, float]]:

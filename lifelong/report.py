@@ -1,4 +1,7 @@
-"""Compare finished runs: one table row per method, mean and 90% CI over its seeds, and a plot.
+"""Compare any finished runs: one table row per method, mean and 90% CI over its seeds, and a plot.
+
+The report of the experiments harness (:mod:`experiments.report`) for run folders that no table names: the runs
+are grouped by config here, then reported as a table would be.
 
 ``python -m lifelong.fit`` writes one run folder per seed; this command reads any number of them (or folders that
 hold them), groups the runs whose configs differ only in the seed and the hardware, and reports for each group the
@@ -214,88 +217,43 @@ def group_runs(records: Sequence[RunRecord]) -> list[Group]:
     return list(groups.values())
 
 
-def _fmt(stat: Mapping[str, float] | None, digits: int = 3) -> str:
-    if stat is None:
-        return "n/a"
-    if stat.get("n", 1) < 2 or math.isnan(stat["ci90"]):
-        return f"{stat['mean']:.{digits}f}"
-    return f"{stat['mean']:.{digits}f} ± {stat['ci90']:.{digits}f}"
+def as_table(groups: Sequence[Group]) -> tuple[Any, list[Any]]:
+    """The groups as an ad-hoc experiments table (one row per group) and its run states, so that the report is
+    the experiments harness' own."""
+    from experiments.state import RunState
+    from experiments.table import Axis, RunSpec, Table
 
-
-def _value(v: Any, digits: int = 3) -> str:
-    return f"{v:.{digits}f}" if isinstance(v, (int, float)) else "n/a"
-
-
-def markdown(groups: Sequence[Group]) -> str:
-    """The method table (mean ± 90% CI over seeds) and the per-seed table."""
-    lines = ["| method | stream | preset | seeds | average success | forgetting | forward transfer | hours |",
-             "|---|---|---|---|---|---|---|---|"]
-    for g in groups:
-        s = g.summary()
-        lines.append(f"| {g.label} | {g.stream} | {g.preset} | {', '.join(str(x) for x in s['seeds'])} | "
-                     f"{_fmt(s['average_success'])} | {_fmt(s['forgetting'])} | {_fmt(s['forward_transfer'])} | "
-                     f"{_fmt(s['hours'], 2)} |")
-    lines += ["", "| method | seed | average success | forgetting | forward transfer | hours | threads | run |",
-              "|---|---|---|---|---|---|---|---|"]
+    axes = {"strategy": [g.label for g in groups], "benchmark": sorted({g.stream for g in groups})}
+    table = Table(name="lifelong.report", chapter="lifelong", title="finished lifelong.fit runs, grouped by config",
+                  axes=axes, axis_specs={n: Axis(n, identity=True) for n in axes},
+                  metrics=list(METRICS), reference={}, seeds={})
+    states = []
     for g in groups:
         for r in g.runs:
-            m = r.metrics
-            hours = r.seconds / 3600 if r.seconds is not None else None
-            lines.append(f"| {g.label} | {r.config.seed} | {_value(m.get('average_success'))} | "
-                         f"{_value(m.get('forgetting'))} | {_value(m.get('forward_transfer'))} | "
-                         f"{_value(hours, 2)} | {r.threads if r.threads is not None else 'all'} | {r.path.name} |")
-    missing = {}
-    for g in groups:
-        for r in g.runs:
-            if "forgetting" in r.metrics and not isinstance(r.metrics.get("forward_transfer"), (int, float)):
-                note = str(r.metrics.get("forward_transfer_reference", "missing"))
-                missing.setdefault(note.split("; run ")[-1] if "; run " in note else note, []).append(r.path.name)
-    if missing:
-        lines += ["", "forward transfer n/a (no single-task reference in the cache):"]
-        lines += [f"- {', '.join(names)}: {fix}" for fix, names in missing.items()]
-    return "\n".join(lines) + "\n"
-
-
-def plot(groups: Sequence[Group], path: str | Path) -> Path:
-    """Average success after every bucket (mean of seeds, one line per method) and every seed's final value."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (ax_curve, ax_final) = plt.subplots(1, 2, figsize=(11, 4), gridspec_kw={"width_ratios": [3, 2]})
-    for i, g in enumerate(groups):
-        color = f"C{i % 10}"
-        curve = g.curve()
-        if curve is not None:
-            ax_curve.plot(range(len(curve)), curve, marker="o", color=color, label=f"{g.label} ({g.stream})")
-        finals = [r.metrics["average_success"] for r in g.runs]
-        ax_final.bar(i, float(np.mean(finals)), color=color, alpha=0.5)
-        ax_final.scatter([i] * len(finals), finals, color=color, zorder=3, s=18)
-    ax_curve.set(xlabel="bucket (0: before training)", ylabel="average success over the benchmark's tasks",
-                 ylim=(0, 1), title="average success over the stream (mean of seeds)")
-    ax_curve.legend(fontsize=8)
-    ax_final.set_xticks(range(len(groups)), [g.label for g in groups], rotation=20, ha="right", fontsize=8)
-    ax_final.set(ylim=(0, 1), ylabel="final average success", title="final (bar: mean; dots: seeds)")
-    fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+            spec = RunSpec(chapter="lifelong", preset=g.preset, seed=int(r.config.seed),
+                           axes={"strategy": g.label, "benchmark": g.stream}, variant={}, arguments=(),
+                           run_id=r.path.name)
+            states.append(RunState(spec, "done", r.path, r.path / "metrics.json", r.seconds))
+    return table, states
 
 
 def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
            reference_dir: str | Path | None = None) -> tuple[list[Group], str]:
     """Group the finished runs under ``paths``; write ``report.{md,json,png}`` into ``out`` if given."""
+    from experiments.report import build_rows, markdown, plot
+
     groups = group_runs([load_run(p, reference_dir=reference_dir) for p in find_runs(paths)])
-    text = markdown(groups)
+    table, states = as_table(groups)
+    references = Path(reference_dir) if reference_dir is not None else None
+    rows = build_rows(table, states, references=references, metrics_of={str(r.path): r.metrics
+                                                                        for g in groups for r in g.runs})
+    text = markdown(table, ",".join(sorted({g.preset for g in groups})), rows)
     if out is not None:
         folder = Path(out)
         folder.mkdir(parents=True, exist_ok=True)
         (folder / "report.md").write_text(text)
         write_json_atomic(folder / "report.json", {"groups": [g.summary() for g in groups]})
-        plot(groups, folder / "report.png")
+        plot(table, ",".join(sorted({g.preset for g in groups})), rows, folder / "report.png")
     return groups, text
 
 
