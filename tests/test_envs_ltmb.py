@@ -253,3 +253,14 @@ def test_render_and_render_observation(task: str) -> None:
     assert render_observation(obs).shape == (224, 224, 3)
     with pytest.raises(ValueError, match="7, 7, 3"):
         render_observation(np.zeros((5, 5, 3), np.uint8))
+
+
+def test_gymnasium_make_in_a_fresh_interpreter():
+    """Gymnasium 1.x has no plugin entry points: ``module:id`` imports the registering module first."""
+    import subprocess
+    import sys
+
+    code = ("import gymnasium; e = gymnasium.make('envs.ltmb:LTMB/Hallway-v0'); e.reset(seed=0); "
+            "print(type(e.unwrapped).__name__, e.unwrapped.length)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["HallwayEnv", "30"]  # the thesis' hall length

@@ -145,6 +145,7 @@ def _wait(proc: subprocess.Popen, timeout: float) -> str:
     return out
 
 
+@pytest.mark.slow
 def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     table = tmp_path / "two-task.yaml"
     table.write_text(TWO_TASK_TABLE)
@@ -196,6 +197,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     assert any(json.loads((root / "lifelong" / n / "harness.json").read_text())["resumed"] for n in unfinished)
 
 
+@pytest.mark.slow
 def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
     table = tmp_path / "bad.yaml"
     table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=-1"]')
@@ -218,6 +220,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_a_two_node_ray_cluster_runs_a_table(tmp_path, lifelong_cache):
     ray_bin = Path(sys.executable).with_name("ray")
     if not ray_bin.exists():

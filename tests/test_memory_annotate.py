@@ -1,8 +1,9 @@
 """memory.annotate end to end: the page in a real headless browser (Debian's chromium driven by Playwright), the
 server's refusals of forged requests, concurrent writers, time records and the summary, play mode, and the CLI.
 
-The browser is the system's ``chromium`` (CI installs it with apt; Playwright's own browser download is not used).
-Without it these tests fail, they do not skip.
+The browser is the system's ``chromium`` (Playwright's own browser download does not work here): when it is missing
+and the tests run as root on a Debian machine, the browser fixture installs it with apt; otherwise these tests fail,
+they do not skip.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ from memory.annotate.app import create_app
 from memory.annotate.screenshot import CHROMIUM, CHROMIUM_ARGS
 from memory.annotate.store import TIMES, AnnotationStore
 from memory.data import ANNOTATIONS, DatasetWriter, load_dataset
+
+pytestmark = pytest.mark.browser
 
 REPO = Path(__file__).resolve().parents[1]
 ENV_KWARGS = {"length": 3}
@@ -92,8 +95,22 @@ def server(dataset):
     s.stop()
 
 
+def _install_chromium() -> None:
+    """Debian's chromium with apt, as the README's test command may run on a machine without a browser."""
+    import shutil
+
+    apt = shutil.which("apt-get")
+    if apt is None or not hasattr(os, "geteuid") or os.geteuid() != 0:
+        return
+    env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+    subprocess.run([apt, "update", "-qq"], env=env, capture_output=True, timeout=900, check=False)
+    subprocess.run([apt, "install", "-y", "-qq", "chromium"], env=env, capture_output=True, timeout=1800, check=False)
+
+
 @pytest.fixture(scope="module")
 def browser():
+    if not os.path.exists(CHROMIUM):
+        _install_chromium()
     if not os.path.exists(CHROMIUM):
         pytest.fail(f"no chromium at {CHROMIUM}: install Debian's browser with `apt-get install -y chromium`")
     from playwright.sync_api import sync_playwright
