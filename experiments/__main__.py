@@ -78,6 +78,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     q.add_argument("--address", default=None,
                    help="an existing Ray cluster ('auto' or HOST:PORT); default: Ray embedded on this machine")
     q.add_argument("--dry-run", action="store_true", help="print every command it would run, run nothing")
+    q.add_argument("--from-previous", action="store_true",
+                   help="resume runs whose last checkpoint is damaged from their previous resume point (the front "
+                        "doors' --resume RUN_DIR --from-previous)")
     q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
     for name, text in (("status", "where every run of a table stands, and the time spent and left"),
                        ("report", "the table: markdown, JSON and a figure"),
@@ -192,12 +195,13 @@ def cmd_run(args: argparse.Namespace) -> int:
                 continue
             cmd = spec.command(folder, threads=args.cpus_per_run, resume=st.state in ("stopped", "failed")
                                and (folder / "config.yaml").is_file(),
-                               accelerator="gpu" if args.gpus_per_run > 0 else "cpu")
+                               accelerator="gpu" if args.gpus_per_run > 0 else "cpu", from_previous=args.from_previous)
             print(shlex.join(cmd))
         return 0
     progress = Progress(table.name, len(specs))
     states = run_all(specs, run_root=args.run_root, records=records, cpus_per_run=args.cpus_per_run,
-                     gpus_per_run=args.gpus_per_run, address=args.address, progress=progress)
+                     gpus_per_run=args.gpus_per_run, address=args.address, progress=progress,
+                     from_previous=args.from_previous)
     from experiments.report import write_report
 
     out = _out(args, table)

@@ -52,7 +52,8 @@ def child_env(threads: int) -> dict[str, str]:
     return env
 
 
-def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int) -> dict[str, Any]:
+def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int,
+            from_previous: bool = False) -> dict[str, Any]:
     """Run (or resume) one run in ``folder`` to its end; the body of a Ray task, usable without Ray too.
 
     Returns:
@@ -69,7 +70,8 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
         return {"run_id": spec.run_id, "rc": None, "seconds": 0.0, "host": socket.gethostname(), "busy": True}
     try:
         resume = (path / "config.yaml").is_file()
-        cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator)
+        cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator,
+                           from_previous=from_previous)
         start = time.time()
         prior = read_harness(path)
         spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" else 0.0
@@ -210,7 +212,7 @@ def init_ray(address: str | None, *, num_cpus: int | None = None) -> Any:
 
 def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
             gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
-            on_event: Callable[[str], None] | None = None) -> list[RunState]:
+            on_event: Callable[[str], None] | None = None, from_previous: bool = False) -> list[RunState]:
     """Run every spec not yet done, on Ray; return the final states.
 
     Raises:
@@ -239,7 +241,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
     def submit(spec: RunSpec) -> None:
         attempts[spec.run_id] = attempts.get(spec.run_id, 0) + 1
         folder = str(run_dir(run_root, spec).resolve())
-        ref = task.remote(spec, folder, cpus_per_run, accelerator, attempts[spec.run_id])
+        ref = task.remote(spec, folder, cpus_per_run, accelerator, attempts[spec.run_id], from_previous)
         pending[ref] = spec.run_id
 
     def counts() -> dict[str, int]:

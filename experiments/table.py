@@ -155,13 +155,15 @@ class RunSpec:
         return tuple(sorted((k, _text(v)) for k, v in self.axes.items()))
 
     def command(self, run_dir: str | Path, *, threads: int, resume: bool = False, python: str = "python",
-                accelerator: str | None = None) -> list[str]:
-        """The command line that runs (or, with ``resume``, continues) this run in ``run_dir``."""
+                accelerator: str | None = None, from_previous: bool = False) -> list[str]:
+        """The command line that runs (or, with ``resume``, continues) this run in ``run_dir``; ``from_previous``
+        resumes from the previous resume point when the last one is damaged."""
         hardware = ["--set", f"{THREADS_KEY[self.chapter]}={threads}"]
         if accelerator:
             hardware = ["--accelerator", accelerator, *hardware]
         if resume:
-            return [python, "-m", self.module, "--resume", str(run_dir), *hardware]
+            return [python, "-m", self.module, "--resume", str(run_dir), *(["--from-previous"] if from_previous
+                                                                           else []), *hardware]
         return [python, "-m", self.module, *self.arguments, "--run-dir", str(run_dir), *hardware]
 
 

@@ -110,6 +110,14 @@ def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_pa
     packnet = [ln for ln in out if "--strategy packnet" in ln]
     assert len(packnet) == 3 and all("--set trainer.threads=1" in ln and "--preset small" in ln for ln in packnet)
     assert f"--run-dir {tmp_path}/lifelong/packnet-cw10-small-2" in packnet[1]
+    # a stopped run (a config.yaml, no metrics) is resumed, from its previous resume point if asked
+    stopped = tmp_path / "lifelong" / "packnet-cw10-small-3"
+    stopped.mkdir(parents=True)
+    (stopped / "config.yaml").write_text("seed: 3\n")
+    assert main(["run", "cw10", "--preset", "small", "--only", "strategy=packnet", "--only", "seed=3", "--run-root",
+                 str(tmp_path), "--dry-run", "--from-previous"]) == 0
+    assert capsys.readouterr().out.strip() == (f"python -m lifelong.fit --resume {stopped} --from-previous "
+                                               "--accelerator cpu --set trainer.threads=1")
 
 
 # ------------------------------------------------------------------------------------------------------ report
