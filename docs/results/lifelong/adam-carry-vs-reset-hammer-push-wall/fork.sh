@@ -2,7 +2,7 @@
 # usage: fork.sh SRC DST KEY=VALUE...: when SRC's bucket 1 is done, copy it to DST as at the end of bucket 1,
 # change config keys (train.* only), and resume DST from there (bucket 1 is identical for the same seed).
 set -eu
-src=/work/runs_cw/$1; dst=/work/runs_cw/$2; shift 2
+src=$RUNS/$1; dst=$RUNS/$2; shift 2
 while [ ! -f "$src/checkpoints/bucket-01.ckpt" ]; do sleep 20; done
 sleep 5
 mkdir -p "$dst"
@@ -20,4 +20,4 @@ c = yaml.safe_load(open(p)); c["train"][leaf] = yaml.safe_load(val); yaml.safe_d
 PY
 done
 echo "forked $src -> $dst at $(date)"; ls -R "$dst/strategy_state" | head
-bash /work/runs_cw/two.sh "$(basename "$dst")" 0
+bash $RUNS/two.sh "$(basename "$dst")" 0
