@@ -224,6 +224,10 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         raise UsageError(f"--gpus-per-run {gpus_per_run}: must be 0 or more")
     states = {s.run_id: state_of(s, run_root, records) for s in specs}
     todo = [s for s in specs if states[s.run_id].state not in ("done", "running")]
+    if not todo:
+        if on_event:
+            on_event("[experiments] nothing to run: every run is done or running elsewhere")
+        return [states[s.run_id] for s in specs]
     ray = init_ray(address)
     cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
     if cluster_cpus < cpus_per_run:

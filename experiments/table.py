@@ -113,6 +113,14 @@ def _text(value: Any) -> str:
     return str(value)
 
 
+def _canonical(text: str) -> str:
+    """A value typed after ``--only`` as the table writes it (``0.50`` -> ``0.5``, ``[1]`` -> ``1``)."""
+    try:
+        return _text(yaml.safe_load(str(text)))
+    except yaml.YAMLError:
+        return str(text)
+
+
 def _yaml_value(value: Any) -> str:
     if isinstance(value, (list, tuple, bool)):
         return yaml.safe_dump(value, default_flow_style=True).strip()
@@ -218,7 +226,7 @@ class Table:
         seeds = list(seeds) if seeds is not None else list(self.seeds.get(preset, self.seeds.get("small", [1])))
         if not seeds:
             raise UsageError("no seeds to run")
-        only = {k: [str(v) for v in vs] for k, vs in (only or {}).items()}
+        only = {k: [_canonical(v) for v in vs] for k, vs in (only or {}).items()}
         for key, values in only.items():
             if key == "seed":
                 continue
@@ -236,13 +244,13 @@ class Table:
         out: dict[str, RunSpec] = {}
         for combo in itertools.product(*(self.axes[n] for n in names)):
             values = dict(zip(names, combo))
-            if any(_text(values[k]) not in vs for k, vs in only.items() if k != "seed"):
-                continue
             method = str(values[self.method_axis])
             for n in names:  # an axis that does not apply to this method collapses to its default
                 spec = self.axis_specs[n]
                 if spec.applies_to is not None and method not in spec.applies_to:
                     values[n] = spec.default
+            if any(_text(values[k]) not in vs for k, vs in only.items() if k != "seed"):
+                continue
             for seed in seeds:
                 run = self._spec(values, preset, int(seed))
                 out.setdefault(run.run_id, run)

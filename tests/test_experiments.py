@@ -93,6 +93,9 @@ def test_bad_input_is_named_with_what_is_accepted(capsys):
         load_table("cw10").runs("small", only=parse_only(["strat=tdgr"]))
     with pytest.raises(UsageError, match="tdgrr.*accepted: .*tdgr"):
         load_table("cw10").runs("small", only=parse_only(["strategy=tdgrr"]))
+    gan = load_table("cw10").runs("small", only=parse_only(["generator=gan"]))
+    assert {s.method for s in gan} == {"dgr", "cril", "tdgr"}  # a non-generative strategy has no GAN run
+    assert len(load_table("replay-ratio").runs("small", only=parse_only(["replay_ratio=0.50", "seed=1"]))) == 2
     with pytest.raises(UsageError, match="KEY=VALUE"):
         parse_only(["strategy"])
     assert main(["run", "cw10", "--preset", "tiny", "--dry-run"]) == 2
