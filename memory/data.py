@@ -84,6 +84,7 @@ ANNOTATED = "annotated"
 PAIRS = "pairs"  # padded [B, K_max, 2] (p, q), rows past pair_count are -1
 PAIR_COUNT = "pair_count"
 INDEX = "index"
+RECALL_TOKENS = "recall_tokens"  # [B] bool: the task's pairs recall tokens, not only observations (memory.tokens)
 
 
 
@@ -101,6 +102,9 @@ class TaskSpec:
         settings: optional ``"module:function"`` called as ``fn(name, env_kwargs)``, returning the settings the env
             actually runs with (defaults filled in, no-op values dropped). The dataset cache key hashes those, so
             settings given in different but equivalent ways share one cached dataset.
+        recall: how the task's annotator means its pairs, ``"observations"`` (``o_p`` is recalled) or ``"tokens"``
+            (``o_p`` and ``a_p``: every previous token, as the thesis' Searing Spotlights annotator); see
+            :mod:`memory.tokens`. It maps stored pairs onto tokens, so changing it needs no new dataset.
     """
 
     producer: str
@@ -108,6 +112,13 @@ class TaskSpec:
     name: str
     embedder: str
     settings: str | None = None
+    recall: str = "observations"
+
+    def __post_init__(self) -> None:
+        from memory.tokens import RECALL_MODES
+
+        if self.recall not in RECALL_MODES:
+            raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)}, got {self.recall!r}")
 
 
 # The tasks ``memory.fit --task`` accepts. Memory Gym (issue 6) adds its own with :func:`register_task`.
@@ -144,7 +155,8 @@ def register_task(task: str, spec: TaskSpec) -> None:
 # generation and rollout workers know the tasks too; envs.memorygym is only imported when a task is used.
 for _task in ("mortar-mayhem", "mystery-path", "searing-spotlights"):
     register_task(_task, TaskSpec("envs.memorygym:expert_episode", "envs.memorygym:make_env", _task, "nature",
-                                  settings="envs.memorygym:resolve_settings"))
+                                  settings="envs.memorygym:resolve_settings",
+                                  recall="tokens" if _task == "searing-spotlights" else "observations"))
 
 
 def _resolve(producer: str) -> Callable[..., Any]:
@@ -485,6 +497,12 @@ class DemoDataset:
         return dict(self.manifest.get("env_kwargs", {}))
 
     @property
+    def recall(self) -> str:
+        """How the task's pairs map onto tokens (:attr:`TaskSpec.recall`; an unregistered task's: observations)."""
+        spec = TASKS.get(self.task)
+        return spec.recall if spec is not None else "observations"
+
+    @property
     def obs_shape(self) -> tuple[int, ...]:
         return tuple(self.manifest["obs_shape"])
 
@@ -513,7 +531,8 @@ class DemoDataset:
 
         Returns:
             TensorDict of batch size ``[B]`` with observation ``[B, T, *obs]``, action ``[B, T]`` (padding 0),
-            length ``[B]``, annotated ``[B]``, pairs ``[B, K_max, 2]`` (padding -1), pair_count ``[B]``, index ``[B]``.
+            length ``[B]``, annotated ``[B]``, pairs ``[B, K_max, 2]`` (padding -1), pair_count ``[B]``, index ``[B]``,
+            recall_tokens ``[B]`` (the task's :attr:`TaskSpec.recall` is ``"tokens"``).
         """
         idx = torch.as_tensor(list(indices) if not torch.is_tensor(indices) else indices, dtype=torch.long)
         lengths = self.lengths[idx]
@@ -544,6 +563,7 @@ class DemoDataset:
                 PAIRS: pairs,
                 PAIR_COUNT: counts,
                 INDEX: idx,
+                RECALL_TOKENS: torch.full((b,), self.recall == "tokens", dtype=torch.bool),
             },
             batch_size=[b],
         )
@@ -1190,6 +1210,7 @@ __all__ = [
     "OBSERVATION",
     "PAIRS",
     "PAIR_COUNT",
+    "RECALL_TOKENS",
     "TASKS",
     "TaskSpec",
     "SEED_STRIDE",

@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from memory.tokens import batch_expert_matrix, step_mask, valid_attention_mask
+from memory.tokens import RECALL_MODES, batch_expert_matrix, step_mask, valid_attention_mask
 
 __all__ = [
     "imitation_loss",
@@ -162,6 +162,9 @@ class AttentionTunerConfig:
         normalise: BCE normalisation, see :func:`attention_tuner_loss`.
         rows: which query rows are scored, see :func:`memory.tokens.valid_attention_mask`.
         split_mode: how :func:`split_pairs_across_heads` deals keys out.
+        recall: how pairs map onto tokens (:func:`memory.tokens.batch_expert_matrix`): ``"observations"``,
+            ``"tokens"`` (``o_p`` and ``a_p``), or ``None`` (default): the task's annotator setting, which a collated
+            batch carries as ``recall_tokens`` (:attr:`memory.data.TaskSpec.recall`; Searing Spotlights: tokens).
     """
 
     lam: float = 10.0
@@ -172,10 +175,13 @@ class AttentionTunerConfig:
     normalise: Literal["causal", "square"] = "square"
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"
+    recall: Literal["observations", "tokens"] | None = None
 
     def __post_init__(self) -> None:
         if self.heads not in ("one", "all", "split"):
             raise ValueError(f"heads must be 'one', 'all' or 'split', got {self.heads!r}")
+        if self.recall is not None and self.recall not in RECALL_MODES:
+            raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)} or None, got {self.recall!r}")
         object.__setattr__(self, "layers", tuple(int(l) for l in self.layers))
 
     @property
@@ -194,23 +200,37 @@ class AttentionTunerConfig:
             return [(l, self.head) for l in self.layers]
         return [(l, h) for l in self.layers for h in range(n_heads)]
 
+    def recall_of(self, recall_tokens: Tensor | None) -> str | Tensor:
+        """The ``recall`` argument of :func:`memory.tokens.batch_expert_matrix`: this config's, else the batch's."""
+        if self.recall is not None:
+            return self.recall
+        return recall_tokens if recall_tokens is not None else "observations"
+
     def expert_targets(
-        self, pairs_list: Sequence[Tensor] | Tensor, lengths: Tensor, max_len: int, *, n_heads: int
+        self,
+        pairs_list: Sequence[Tensor] | Tensor,
+        lengths: Tensor,
+        max_len: int,
+        *,
+        n_heads: int,
+        recall_tokens: Tensor | None = None,
     ) -> Tensor | dict[Head, Tensor]:
         """``E`` for the batch: one ``[B, 2T, 2T]`` tensor, or ``{(layer, head): E}`` when ``heads="split"``.
 
         ``pairs_list`` is a list of ``[K_b, 2]`` or a collated ``[B, K_max, 2]`` padded with -1 (see
-        :func:`memory.tokens.batch_expert_matrix`). E is built on the device of ``lengths``.
+        :func:`memory.tokens.batch_expert_matrix`). E is built on the device of ``lengths``. ``recall_tokens`` is a
+        collated batch's per-trajectory flag (:data:`memory.data.RECALL_TOKENS`), used when ``recall`` is None.
 
         With ``"split"`` every head's share gets the self-pairs too (so each head has a target in every row).
         """
+        recall = self.recall_of(recall_tokens)
         if self.heads != "split":
-            return batch_expert_matrix(pairs_list, lengths, max_len, self_pairs=self.self_pairs)
+            return batch_expert_matrix(pairs_list, lengths, max_len, self_pairs=self.self_pairs, recall=recall)
         if isinstance(pairs_list, Tensor):  # padded [B, K_max, 2], rows of -1 are padding
             pairs_list = [row[(row != -1).all(-1)] for row in pairs_list]
         shares = [split_pairs_across_heads(p, n_heads, mode=self.split_mode) for p in pairs_list]
         per_head = {
-            h: batch_expert_matrix([s[h] for s in shares], lengths, max_len, self_pairs=self.self_pairs)
+            h: batch_expert_matrix([s[h] for s in shares], lengths, max_len, self_pairs=self.self_pairs, recall=recall)
             for h in range(n_heads)
         }
         return {(l, h): per_head[h] for l in self.layers for h in range(n_heads)}
@@ -227,6 +247,7 @@ class AttentionTunerConfig:
         *,
         n_heads: int,
         annotated: Tensor | None = None,
+        recall_tokens: Tensor | None = None,
     ) -> Tensor:
         """``lam * attention_tuner_loss(...)`` built from the batch's pairs: the term to add to the imitation loss.
 
@@ -236,11 +257,12 @@ class AttentionTunerConfig:
             lengths: ``[B]`` real steps.
             n_heads: heads per layer of the model (for ``heads="split"``).
             annotated: optional bool ``[B]``, trajectories whose pairs count.
+            recall_tokens: optional bool ``[B]``, the batch's recall flags (see :meth:`expert_targets`).
         """
         first = next(iter(maps.values()))
         max_len, device = first.shape[-1] // 2, first.device
         lengths = lengths.to(device)
-        expert = self.expert_targets(pairs_list, lengths, max_len, n_heads=n_heads)
+        expert = self.expert_targets(pairs_list, lengths, max_len, n_heads=n_heads, recall_tokens=recall_tokens)
         valid = self.valid(lengths, max_len)
         return self.lam * attention_tuner_loss(
             maps, expert, valid, normalise=self.normalise, lengths=lengths, annotated=annotated

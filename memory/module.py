@@ -30,7 +30,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 from memory.attention import AttentionCapture
-from memory.data import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIRS
+from memory.data import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIRS, RECALL_TOKENS
 from memory.loss import AttentionTunerConfig, attention_tuner_loss, imitation_loss
 from memory.model import MemoryTransformer, build_model
 from memory.tokens import step_mask
@@ -119,7 +119,9 @@ class MemoryImitation(pl.LightningModule):
         annotated = batch[ANNOTATED]
         if bool(annotated.any()):
             pairs = batch_pairs(batch)
-            expert = self.tuner.expert_targets(pairs, lengths.cpu(), max_len, n_heads=self.model.n_heads)
+            recall = batch.get(RECALL_TOKENS, None)
+            expert = self.tuner.expert_targets(pairs, lengths.cpu(), max_len, n_heads=self.model.n_heads,
+                                               recall_tokens=recall.cpu() if recall is not None else None)
             expert = {k: v.to(self.device) for k, v in expert.items()} if isinstance(expert, dict) else expert.to(self.device)
             memory = attention_tuner_loss(
                 capture.maps,

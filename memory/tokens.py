@@ -25,6 +25,13 @@ Design decisions (documented here because the data pipeline, the loss and the pl
   pair then have an all-zero target, which a softmax row cannot reach: the BCE's minimum on such a row is uniform
   attention, a bounded pull that carries no content, so those rows stay in the loss (``rows="obs"`` drops the
   action rows). The functions here take the flag explicitly.
+- **Recall of tokens.** ``recall="observations"`` (every task but one) maps a pair onto the ``o_p`` column only.
+  ``recall="tokens"`` also sets ``E[o_q, a_p] = 1`` for a pair with ``p < q``: the recalled step is its observation
+  *and* the action taken there. Searing Spotlights needs it (:data:`memory.data.TASKS` sets it per task): in the dark
+  the agent's position is its start plus every move it has made since, so the thesis' annotator attends to all
+  previous tokens, actions included (appendix, "Sample expert attention heatmaps"), and with the observation-only
+  mapping every action column of its E would be a 0 target pulling the head off the moves. For ``p == q`` the action
+  ``a_q`` comes after ``o_q`` and is out of the causal window, so only ``o_q`` is set.
 - **Valid entries.** The BCE runs over every *causal, unpadded* token pair: query ``i`` and key ``j`` with
   ``j <= i < 2 * length``. Entries above the diagonal are exactly zero in a causal softmax and carry no gradient, so
   they are left out rather than diluting the mean; padded rows and columns are left out because they are not part of
@@ -48,7 +55,11 @@ __all__ = [
     "expert_matrix",
     "batch_expert_matrix",
     "valid_attention_mask",
+    "RECALL_MODES",
 ]
+
+Recall = Literal["observations", "tokens"]
+RECALL_MODES: tuple[str, ...] = ("observations", "tokens")
 
 
 def obs_position(t):
@@ -90,13 +101,14 @@ def _flatten_pairs(pairs_list: Sequence[Tensor] | Tensor, batch_size: int) -> tu
     return b, pair_index, torch.cat(flat) if flat else torch.zeros(0, 2, dtype=torch.long)
 
 
-def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
+def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool, recall: Recall = "observations") -> Tensor:
     """Token-level expert attention matrix of one trajectory.
 
     Args:
         pairs: ``[K, 2]`` int64 memory dependency pairs ``(p, q)`` in timesteps, ``0 <= p <= q < length``.
         length: number of steps ``T`` of the trajectory.
         self_pairs: also set ``E[o_t, o_t] = 1`` for every step (see the module docstring).
+        recall: ``"tokens"`` also sets ``E[o_q, a_p] = 1`` for every pair with ``p < q`` (see the module docstring).
 
     Returns:
         ``[2T, 2T]`` float tensor with ``E[obs_position(q), obs_position(p)] = 1`` for every pair, zeros elsewhere.
@@ -107,11 +119,18 @@ def expert_matrix(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
         [[4, 0]]
     """
     pairs = torch.as_tensor(pairs, dtype=torch.long)
-    return batch_expert_matrix([pairs], torch.tensor([length], device=pairs.device), length, self_pairs=self_pairs)[0]
+    return batch_expert_matrix(
+        [pairs], torch.tensor([length], device=pairs.device), length, self_pairs=self_pairs, recall=recall
+    )[0]
 
 
 def batch_expert_matrix(
-    pairs_list: Sequence[Tensor] | Tensor, lengths: Tensor, max_len: int, *, self_pairs: bool
+    pairs_list: Sequence[Tensor] | Tensor,
+    lengths: Tensor,
+    max_len: int,
+    *,
+    self_pairs: bool,
+    recall: Recall | Tensor = "observations",
 ) -> Tensor:
     """Expert matrices of a padded batch.
 
@@ -121,6 +140,8 @@ def batch_expert_matrix(
         lengths: ``[B]`` int64 steps per trajectory.
         max_len: padded number of steps ``T`` (``>= lengths.max()``).
         self_pairs: also set ``E[o_t, o_t] = 1`` on every real step.
+        recall: ``"observations"`` or ``"tokens"`` for the whole batch, or a bool ``[B]`` tensor, True where a
+            trajectory's pairs recall tokens (a collated batch's ``recall_tokens``; see the module docstring).
 
     Returns:
         ``[B, 2T, 2T]`` float tensor on the device of ``lengths``; padded rows and columns are zero.
@@ -146,6 +167,16 @@ def batch_expert_matrix(
         diag = obs_position(torch.arange(max_len, device=device))
         E[:, diag, diag] = step_mask(lengths, max_len).float()
     E[b, obs_position(q), obs_position(p)] = 1.0
+    if isinstance(recall, Tensor):
+        tokens = recall.to(device=device, dtype=torch.bool).reshape(-1)
+        if len(tokens) != B:
+            raise ValueError(f"recall holds {len(tokens)} flags for {B} trajectories")
+    elif recall in RECALL_MODES:
+        tokens = torch.full((B,), recall == "tokens", dtype=torch.bool, device=device)
+    else:
+        raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)}, got {recall!r}")
+    act = tokens[b] & (p < q)
+    E[b[act], obs_position(q[act]), action_position(p[act])] = 1.0
     return E
 
 
