@@ -112,7 +112,7 @@ class ResumePlan:
         if self.falls_back:
             steps.append(f"continue from {self.label(self.usable)}")
         points = {p.path for p in self.points}
-        if any(p != self.run.config_path and p not in points for p in self.damaged):
+        if any(p != self.run.config_path and p not in points and p.exists() for p in self.damaged):
             steps.append("redo what the damaged files held (seeded: the same results)")
         return (f"rerun with {command} --resume {self.run.path} --from-previous to {' and '.join(steps) or 'continue'}, "
                 "or start over with a new --run-dir")

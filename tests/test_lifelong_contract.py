@@ -101,7 +101,7 @@ def test_bucket_and_task_events_fire_once_in_order(tmp_path):
         expected += [("bucket_start", b), ("task_start", b), ("task_end", b), ("bucket_end", b)]
     assert log == expected
     assert sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir()) == [
-        "bucket-01.ckpt", "bucket-02.ckpt", "bucket-03.ckpt", "last.ckpt"]
+        "bucket-01.ckpt", "bucket-02.ckpt", "bucket-03.ckpt", "last.ckpt", "last.prev.ckpt"]
 
 
 def test_task_events_do_not_fire_on_a_blurry_stream(tmp_path):
