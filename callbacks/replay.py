@@ -656,17 +656,22 @@ class ReplayStrategy(Strategy):
         names = StreamDispatcher.find(trainer).stream.task_names
         logs: dict[str, float] = {}
         rows = []
+        longest = max(self.task_lengths.values()) if self.task_lengths else 0
         for t in self.seen_tasks:
             real = self._heldout_data(trainer, t)
             with torch.no_grad():
                 q = gen.replay_quality(self.quality_data(real), seed=self._seed(trainer, "quality", t))
+                if self.replay_length == "global":
+                    q.update(self.beyond_length_quality(gen, real, self.task_lengths.get(t, longest), longest,
+                                                        seed=self._seed(trainer, "beyond", t)))
             q = {m: float(v) for m, v in q.items() if m != "num_samples"}
             rows.append({"bucket": k + 1, "task": t, "task_name": names[t], **q})
             for m, v in q.items():
                 logs[f"replay/{m}/task_{t}"] = v
-        for m in rows[0] if rows else []:
+        for m in dict.fromkeys(m for r in rows for m in r):  # averages over the tasks that report the metric
             if m not in ("bucket", "task", "task_name"):
-                logs[f"replay/{m}/average"] = sum(r[m] for r in rows) / len(rows)
+                have = [r[m] for r in rows if m in r]
+                logs[f"replay/{m}/average"] = sum(have) / len(have)
         self.quality.extend(rows)
         for logger in trainer.loggers:
             logger.log_metrics(logs, step=trainer.global_step)
@@ -679,6 +684,39 @@ class ReplayStrategy(Strategy):
                                              "heldout_demos_per_task": self.quality_demos, "records": self.quality})
             plot_replay_quality(run / QUALITY_PLOT, self.quality, names, title=f"{self.name} ({self.backbone}): "
                                 "replay quality on held-out demonstrations")
+
+    def beyond_length_quality(self, gen: Generator, real: TensorDict, own: int, longest: int, *, seed: int,
+                              tail: int = 5, samples: int = 256) -> dict[str, float]:
+        """What the generator replays at timesteps a task's own demonstrations never reach.
+
+        With ``replay_length: global`` a past task is replayed at every ``j < L`` (``L``: the longest trajectory
+        seen so far), but its demonstrations end at success, at ``own <= L`` steps. This samples ``samples`` states
+        at ``j`` spread over ``[own, L)`` and measures their energy distance to the task's last real states (the
+        last ``tail`` steps of each held-out demonstration), beside the distance of states sampled at those last
+        real timesteps (what the quality probe already sees). Only timestep-conditioned generators of single
+        states (t-DGR, window 1); ``{}`` otherwise or when ``own >= L``.
+
+        Returns:
+            ``beyond_length_energy``, ``last_steps_energy`` and ``beyond_length_steps`` (``L - own``).
+        """
+        if own >= longest or not gen.cfg.timestep_conditioned or gen.cfg.window != 1:
+            return {}
+        keys = trajectory_keys(real)
+        _, inverse, counts = torch.unique(keys, return_inverse=True, return_counts=True)
+        last = real[real[TIMESTEP].long() >= counts[inverse] - tail]
+        task = int(real[TASK][0])
+        steps = torch.linspace(own, longest - 1, samples).round().long()
+        beyond = TensorDict({TIMESTEP: steps, GEN_TASK: torch.full_like(steps, task)}, batch_size=[samples])
+        at_last = TensorDict({TIMESTEP: last[TIMESTEP].long(), GEN_TASK: torch.full_like(last[TIMESTEP].long(), task)},
+                             batch_size=last.shape)
+        raw = last[OBS].float().reshape(last.shape[0], -1).cpu()
+        fake_beyond = gen.sample(condition=beyond, seed=derive_seed(seed, "beyond"))[OBS].float().cpu()
+        fake_last = gen.sample(condition=at_last, seed=derive_seed(seed, "last"))[OBS].float().cpu()
+        from lifelong.generative.quality import energy_distance
+
+        return {"beyond_length_energy": energy_distance(fake_beyond.reshape(samples, -1), raw),
+                "last_steps_energy": energy_distance(fake_last.reshape(last.shape[0], -1), raw),
+                "beyond_length_steps": float(longest - own)}
 
     # -- state ----------------------------------------------------------------------------------------------------
     def resume_files(self, state: Mapping[str, Any]) -> list[str]:

@@ -233,6 +233,14 @@ def test_two_task_smoke_run(strategy, cache, tmp_path, request):
     assert (replay[TASK] == 0).all() and torch.unique(replay[TRAJECTORY]).numel() == 27
     if strategy != "dgr":  # t-DGR's and CRIL's trajectories hold every timestep 0..L-1 once
         assert torch.equal(torch.bincount(replay[TIMESTEP], minlength=L), torch.full((L,), 27))
+    # t-DGR replays hammer at timesteps its demonstrations never reach: the probe measures what it generates there
+    own = int(demos[0]["length"].max())
+    past = q["records"][1]
+    if strategy == "tdgr" and own < L:
+        assert past["beyond_length_steps"] == L - own
+        assert np.isfinite(past["beyond_length_energy"]) and np.isfinite(past["last_steps_energy"])
+    else:
+        assert "beyond_length_energy" not in past
     assert replay.shape[0] == 27 * L
     # labels come from the learner at the bucket start (bucket-01.ckpt), not the one trained on bucket 2
     before, after = learner_from(run / "checkpoints" / "bucket-01.ckpt"), learner_from(run / "checkpoints" / "last.ckpt")
