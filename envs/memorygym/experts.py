@@ -241,17 +241,30 @@ class SearingSpotlightsExpert(_Expert):
     later clearance in its favour (so it backs off from an approaching spotlight before it is cornered); when no
     move is safe it takes the one with the most clearance.
 
+    When it has come no nearer its target for ``patience`` steps (a spotlight sits on the coin or the exit, or keeps
+    pushing it along a wall), it stops evading and walks straight to the target, taking hits, as long as it has
+    more than ``reserve`` health left. Waiting does not help there: Memory Gym spawns spotlights ever faster, so an
+    agent held off its target is pushed further away the longer it waits (see ``docs/results/memory-fidelity.md``).
+
     Args:
         env: the local env.
         margin: pixels of clearance kept between the agent's disc and a spotlight's.
         lookahead: how many steps ahead the spotlights are also checked.
         room: the most clearance that counts against the distance to the target.
+        patience: steps without coming nearer the target before it walks straight there (None: never).
+        reserve: the health it keeps: it walks straight only while it has more than this left.
     """
 
-    def __init__(self, env: LocalMemoryGymEnv, *, margin: float = 2.0, lookahead: int = 2, room: float = 5.0) -> None:
+    def __init__(self, env: LocalMemoryGymEnv, *, margin: float = 2.0, lookahead: int = 2, room: float = 5.0,
+                 patience: int | None = 10, reserve: float = 2.0) -> None:
         super().__init__(env)
         self.margin, self.lookahead, self.room = float(margin), int(lookahead), float(room)
+        self.patience, self.reserve = patience, float(reserve)
         self.hits = 0
+        self.straight_from: int | None = None  # the step it began walking straight, for the current target
+        self._aim: tuple[float, float] | None = None
+        self._nearest = math.inf
+        self._stalled = 0
 
     def _moved(self, action: int) -> tuple[float, float]:
         """Where a move puts the agent (Memory Gym's CharacterController.step, without changing it)."""
@@ -284,11 +297,27 @@ class SearingSpotlightsExpert(_Expert):
         location = raw.coins[0].location if raw.coins else raw.exit.location
         return float(location[0]), float(location[1])
 
+    def _impatient(self, tx: float, ty: float) -> bool:
+        """Whether it walks straight to the target now (see the class docstring)."""
+        if (tx, ty) != self._aim:  # a new target (the coin was collected): patience again
+            self._aim, self._nearest, self._stalled, self.straight_from = (tx, ty), math.inf, 0, None
+        x, y = self.raw.agent.rect.center
+        distance = math.hypot(x - tx, y - ty)
+        if distance < self._nearest - 0.5:
+            self._nearest, self._stalled = distance, 0
+        else:
+            self._stalled += 1
+        if self.straight_from is None and self.patience is not None and self._stalled >= self.patience:
+            self.straight_from = self.t
+        return self.straight_from is not None and float(self.raw.current_agent_health) > self.reserve
+
     def act(self) -> int:
         self.pairs.extend((p, self.t) for p in range(self.t))
         now, later = self._spots(), self._spots(self.lookahead)
         agent_r = float(self.raw.agent.radius)
         tx, ty = self._target()
+        if self._impatient(tx, ty):
+            return min(range(9), key=lambda a: (math.hypot(*np.subtract(self._moved(a), (tx, ty))), a))
         scored = []
         for action in range(9):
             x, y = self._moved(action)
