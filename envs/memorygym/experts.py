@@ -242,26 +242,27 @@ class SearingSpotlightsExpert(_Expert):
     move is safe it takes the one with the most clearance.
 
     When it has come no nearer its target for ``patience`` steps (a spotlight sits on the coin or the exit, or keeps
-    pushing it along a wall), it stops evading and walks straight to the target, taking hits, as long as it has
-    more than ``reserve`` health left. Waiting does not help there: Memory Gym spawns spotlights ever faster, so an
-    agent held off its target is pushed further away the longer it waits (see ``docs/results/memory-fidelity.md``).
+    pushing it along a wall), it stops evading and heads for the target: of the moves that bring it nearer, one that
+    stays out of the spotlights this step if there is one, else the nearest, taking hits, as long as it has more
+    than ``reserve`` health left. Waiting does not help there: Memory Gym spawns spotlights ever faster, so an agent
+    held off its target is pushed further away the longer it waits (see ``docs/results/memory-fidelity.md``).
 
     Args:
         env: the local env.
         margin: pixels of clearance kept between the agent's disc and a spotlight's.
         lookahead: how many steps ahead the spotlights are also checked.
         room: the most clearance that counts against the distance to the target.
-        patience: steps without coming nearer the target before it walks straight there (None: never).
-        reserve: the health it keeps: it walks straight only while it has more than this left.
+        patience: steps without coming nearer the target before it heads straight there (None: never).
+        reserve: the health it keeps: it heads straight only while it has more than this left.
     """
 
     def __init__(self, env: LocalMemoryGymEnv, *, margin: float = 2.0, lookahead: int = 2, room: float = 5.0,
-                 patience: int | None = 10, reserve: float = 2.0) -> None:
+                 patience: int | None = 10, reserve: float = 1.0) -> None:
         super().__init__(env)
         self.margin, self.lookahead, self.room = float(margin), int(lookahead), float(room)
         self.patience, self.reserve = patience, float(reserve)
         self.hits = 0
-        self.straight_from: int | None = None  # the step it began walking straight, for the current target
+        self.straight_from: int | None = None  # the step it began heading straight, for the current target
         self._aim: tuple[float, float] | None = None
         self._nearest = math.inf
         self._stalled = 0
@@ -316,8 +317,7 @@ class SearingSpotlightsExpert(_Expert):
         now, later = self._spots(), self._spots(self.lookahead)
         agent_r = float(self.raw.agent.radius)
         tx, ty = self._target()
-        if self._impatient(tx, ty):
-            return min(range(9), key=lambda a: (math.hypot(*np.subtract(self._moved(a), (tx, ty))), a))
+        impatient = self._impatient(tx, ty)
         scored = []
         for action in range(9):
             x, y = self._moved(action)
@@ -327,6 +327,13 @@ class SearingSpotlightsExpert(_Expert):
             # clearance in a few steps count against the distance to the target.
             score = math.hypot(x - tx, y - ty) - 0.5 * min(clear_later, self.room)
             scored.append((min(clear_now, clear_later), clear_now, score, action))
+        if impatient:
+            # Straight on, but through a gap where the step itself stays clear of the spotlights.
+            x0, y0 = self.raw.agent.rect.center
+            here = math.hypot(x0 - tx, y0 - ty)
+            ahead = [(math.hypot(*np.subtract(self._moved(a), (tx, ty))), cn, a) for _, cn, _, a in scored]
+            onward = [s for s in ahead if s[0] < here - 1.0]
+            return min(onward or ahead, key=lambda s: (s[1] <= 0, s[0], s[2]))[2]
         safe = [s for s in scored if s[1] > self.margin and s[0] > 0]
         if safe:
             return min(safe, key=lambda s: (s[2], s[3]))[3]
@@ -355,12 +362,15 @@ EXPLORATION_ORDERS: list[dict] = [
 ]
 
 # Searing Spotlights: the avoidance settings expert_episode tries in turn (a spotlight sometimes corners the agent).
-AVOIDANCE_SETTINGS: list[dict] = [
+# Each first heads straight for a target it has been held off for 10 steps; the same settings without that are the
+# last resort, so no layout fails that the evading expert alone would finish (the episode may then be long).
+_EVASION: list[dict] = [
     {"margin": 2.0, "lookahead": 2, "room": 5.0},
     {"margin": 3.0, "lookahead": 6, "room": 20.0},
     {"margin": 4.0, "lookahead": 0, "room": 0.0},
     {"margin": 6.0, "lookahead": 8, "room": 15.0},
 ]
+AVOIDANCE_SETTINGS: list[dict] = [*_EVASION, *({**kw, "patience": None} for kw in _EVASION)]
 
 EXPERTS = {
     "mortar-mayhem": MortarMayhemExpert,
