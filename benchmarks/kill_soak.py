@@ -67,9 +67,11 @@ class Attempt:
     def __init__(self, argv: list[str], log: Path) -> None:
         self.started = time.time()
         self.lines: list[tuple[float, str]] = []
-        self.log = log.open("a")
+        self.log = log.open("a", buffering=1)
+        # unbuffered: each line's arrival time is the moment it was printed (the start-up mark, the last phase)
         self.proc = subprocess.Popen([sys.executable, *argv], cwd=REPO, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True, bufsize=1)
+                                     stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
 
@@ -257,7 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the kill moments (default 0)")
     p.add_argument("--chapter", choices=("lifelong", "memory", "both"), default="both")
     p.add_argument("--strategy", default="tdgr,ewc", help="lifelong composition (default tdgr,ewc)")
-    p.add_argument("--tasks", default="hammer,push-wall,faucet-close", help="lifelong stream (default three tasks)")
+    p.add_argument("--tasks", default="hammer,push-wall",
+                   help="lifelong stream (default hammer,push-wall; a third task lengthens every attempt by half)")
     p.add_argument("--run-seed", type=int, default=1, help="the runs' own --seed (default 1)")
     p.add_argument("--work-dir", default=None, help="where the run folders go (default a new temporary folder)")
     p.add_argument("--keep", action="store_true", help="keep the run folders when everything matches")

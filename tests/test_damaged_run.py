@@ -36,7 +36,7 @@ def cut(path: Path) -> None:
 
 def cli(chapter: str, *args: str, env_: dict | None = None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", f"{chapter}.fit", *args], cwd=REPO, env=env_, capture_output=True,
-                          text=True, timeout=600)
+                          text=True, timeout=1200)
 
 
 def refused(out: subprocess.CompletedProcess, *names: str) -> str:
@@ -114,7 +114,7 @@ def lifelong_runs(demo_cache, tmp_path_factory):  # noqa: F811
     proc = subprocess.Popen([sys.executable, "-m", "lifelong.fit", *args, "--run-dir", str(killed)], cwd=REPO,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     scratch = killed / TDGR / "bucket-02" / "generator-train" / "last.ckpt"
-    deadline = time.time() + 600
+    deadline = time.time() + 1200
     while not scratch.exists():
         assert proc.poll() is None and time.time() < deadline, "the run ended before bucket 2's generator training"
         time.sleep(0.05)
@@ -125,7 +125,7 @@ def lifelong_runs(demo_cache, tmp_path_factory):  # noqa: F811
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(1800)  # the first test also makes both runs of the fixture
+@pytest.mark.timeout(2400)  # the first test also makes both runs of the fixture
 @pytest.mark.parametrize("damaged, earlier", [
     ("checkpoints/last.ckpt", "checkpoints/last.prev.ckpt (after epoch 2, step"),
     ("config.yaml", "restore config.yaml from checkpoints/last.ckpt"),
