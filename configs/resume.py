@@ -150,9 +150,10 @@ def plan_resume(run: RunFolder, *, earlier: Sequence[Path] = (), needs: Needs | 
     checked: dict[Path, str | None] = {}
 
     def problem_of(path: Path) -> str | None:
+        # a needed file that is gone counts as damage too: resuming without it would fail, or start over in place
         if path not in checked:
             checked[path] = file_problem(path)
-            if checked[path] and checked[path] != "missing":
+            if checked[path]:
                 plan.damaged[path] = checked[path]
         return checked[path]
 

@@ -97,6 +97,48 @@ def test_each_kind_of_cut_file_is_told_from_a_whole_one(tmp_path):
     assert file_problem(tmp_path / "old.yaml") is None
 
 
+def _ckpt(epoch: int, config: dict) -> dict:
+    return {"epoch": epoch, "global_step": 10 * (epoch + 1), "state_dict": {"w": torch.full((3,), float(epoch))},
+            "loops": {}, "run_config": config}
+
+
+def test_resume_point_falls_back_restores_the_config_and_sets_aside_without_deleting(tmp_path, capsys):
+    from configs.resume import resume_point
+
+    config = {"seed": 1, "train": {"lr": 0.001}}
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config(config)
+    io = AtomicCheckpointIO()
+    for epoch in range(3):
+        io.save_checkpoint(_ckpt(epoch, config), run.checkpoints / "last.ckpt")
+    assert resume_point(run, from_previous=False, command="fit") == (config, run.checkpoints / "last.ckpt")
+    cut(run.checkpoints / "last.ckpt")
+    cut(run.config_path)
+    with pytest.raises(Exception, match=r"config.yaml of run folder .* cannot be read .*also damaged: "
+                                        r"checkpoints/last.ckpt.*--from-previous to restore config.yaml from "
+                                        r"checkpoints/last.prev.ckpt and continue from checkpoints/last.prev.ckpt "
+                                        r"\(after epoch 2, step 20\)"):
+        resume_point(run, from_previous=False, command="fit")
+    assert resume_point(run, from_previous=True, command="fit") == (config, run.checkpoints / "last.ckpt")
+    assert torch.load(run.checkpoints / "last.ckpt")["epoch"] == 1  # the earlier point is the resume point now
+    assert run.load_config() == config and file_problem(run.config_path) is None
+    assert {p.name for p in (run.path / "set-aside").rglob("*") if p.is_file()} == {"config.yaml", "last.ckpt"}
+    assert "continuing from checkpoints/last.prev.ckpt" in capsys.readouterr().err
+
+
+def test_a_needed_file_that_is_gone_is_refused_not_restarted_from_scratch(tmp_path):
+    from configs import DamagedFileError
+    from configs.resume import resume_point
+
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 1})
+    AtomicCheckpointIO().save_checkpoint(_ckpt(0, {"seed": 1}), run.checkpoints / "last.ckpt")
+    needs = lambda config, ckpt, newest: [run.path / "strategy_state" / "generator-bucket-01.ckpt"]  # noqa: E731
+    with pytest.raises(DamagedFileError, match="generator-bucket-01.ckpt .*cannot be read \\(missing\\); no resume "
+                                               "point of the run does without it"):
+        resume_point(run, from_previous=True, command="fit", needs=needs)
+
+
 # -- lifelong: a t-DGR run killed during its second bucket's generator training -----------------------------------
 LIFELONG = ["--strategy", "tdgr", "--set", "train.epochs_per_bucket=2",
             "--set", "strategy_options.tdgr.generator_ckpt_every=10"]
