@@ -62,6 +62,7 @@ import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
 from envs import cache_root
+from memory.tokens import RECALL_MODES
 
 FORMAT = "longhorizon.memory.demonstrations"
 VERSION = 1
@@ -115,8 +116,6 @@ class TaskSpec:
     recall: str = "observations"
 
     def __post_init__(self) -> None:
-        from memory.tokens import RECALL_MODES
-
         if self.recall not in RECALL_MODES:
             raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)}, got {self.recall!r}")
 
