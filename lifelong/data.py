@@ -124,6 +124,10 @@ class EpochBatches:
         seed: seeds this epoch's shuffle.
         rank: this process' rank.
         world_size: number of ranks.
+        steps_per_batch: ``1`` yields one TensorDict per batch; ``k > 1`` yields lists of ``k`` batches (the last
+            list may be shorter), for a module that takes ``k`` optimizer steps per Lightning batch (see
+            ``lifelong.learner.Learner``). The batches are the same either way.
+        device: where the epoch's rows are gathered (None: where the data are).
     """
 
     def __init__(
@@ -135,12 +139,18 @@ class EpochBatches:
         seed: int,
         rank: int = 0,
         world_size: int = 1,
+        steps_per_batch: int = 1,
+        device: torch.device | str | None = None,
     ) -> None:
         self.current = current.select(*BATCH_KEYS)
         self.sources = {k: v for k, v in sorted(sources.items())}
         self.batch_size = int(batch_size)
         self.seed = int(seed)
         self.rank, self.world_size = int(rank), int(world_size)
+        if steps_per_batch < 1:
+            raise ValueError(f"steps_per_batch must be >= 1, got {steps_per_batch}")
+        self.steps_per_batch = int(steps_per_batch)
+        self.device = device
         total = sum(s.weight for s in self.sources.values())
         if total >= 1.0:
             raise ValueError(f"batch source weights sum to {total:.3f}; they must leave room for the current bucket")
@@ -152,7 +162,7 @@ class EpochBatches:
         self.num_batches = max(1, math.ceil(n / self.current_per_batch - 1e-9)) if n else 0
 
     def __len__(self) -> int:
-        return math.ceil(self.num_batches / self.world_size)
+        return math.ceil(math.ceil(self.num_batches / self.world_size) / self.steps_per_batch)
 
     def plan(self) -> list[dict[str, torch.Tensor]]:
         """Per batch, the indices taken from ``"current"`` and from every source (all ranks, before sharding)."""
@@ -177,14 +187,51 @@ class EpochBatches:
                 off += c
         return plans
 
-    def __iter__(self) -> Iterator[TensorDict]:
+    def __iter__(self) -> Iterator[TensorDict | list[TensorDict]]:
+        epoch, bounds = self.epoch_rows()
+        step, n = self.steps_per_batch, len(bounds) - 1
+        for c in range(0, n, step):
+            views = [epoch[bounds[k] : bounds[k + 1]] for k in range(c, min(c + step, n))]
+            yield views if step > 1 else views[0]
+
+    def epoch_rows(self) -> tuple[TensorDict, list[int]]:
+        """This rank's batches of the epoch in one TensorDict, and the row bounds: batch ``k`` is rows
+        ``bounds[k]:bounds[k + 1]`` (its current rows, then each source's rows, sources sorted by name).
+
+        Gathered once per epoch, on ``device``, so that every batch is a view: indexing and concatenating a
+        TensorDict per batch cost about a tenth of the learner's optimizer step at batch 32 on a core.
+        """
         plans = self.plan()
-        padded = len(self) * self.world_size
-        for k in range(self.rank, padded, self.world_size):
-            p = plans[k % self.num_batches]
-            parts = [self.current[p["current"]]] if p["current"].numel() else []
-            parts += [self.sources[name].take(p[name]) for name in self.sources if p[name].numel()]
-            yield parts[0] if len(parts) == 1 else torch.cat(parts, 0)
+        mine = [plans[k % self.num_batches] for k in self._rank_batches()]
+        names = ["current", *self.sources]
+        index = {name: torch.cat([p[name] for p in mine]) for name in names} if mine else {}
+        bounds = [0]
+        for p in mine:
+            bounds.append(bounds[-1] + sum(p[name].numel() for name in names))
+        if not mine:
+            epoch = self.current[:0]
+        elif not self.sources:
+            epoch = self.current[index["current"]]
+        else:
+            tables = [self.current[index["current"]], *(self.sources[k].take(index[k]) for k in names[1:])]
+            offsets, start = [], 0
+            for t in tables:
+                offsets.append(start)
+                start += t.shape[0]
+            order = []
+            for p in mine:
+                for j, name in enumerate(names):
+                    c = p[name].numel()
+                    order.append(torch.arange(offsets[j], offsets[j] + c))
+                    offsets[j] += c
+            epoch = torch.cat([t for t in tables if t.shape[0]], 0)[torch.cat(order)]
+        if self.device is not None and torch.device(self.device).type != "cpu":
+            epoch = epoch.to(self.device)
+        return epoch, bounds
+
+    def _rank_batches(self) -> range:
+        # Every rank draws the same plan and takes every world_size-th batch, padded to equal counts.
+        return range(self.rank, math.ceil(self.num_batches / self.world_size) * self.world_size, self.world_size)
 
 
 def save_tensordict(td: TensorDict, path: str | Path) -> Path:
@@ -289,6 +336,9 @@ class StreamDataModule(pl.LightningDataModule):
         epoch = min(epoch, self.stream.total_epochs - 1)
         sources = self.events.enter_epoch(trainer, epoch) if trainer is not None else {}
         bucket, _ = self.stream.position(epoch)
+        # The module says how many optimizer steps it takes per Lightning batch (one unless it can batch them).
+        module = trainer.lightning_module if trainer is not None else None
+        steps = module.steps_per_loader_batch(trainer) if hasattr(module, "steps_per_loader_batch") else 1
         return EpochBatches(
             self.bucket_data(bucket),
             sources,
@@ -296,6 +346,8 @@ class StreamDataModule(pl.LightningDataModule):
             seed=derive_seed(self.seed, "epoch", epoch),
             rank=trainer.global_rank if trainer is not None else 0,
             world_size=trainer.world_size if trainer is not None else 1,
+            steps_per_batch=steps,
+            device=trainer.strategy.root_device if trainer is not None else None,
         )
 
     def state_dict(self) -> dict[str, Any]:

@@ -20,6 +20,9 @@ from typing import TYPE_CHECKING, Any
 import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
+from lightning.pytorch.callbacks import ModelCheckpoint, ProgressBar
+from lightning.pytorch.plugins.precision import MixedPrecision, Precision
+from lightning.pytorch.utilities.model_helpers import is_overridden
 from tensordict import TensorDict
 from torch import nn
 
@@ -27,6 +30,11 @@ from lifelong.data import ACTION, OBS, TASK
 
 if TYPE_CHECKING:
     from lifelong.strategy import Strategy
+
+
+# Lightning hooks that run around every optimizer step (see Learner.steps_per_loader_batch).
+_STEP_HOOKS = ("on_train_batch_start", "on_train_batch_end", "on_before_backward", "on_after_backward",
+               "on_before_optimizer_step", "on_before_zero_grad")
 
 
 def mlp(in_dim: int, out_dim: int, *, hidden: int, layers: int) -> nn.Sequential:
@@ -62,6 +70,10 @@ class Learner(pl.LightningModule):
         observation_norm: ``"none"`` or ``"first_bucket"``.
         clip_actions: clip targets and rollout actions to [-1, 1].
         log_every_n_steps: how often per-step losses are logged.
+        steps_per_batch: optimizer steps per Lightning batch where nothing needs Lightning's per-step hooks (see
+            :meth:`steps_per_loader_batch`); the same steps on the same batches as one step per batch, without
+            Lightning's per-step cost (at batch 32 a 4 x 512 MLP step is a few milliseconds on a core and
+            microseconds on a GPU; Lightning's loop around it about a millisecond).
 
     Examples:
         >>> learner = Learner(num_tasks=2, hidden=8, layers=2)
@@ -84,9 +96,12 @@ class Learner(pl.LightningModule):
         observation_norm: str = "none",
         clip_actions: bool = True,
         log_every_n_steps: int = 50,
+        steps_per_batch: int = 32,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
+        # By hand: Lightning's automatic loop (closure, hooks) costs more per step than this MLP at batch 32.
+        self.automatic_optimization = False
         self.num_tasks = int(num_tasks)
         self.net = mlp(obs_dim + num_tasks, action_dim, hidden=hidden, layers=layers)
         self.register_buffer("obs_mean", torch.zeros(obs_dim))
@@ -143,7 +158,35 @@ class Learner(pl.LightningModule):
             self._strategies = [cb for cb in self.trainer.callbacks if isinstance(cb, Strategy)]
         return self._strategies
 
-    def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
+    def steps_per_loader_batch(self, trainer: pl.Trainer) -> int:
+        """Optimizer steps per Lightning batch: ``steps_per_batch`` where every per-step hook in the run is one
+        this module can take for granted, else 1 (every step then goes through Lightning's hooks as usual).
+
+        Several steps per batch need one process (DDP synchronises gradients in Lightning's backward), no gradient
+        scaler or clipping, and no callback that acts on every step (``on_train_batch_*``, ``on_before_backward``,
+        ``on_after_backward``, ``on_before_optimizer_step``, ``on_before_zero_grad``: PackNet's gradient masks),
+        except progress bars, a :class:`ModelCheckpoint` that saves by epoch and callbacks that set
+        ``accepts_step_chunks = True`` (their batch hooks then see one batch per chunk of steps).
+        """
+        k = int(self.hparams.steps_per_batch)
+        if k <= 1 or trainer.world_size > 1 or trainer.gradient_clip_val:
+            return 1
+        plugin = trainer.precision_plugin
+        if not (type(plugin) is Precision or (isinstance(plugin, MixedPrecision) and plugin.scaler is None)):
+            return 1
+        for cb in trainer.callbacks:
+            if isinstance(cb, ProgressBar) or getattr(cb, "accepts_step_chunks", False):
+                continue
+            if isinstance(cb, ModelCheckpoint) and not (cb._every_n_train_steps or cb._train_time_interval):
+                continue
+            if any(is_overridden(hook, cb, pl.Callback) for hook in _STEP_HOOKS):
+                return 1
+        if any(is_overridden(hook, self, pl.LightningModule) for hook in _STEP_HOOKS):
+            return 1
+        return k
+
+    def step_loss(self, batch: TensorDict) -> torch.Tensor:
+        """The BC loss plus every strategy's terms for one batch; logged (a host sync) only at the cadence."""
         bc = self.bc_loss(batch)
         total = bc
         terms: dict[str, torch.Tensor] = {}
@@ -162,6 +205,29 @@ class Learner(pl.LightningModule):
                 logger.log_metrics(logs, step=self.global_step)
         return total
 
+    def training_step(self, batch: TensorDict | list[TensorDict], batch_idx: int) -> torch.Tensor:
+        """One optimizer step per batch; a list of batches (see :meth:`steps_per_loader_batch`) takes one step per
+        batch in a plain PyTorch loop, and returns the sum of their losses (non-finite if any step's was)."""
+        opt = self.optimizers()
+        if isinstance(batch, TensorDict):
+            total = self.step_loss(batch)
+            opt.zero_grad()
+            self.manual_backward(total)
+            opt.step()
+            return total
+        # Lightning's hooks around every backward and step cost more than this MLP's step at batch 32; none
+        # is needed here (checked above), so only the step count is kept as LightningOptimizer.step keeps it.
+        optimizer, losses = opt.optimizer, []
+        for b in batch:
+            total = self.step_loss(b)
+            optimizer.zero_grad()
+            total.backward()
+            opt._on_before_step()
+            optimizer.step()
+            opt._on_after_step()
+            losses.append(total.detach())
+        return torch.stack(losses).sum()
+
     def configure_optimizers(self) -> torch.optim.Optimizer:
         h = self.hparams
         return make_adam(self.parameters(), lr=h.lr, betas=h.betas, eps=h.eps, weight_decay=h.weight_decay)
@@ -169,5 +235,19 @@ class Learner(pl.LightningModule):
     def on_fit_start(self) -> None:
         self._strategies = None
 
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # Checkpoints written before this module optimised by hand count their steps under Lightning's automatic
+        # loop; carry the count over, or a resumed run would restart its global step (and log steps) at 0.
+        loop = checkpoint.get("loops", {}).get("fit_loop", {})
+        auto = loop.get("epoch_loop.automatic_optimization.optim_progress", {}).get("optimizer", {}).get("step")
+        manual = loop.get("epoch_loop.manual_optimization.optim_step_progress")
+        if auto and manual and manual["total"]["completed"] == 0 and auto["total"]["completed"] > 0:
+            manual["total"] = dict(auto["total"])
+            manual["current"] = dict(auto["current"])
+
     def transfer_batch_to_device(self, batch: Any, device: torch.device, dataloader_idx: int) -> Any:
-        return batch.to(device) if device.type != "cpu" else batch
+        if device.type == "cpu":
+            return batch
+        if isinstance(batch, list):
+            return [b if b.device == device else b.to(device) for b in batch]
+        return batch if batch.device == device else batch.to(device)
