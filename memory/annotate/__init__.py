@@ -1,4 +1,4 @@
-"""The annotation tool: a local web page to mark memory dependency pairs on demonstrations (issue 7).
+"""The annotation tool: a local web page to mark memory dependency pairs on demonstrations.
 
 ``python -m memory.annotate DATASET`` serves one dataset folder (memory core format, :mod:`memory.data`) on
 ``http://127.0.0.1:PORT/``. The page shows one demonstration at a time as a filmstrip of its frames with the action
