@@ -20,10 +20,10 @@ Format on disk (one folder, version 1)::
       annotations.json     optional side file of edits, merged on load (see below)
 
 The raw ``.bin`` files map straight into :class:`tensordict.MemoryMappedTensor` (copy-on-write), so a 25 GB Memory
-Gym dataset (84x84x3 frames, issue 6) is read lazily, batch by batch. Steps are stored flat with offsets and
+Gym dataset (84x84x3 frames) is read lazily, batch by batch. Steps are stored flat with offsets and
 lengths, so trajectories of any length cost no padding on disk.
 
-Editing pairs (the annotation tool, issue 7) never rewrites the big files: :func:`set_trajectory_pairs` writes the new
+Editing pairs (the annotation tool) never rewrites the big files: :func:`set_trajectory_pairs` writes the new
 pairs of one trajectory into ``annotations.json``, atomically (write a temporary file, ``fsync``, rename) and under
 an exclusive ``fcntl`` lock on ``annotations.lock``, so two writers cannot lose each other's edits and a crash leaves
 either the old or the new file. The loader merges it: a trajectory listed there takes its pairs from the side file
@@ -120,7 +120,7 @@ class TaskSpec:
             raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)}, got {self.recall!r}")
 
 
-# The tasks ``memory.fit --task`` accepts. Memory Gym (issue 6) adds its own with :func:`register_task`.
+# The tasks ``memory.fit --task`` accepts. Memory Gym adds its own with :func:`register_task`.
 TASKS: dict[str, TaskSpec] = {
     task: TaskSpec("envs.ltmb:expert_episode", "envs.ltmb:make_env", task, "minigrid")
     for task in ("hallway", "ordering", "counting")
@@ -150,7 +150,7 @@ def register_task(task: str, spec: TaskSpec) -> None:
     TASKS[task] = spec
 
 
-# Memory Gym (issue 6): 84x84 RGB frames through the Nature CNN. Registered here, beside LTMB, so that spawned
+# Memory Gym: 84x84 RGB frames through the Nature CNN. Registered here, beside LTMB, so that spawned
 # generation and rollout workers know the tasks too; envs.memorygym is only imported when a task is used.
 for _task in ("mortar-mayhem", "mystery-path", "searing-spotlights"):
     register_task(_task, TaskSpec("envs.memorygym:expert_episode", "envs.memorygym:make_env", _task, "nature",
@@ -850,7 +850,7 @@ def append_trajectory(
     seed: int = -1,
     success: bool = True,
 ) -> int:
-    """Append one trajectory to an existing dataset folder (a demonstration a person just recorded, issue 7).
+    """Append one trajectory to an existing dataset folder (a demonstration a person just recorded).
 
     The trajectory is validated as :meth:`DatasetWriter.add` validates it. Every array file is rewritten under a new
     name (the old content, then the new rows, hashed as written) and the atomic rewrite of ``manifest.json`` that
