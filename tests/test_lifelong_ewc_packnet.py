@@ -1,4 +1,4 @@
-"""oEWC, PackNet and L2 (issue 4): the Fisher against a hand computation, frozen weights that never move under Adam,
+"""oEWC, PackNet and L2: the Fisher against a hand computation, frozen weights that never move under Adam,
 PackNet's capacity accounting and CW20 slots, BB10-shaped runs, exact resume of strategy state and metrics,
 composition refusals, and the ewc penalty in the logged metrics of a real smoke run."""
 

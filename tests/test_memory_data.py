@@ -74,7 +74,7 @@ def test_round_trip_and_padded_batches(tmp_path):
 
 
 def test_frames_of_any_shape_fit(tmp_path):
-    """Memory Gym's 84x84 RGB frames (issue 6) use the same format."""
+    """Memory Gym's 84x84 RGB frames use the same format."""
     _write(tmp_path / "rgb", m=2, obs_shape=(84, 84, 3))
     ds = load_dataset(tmp_path / "rgb")
     assert ds.collate([0, 1])["observation"].shape[2:] == (84, 84, 3)
