@@ -2,10 +2,11 @@
 
 For each chapter it runs the smoke preset once without interruption (the reference, timed), draws N moments
 uniformly over the reference's wall time from ``--seed``, then runs the same command again and kills it at those
-moments, resuming it with ``--resume`` after every kill. A moment is a point on the reference's timeline: an
-attempt resumed from a checkpoint written ``t`` seconds into the reference is killed ``moment - t`` seconds after
-its own start-up ends (imports, data and model, until Lightning announces its Trainer), so the kills spread over the
-whole run rather than piling up in start-ups. The finished run must then match the reference exactly: the learner's weights in the
+moments, resuming it with ``--resume`` after every kill. A moment is a point on the reference's timeline of events
+(its own log lines and each epoch's checkpoint): an attempt is killed as long after the moment's last event as the
+moment was, counted from when the attempt reaches that event (a resumed one stands at its checkpoint's event once
+it has started up), or at once if it reaches a later event first. So the kills spread over the whole run rather than
+piling up in start-ups, and every kill lands on a machine faster or slower than the reference's. The finished run must then match the reference exactly: the learner's weights in the
 final checkpoint, the success matrix and ``metrics.json`` (timing fields and run-folder paths left out).
 
 Every kill is printed with where the run stood (the checkpoint's epoch and bucket, the run's last log line and the
@@ -43,7 +44,8 @@ def chapter_command(chapter: str, args: argparse.Namespace) -> list[str]:
         return ["-m", "lifelong.fit", "--strategy", args.strategy, "--tasks", args.tasks, "--preset", "smoke",
                 "--seed", str(args.run_seed), "--set", "trainer.progress_bar=false"]
     return ["-m", "memory.fit", "--task", "hallway", "--method", "attention-tuner", "--preset", "smoke",
-            "--seed", str(args.run_seed), "--set", "train.progress_bar=false", "--set", "data.workers=0"]
+            "--seed", str(args.run_seed), "--set", f"train.epochs={args.memory_epochs}",
+            "--set", "train.progress_bar=false", "--set", "data.workers=0"]
 
 
 def prepare_data(chapter: str, args: argparse.Namespace) -> None:
@@ -88,8 +90,12 @@ class Attempt:
         return next((t for t, line in self.lines if "GPU available" in line), None)
 
     def last_line(self) -> str:
+        """The run's own last log line, else Lightning's (e.g. its restore), else that nothing was printed yet."""
         own = [line for _, line in self.lines if line.startswith(("[", "memory.fit"))]
-        return own[-1] if own else "(no log line yet: starting up)"
+        if own:
+            return own[-1]
+        other = [line for _, line in self.lines if line.strip() and not line.startswith((" ", "\t"))]
+        return f"before its first own log line (last: {other[-1]})" if other else "starting up (nothing printed yet)"
 
     def wait(self, timeout: float | None = None) -> int:
         rc = self.proc.wait(timeout)
@@ -131,27 +137,79 @@ def newest_state_file(run: Path) -> str:
     return "no strategy file or logged step yet"
 
 
-def reference_run(chapter: str, args: argparse.Namespace, run: Path) -> tuple[float, dict[int, float], float]:
-    """The uninterrupted run: its wall time, when each epoch's ``last.ckpt`` appeared, and its start-up time."""
+def own_event(line: str, run: Path) -> str | None:
+    """A log line as a timeline event (the run's own lines and Lightning's end of fit), the run folder named <run>."""
+    if line.startswith(("[", "memory.fit")) or line.startswith("`Trainer.fit` stopped"):
+        return "log: " + line.replace(str(run), "<run>")
+    return None
+
+
+class Progress:
+    """Where an attempt stands on the reference's timeline: the last reference event it has reached, and when.
+
+    Events are the run's own log lines and each epoch's ``last.ckpt``; an attempt's event matches the first equal
+    reference event at or after the one it stands at (the run is deterministic, so its lines come in the same order).
+    """
+
+    def __init__(self, events: list[tuple[float, str]], run: Path, attempt: "Attempt", start: int,
+                 pending: bool) -> None:
+        self.events, self.run, self.attempt = events, run, attempt
+        self.at, self.since = start, None if pending else 0.0  # pending: reached at the end of the start-up
+        self.lines_read = 0
+        ckpt = run / "checkpoints" / "last.ckpt"
+        self.mtime = ckpt.stat().st_mtime if ckpt.is_file() else None  # the checkpoint it resumes from
+
+    def _reach(self, key: str) -> None:
+        for i in range(self.at, len(self.events)):
+            if self.events[i][1] == key:
+                if i > self.at or self.since is None:
+                    self.at, self.since = i, self.attempt.elapsed()
+                return
+
+    def update(self) -> None:
+        if self.since is None and self.attempt.started_up() is not None:
+            self.since = self.attempt.elapsed()
+        while self.lines_read < len(self.attempt.lines):
+            key = own_event(self.attempt.lines[self.lines_read][1], self.run)
+            self.lines_read += 1
+            if key and self.since is not None:
+                self._reach(key)
+        ckpt = self.run / "checkpoints" / "last.ckpt"
+        if ckpt.is_file() and ckpt.stat().st_mtime != self.mtime:
+            self.mtime = ckpt.stat().st_mtime
+            info = checkpoint_info(self.run)
+            if info and self.since is not None:
+                self._reach(f"checkpoint: epoch {info['epoch']}")
+
+
+def reference_run(chapter: str, args: argparse.Namespace, run: Path) -> tuple[float, list[tuple[float, str]]]:
+    """The uninterrupted run: its wall time and its events (log lines, each epoch's ``last.ckpt``) with their times."""
     attempt = Attempt([*chapter_command(chapter, args), "--run-dir", str(run)], run.with_suffix(".log"))
-    written: dict[int, float] = {}
-    seen_mtime = 0.0
+    checkpoints: list[tuple[float, str]] = []
+    mtime = None
     while attempt.proc.poll() is None:
         ckpt = run / "checkpoints" / "last.ckpt"
-        if ckpt.is_file() and ckpt.stat().st_mtime != seen_mtime:
-            seen_mtime = ckpt.stat().st_mtime
-            info = checkpoint_info(run)
-            written.setdefault(info["epoch"], attempt.elapsed())
-        time.sleep(0.1)
+        if ckpt.is_file() and ckpt.stat().st_mtime != mtime:
+            mtime = ckpt.stat().st_mtime
+            key = f"checkpoint: epoch {checkpoint_info(run)['epoch']}"
+            if key not in {k for _, k in checkpoints}:
+                checkpoints.append((attempt.elapsed(), key))
+        time.sleep(0.05)
     total = attempt.elapsed()
     if attempt.wait() != 0:
         raise SystemExit(f"kill_soak: the uninterrupted {chapter} run failed; see {run.with_suffix('.log')}")
-    return total, written, attempt.started_up() or 0.0
+    lines = [(t, key) for t, line in attempt.lines if (key := own_event(line, run))]
+    return total, sorted([(0.0, "start"), *lines, *checkpoints])
 
 
-def soak_run(chapter: str, args: argparse.Namespace, run: Path, moments: list[float], written: dict[int, float]
-             ) -> list[dict[str, Any]]:
-    """The killed run: one attempt per moment, each killed at it, then a last attempt to the end."""
+def soak_run(chapter: str, args: argparse.Namespace, run: Path, moments: list[float],
+             events: list[tuple[float, str]]) -> list[dict[str, Any]]:
+    """The killed run: one attempt per moment, each killed at it, then a last attempt to the end.
+
+    A moment ``m`` is anchored at the last reference event before it, ``m - t`` seconds after it: the attempt is
+    killed that long after it reaches that event, or at once when it reaches a later one first (so every kill lands
+    however fast the machine runs now). A resumed attempt stands at its checkpoint's event once it has started up.
+    """
     kills = []
     log = run.with_suffix(".log")
     for i, moment in enumerate([*moments, None]):
@@ -159,25 +217,26 @@ def soak_run(chapter: str, args: argparse.Namespace, run: Path, moments: list[fl
         argv = ["-m", chapter_command(chapter, args)[1], "--resume", str(run)] if resumed else \
             [*chapter_command(chapter, args), "--run-dir", str(run)]
         info = checkpoint_info(run) if resumed else None
-        at = written.get(info["epoch"], 0.0) if info else 0.0  # the reference moment this attempt starts from
+        start = next((j for j, (_, k) in enumerate(events) if info and k == f"checkpoint: epoch {info['epoch']}"), 0)
         attempt = Attempt(argv, log)
         if moment is None:
             rc = attempt.wait()
             if rc != 0:
                 raise SystemExit(f"kill_soak: the last {chapter} attempt exited {rc}; see {log}")
             break
-        def due() -> bool:
-            if info is None:  # from the start, like the reference
-                return attempt.elapsed() >= moment
-            up = attempt.started_up()
-            return up is not None and attempt.elapsed() >= up + moment - at
-
-        while attempt.proc.poll() is None and not due():
+        anchor = max(j for j, (t, _) in enumerate(events) if t <= moment)
+        delay = moment - events[anchor][0]
+        progress = Progress(events, run, attempt, start, pending=info is not None)
+        while attempt.proc.poll() is None:
+            progress.update()
+            if progress.since is not None and (progress.at > anchor or
+                                               (progress.at == anchor and attempt.elapsed() - progress.since >= delay)):
+                break
             time.sleep(0.02)
         if attempt.proc.poll() is not None:
             attempt.wait()
-            print(f"  kill {i + 1}/{len(moments)}: the run finished {attempt.elapsed():.1f} s into attempt {i + 1}, "
-                  f"before its moment; the remaining kills are skipped", flush=True)
+            print(f"  kill {i + 1}/{len(moments)}: the run ended by itself {attempt.elapsed():.1f} s into attempt "
+                  f"{i + 1}, before its moment; the remaining kills are skipped", flush=True)
             break
         os.kill(attempt.proc.pid, signal.SIGKILL)
         seconds = attempt.elapsed()
@@ -185,13 +244,12 @@ def soak_run(chapter: str, args: argparse.Namespace, run: Path, moments: list[fl
         state = checkpoint_info(run)
         where = (f"last.ckpt after epoch {state['epoch'] + 1} (step {state['step']}"
                  f"{', ' + state['bucket'] if 'bucket' in state else ''})" if state else "no last.ckpt yet")
-        kill = {"kill": i + 1, "moment": round(moment, 2), "seconds_into_attempt": round(seconds, 2),
-                "reference_moment_of_resume_point": round(at, 2),
-                "resumed_from": info, "checkpoint": state, "phase": attempt.last_line(),
-                "state": newest_state_file(run)}
+        kill = {"kill": i + 1, "moment": round(moment, 2), "anchor": events[anchor][1], "after_anchor": round(delay, 2),
+                "reached": events[progress.at][1], "seconds_into_attempt": round(seconds, 2), "resumed_from": info,
+                "checkpoint": state, "phase": attempt.last_line(), "state": newest_state_file(run)}
         kills.append(kill)
-        print(f"  kill {i + 1}/{len(moments)} at moment {moment:.1f} s, {seconds:.1f} s into attempt {i + 1}: "
-              f"{where}; {kill['phase']}; {kill['state']}", flush=True)
+        print(f"  kill {i + 1}/{len(moments)} at moment {moment:.1f} s ({delay:.1f} s after \"{events[anchor][1]}\"), "
+              f"{seconds:.1f} s into attempt {i + 1}: {where}; {kill['phase']}; {kill['state']}", flush=True)
     return kills
 
 
@@ -236,16 +294,19 @@ def soak(chapter: str, args: argparse.Namespace, work: Path) -> bool:
     print(f"[kill_soak] {chapter}: {' '.join(chapter_command(chapter, args)[1:])}", flush=True)
     prepare_data(chapter, args)
     ref, run = work / f"{chapter}-reference", work / f"{chapter}-killed"
-    total, written, startup = reference_run(chapter, args, ref)
+    total, events = reference_run(chapter, args, ref)
     rng = random.Random(f"{args.seed}-{chapter}")
-    moments = sorted(rng.uniform(0.0, total) for _ in range(args.kills))
-    print(f"[kill_soak] {chapter}: uninterrupted run {total:.1f} s (start-up {startup:.1f} s); kill moments "
+    end = events[-1][0]  # up to the run's last line: a kill after it could not land before the process exits
+    moments = sorted(rng.uniform(0.0, end) for _ in range(args.kills))
+    print(f"[kill_soak] {chapter}: uninterrupted run {total:.1f} s, {len(events)} events on its timeline; kill moments "
           f"(seed {args.seed}): {', '.join(f'{m:.1f}' for m in moments)}", flush=True)
-    kills = soak_run(chapter, args, run, moments, written)
+    kills = soak_run(chapter, args, run, moments, events)
     problems = compare(ref, run)
-    (work / f"{chapter}-kills.json").write_text(json.dumps({"seed": args.seed, "moments": moments, "kills": kills,
-                                                            "reference_seconds": total, "problems": problems},
-                                                           indent=2))
+    record = {"command": chapter_command(chapter, args)[1:], "kills_asked": args.kills, "seed": args.seed,
+              "moments": moments, "kills": kills, "reference_seconds": total, "problems": problems,
+              "seconds": time.time() - started}
+    # folder names relative to the work folder, so that the record can be kept with the results
+    (work / f"{chapter}-kills.json").write_text(json.dumps(record, indent=2).replace(str(work), "<work>"))
     verdict = "identical to the uninterrupted run" if not problems else "MISMATCH: " + "; ".join(problems)
     print(f"[kill_soak] {chapter}: {len(kills)} kills, resumed each time: {verdict} "
           f"({time.time() - started:.0f} s in all)", flush=True)
@@ -261,6 +322,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--strategy", default="tdgr,ewc", help="lifelong composition (default tdgr,ewc)")
     p.add_argument("--tasks", default="hammer,push-wall",
                    help="lifelong stream (default hammer,push-wall; a third task lengthens every attempt by half)")
+    p.add_argument("--memory-epochs", type=int, default=8,
+                   help="epochs of the memory run (default 8: the preset's 2 leave seconds of training on a timeline "
+                        "of start-up and evaluation)")
     p.add_argument("--run-seed", type=int, default=1, help="the runs' own --seed (default 1)")
     p.add_argument("--work-dir", default=None, help="where the run folders go (default a new temporary folder)")
     p.add_argument("--keep", action="store_true", help="keep the run folders when everything matches")
