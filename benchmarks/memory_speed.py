@@ -11,17 +11,22 @@ Batches are Minigrid-like trajectories, either all full length (both do the same
 ``[T/4, T]`` padded to ``T`` (ours embeds the real steps only). Tokens/s counts real tokens (2 per real step).
 
 Rollout compares ``step()`` with the cache against re-running ``forward()`` on the whole history at every step, for a
-batch of episodes stepped together (model only, no simulator).
+batch of episodes stepped together (model only, no simulator), both under ``torch.inference_mode`` as rollouts run.
+
+On a shared machine give it one thread (``--threads 1``): a two-thread OpenMP pool beside other jobs makes every
+small operation wait for a descheduled thread, which hits the cached step (many small operations) far harder than
+recomputation and so says more about the neighbours than about the cache.
 
 Usage::
 
-    python benchmarks/memory_speed.py                 # small size, 2 threads
-    python benchmarks/memory_speed.py --size paper    # the thesis' size (slow on a CPU)
+    python benchmarks/memory_speed.py                                  # small size, torch's threads
+    python benchmarks/memory_speed.py --size paper --parts rollout --threads 1   # the thesis' size, rollouts only
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -133,14 +138,14 @@ def bench_training(size, B, T, iters, padded):
     return {k: tokens / v for k, v in seconds.items()}
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def bench_rollout(size, B, T, iters):
     torch.manual_seed(0)
     model = build_model("minigrid", num_actions=NUM_ACTIONS, **SIZES[size]).eval()
     obs, _, _, _ = make_batch(B, T, padded=False)
 
     def cached():
-        cache = model.init_cache(B)
+        cache = model.init_cache(B, max_steps=T)
         action = None
         for t in range(T):
             action = model.step(obs[:, t], cache, prev_action=action).argmax(-1)
@@ -163,17 +168,21 @@ def main() -> None:
     parser.add_argument("--iters", type=int, default=5, help="timed optimiser steps per variant (median)")
     parser.add_argument("--rollout-batch", type=int, default=16)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads())
+    parser.add_argument("--parts", choices=("all", "training", "rollout"), default="all")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"size={args.size} {SIZES[args.size]} batch={args.batch} T={args.steps} threads={args.threads}")
+    print(f"size={args.size} {SIZES[args.size]} batch={args.batch} T={args.steps} threads={args.threads} "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
-    for padded in (False, True):
+    for padded in (False, True) if args.parts != "rollout" else ():
         r = bench_training(args.size, args.batch, args.steps, args.iters, padded)
         label = "padded lengths U[T/4,T]" if padded else "full-length batch"
         print(f"training, {label}: real tokens/s")
         for k, v in r.items():
             print(f"  {k:11s} {v:10.0f}   ratio to raw {v / r['raw']:.2f}")
 
+    if args.parts == "training":
+        return
     r = bench_rollout(args.size, args.rollout_batch, args.steps, max(1, args.iters // 2))
     print(f"rollout, {args.rollout_batch} episodes x {args.steps} steps: steps/s")
     print(f"  cache       {r['cache']:10.0f}")

@@ -37,18 +37,20 @@ AttentionHook = Callable[["CausalSelfAttention", dict[int, Tensor]], None]
 class LayerKV:
     """Keys and values one attention layer has seen so far, ``[B, H, capacity, d_head]``, filled up to ``length``.
 
-    Storage grows by doubling, so appending one token is amortised O(1) copies.
+    Storage is allocated once for ``capacity`` tokens when that is known (a rollout's longest episode) and grows
+    by doubling past it, so appending one token is amortised O(1) copies either way.
     """
 
     k: Tensor | None = None
     v: Tensor | None = None
     length: int = 0
+    capacity: int = 0
 
     def append(self, k: Tensor, v: Tensor) -> tuple[Tensor, Tensor]:
         """Append ``[B, H, L, d_head]`` keys and values; return views of everything stored so far."""
         n = k.shape[2]
         if self.k is None:
-            cap = max(16, n)
+            cap = max(16, n, self.capacity)
             self.k = k.new_empty(*k.shape[:2], cap, k.shape[3])
             self.v = v.new_empty(*v.shape[:2], cap, v.shape[3])
         elif self.length + n > self.k.shape[2]:
@@ -85,7 +87,8 @@ class CausalSelfAttention(nn.Module):
     Shapes:
         ``forward(x [B, L, d_model], cache: LayerKV | None) -> [B, L, d_model]``. Without a cache the ``L`` tokens
         attend causally among themselves; with one they are appended after the cached tokens and attend to those and
-        causally to each other.
+        causally to each other. ``last_only=True`` returns ``[B, 1, d_model]``, the last token's output alone
+        (every token's keys and values are still computed and cached).
     """
 
     def __init__(self, d_model: int, n_heads: int) -> None:
@@ -124,11 +127,13 @@ class CausalSelfAttention(nn.Module):
         self._attention_hooks[handle.id] = (heads, hook)
         return handle
 
-    def forward(self, x: Tensor, cache: LayerKV | None = None) -> Tensor:
+    def forward(self, x: Tensor, cache: LayerKV | None = None, *, last_only: bool = False) -> Tensor:
         B, L, _ = x.shape
         q, k, v = self.in_proj(x).view(B, L, 3, self.n_heads, self.d_head).permute(2, 0, 3, 1, 4).unbind(0)
         if cache is not None:
             k, v = cache.append(k, v)
+        if last_only:  # the last token sees every key: no mask
+            q, L = q[:, :, -1:], 1
         S = k.shape[2]
         if S == L:
             out = F.scaled_dot_product_attention(q, k, v, is_causal=True)

@@ -6,6 +6,8 @@ it on the real (unpadded) steps only. The layer names (``cnn``, ``fc``, ``mlp``)
 
 from __future__ import annotations
 
+from typing import Literal
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -74,15 +76,23 @@ class NatureCNN(nn.Module):
     Args:
         d_model: output width.
         frame_size: the frames' height and width (at least 36, the convolutions' reach).
+        memory_format: the convolutions' layout, the same numbers up to float rounding: ``"input"`` takes the
+            frames as they come (HWC frames permuted to NCHW are channels-last in memory) with NCHW weights,
+            ``"contiguous"`` copies the frames to NCHW first, ``"channels_last"`` keeps frames and weights
+            channels-last (``benchmarks/cnn_speed.py`` measures them).
 
     Examples:
         >>> NatureCNN(d_model=16)(torch.zeros(2, 84, 84, 3, dtype=torch.uint8)).shape
         torch.Size([2, 16])
     """
 
-    def __init__(self, d_model: int = 512, frame_size: int = 84) -> None:
+    def __init__(self, d_model: int = 512, frame_size: int = 84,
+                 memory_format: Literal["input", "contiguous", "channels_last"] = "input") -> None:
         super().__init__()
+        if memory_format not in ("input", "contiguous", "channels_last"):
+            raise ValueError(f"memory_format must be 'input', 'contiguous' or 'channels_last', got {memory_format!r}")
         self.frame_size = int(frame_size)
+        self.memory_format = memory_format
         self.cnn = nn.Sequential(
             nn.Conv2d(3, 32, kernel_size=8, stride=4),
             nn.ReLU(),
@@ -97,6 +107,8 @@ class NatureCNN(nn.Module):
         except RuntimeError as err:  # a frame smaller than the convolutions' reach
             raise ValueError(f"NatureCNN needs frames of at least 36x36 pixels, got frame_size={frame_size!r}") from err
         self.fc = nn.Sequential(nn.Linear(features, d_model), nn.Tanh())
+        if memory_format == "channels_last":
+            self.cnn.to(memory_format=torch.channels_last)
 
     def forward(self, obs: Tensor) -> Tensor:
         """Args: obs ``[N, S, S, 3]``, S = ``frame_size`` (uint8 0..255, or float in [0, 1]). Returns ``[N, d_model]``."""
@@ -104,6 +116,10 @@ class NatureCNN(nn.Module):
         if obs.shape[-3:] != (s, s, 3):
             raise ValueError(f"NatureCNN expects [N, {s}, {s}, 3] HWC frames, got {tuple(obs.shape)}")
         x = obs.permute(0, 3, 1, 2)
+        if self.memory_format == "contiguous":
+            x = x.contiguous()
+        elif self.memory_format == "channels_last":
+            x = x.contiguous(memory_format=torch.channels_last)
         x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
         return self.fc(self.cnn(x).flatten(1))
 

@@ -79,8 +79,10 @@ class TransformerLayer(nn.Module):
         )
         self.norm2 = nn.LayerNorm(d_model)
 
-    def forward(self, x: Tensor, cache: LayerKV | None = None) -> Tensor:
-        x = self.norm1(x + self.self_attention(x, cache))
+    def forward(self, x: Tensor, cache: LayerKV | None = None, *, last_only: bool = False) -> Tensor:
+        """``[B, L, d_model]`` -> ``[B, L, d_model]`` (``[B, 1, d_model]``, the last token's, with ``last_only``)."""
+        h = self.self_attention(x, cache, last_only=last_only)
+        x = self.norm1((x[:, -1:] if last_only else x) + h)
         return self.norm2(x + self.feedforward(x))
 
 
@@ -156,9 +158,18 @@ class MemoryTransformer(nn.Module):
             x = layer(x)
         return self.output(x[:, 0::2])
 
-    def init_cache(self, batch_size: int) -> KVCache:
-        """An empty cache for ``batch_size`` episodes that will be stepped together with :meth:`step`."""
-        return KVCache(layers=[LayerKV() for _ in self.layers], batch_size=batch_size)
+    def init_cache(self, batch_size: int, *, max_steps: int | None = None) -> KVCache:
+        """An empty cache for ``batch_size`` episodes that will be stepped together with :meth:`step`.
+
+        ``max_steps`` (the longest episode, at most the model's ``max_steps``) sizes its storage once, where that
+        takes at most 256 MB; past it, or without it, storage grows by doubling.
+        """
+        capacity = 0
+        if max_steps is not None:
+            tokens = 2 * min(int(max_steps), self.max_steps)
+            if 2 * self.n_layers * batch_size * tokens * self.d_model * 4 <= 256 << 20:
+                capacity = tokens
+        return KVCache(layers=[LayerKV(capacity=capacity) for _ in self.layers], batch_size=batch_size)
 
     def step(self, obs_t: Tensor, cache: KVCache, prev_action: Tensor | None = None) -> Tensor:
         """Incremental decoding: append ``a_{t-1}`` (when given) and ``o_t`` to the cache; return logits of ``a_t``.
@@ -187,8 +198,10 @@ class MemoryTransformer(nn.Module):
         if prev_action is not None:
             tokens.insert(0, self.action_embedder(prev_action) + pe[t - 1])
         x = self._tokens(torch.stack(tokens, dim=1))
-        for layer, kv in zip(self.layers, cache.layers):
-            x = layer(x, kv)
+        last = len(self.layers) - 1
+        for i, (layer, kv) in enumerate(zip(self.layers, cache.layers)):
+            # a_{t-1}'s output after the last layer feeds nothing (later tokens read only the cached keys/values)
+            x = layer(x, kv, last_only=i == last)
         cache.steps = t + 1
         return self.output(x[:, -1])
 
@@ -203,9 +216,11 @@ def build_model(kind: Literal["minigrid", "nature"], *, num_actions: int, obs_sh
         obs_shape: one observation's shape (a dataset's ``obs_shape``); None for the kind's usual one. The Nature CNN
             takes any square RGB frame of at least 36 pixels (Memory Gym's ``frame_size=42``).
         **sizes: keyword arguments of :class:`MemoryTransformer` (``d_model``, ``n_layers``, ``n_heads``, ``d_ff``,
-            ``dropout``, ``max_steps``).
+            ``dropout``, ``max_steps``), and for ``"nature"`` ``cnn_memory_format`` (:class:`NatureCNN`'s
+            ``memory_format``; ``benchmarks/cnn_speed.py`` measures the choices).
     """
     d_model = sizes.get("d_model", 512)
+    memory_format = sizes.pop("cnn_memory_format", "input")
     if kind == "minigrid":
         if obs_shape is not None and tuple(obs_shape) != (7, 7, 3):
             raise ValueError(f"the minigrid embedder takes (7, 7, 3) observations, got obs_shape={tuple(obs_shape)}")
@@ -214,7 +229,7 @@ def build_model(kind: Literal["minigrid", "nature"], *, num_actions: int, obs_sh
         shape = (84, 84, 3) if obs_shape is None else tuple(int(s) for s in obs_shape)
         if len(shape) != 3 or shape[0] != shape[1] or shape[2] != 3:
             raise ValueError(f"the nature embedder takes square RGB frames [S, S, 3], got obs_shape={shape}")
-        embedder = NatureCNN(d_model, frame_size=shape[0])
+        embedder = NatureCNN(d_model, frame_size=shape[0], memory_format=memory_format)
     else:
         raise ValueError(f"kind must be one of ['minigrid', 'nature'], got {kind!r}")
     return MemoryTransformer(obs_embedder=embedder, num_actions=num_actions, **sizes)

@@ -38,7 +38,23 @@ def eval_seeds(run_seed: int, trials: int) -> list[int]:
     return [EVAL_SEED_BASE + int(run_seed) * SEED_STRIDE + k for k in range(trials)]
 
 
-@torch.no_grad()
+def _reset_all(envs: Sequence[Any], seeds: Sequence[int]) -> list[np.ndarray]:
+    if all(hasattr(env, "reset_async") for env in envs):  # env processes reset side by side
+        for env, seed in zip(envs, seeds):
+            env.reset_async(seed=int(seed))
+        return [env.reset_wait()[0] for env in envs]
+    return [env.reset(seed=int(seed))[0] for env, seed in zip(envs, seeds)]
+
+
+def _step_all(envs: Sequence[Any], actions: Sequence[int]) -> list[tuple]:
+    if all(hasattr(env, "step_async") for env in envs):  # env processes step side by side
+        for env, a in zip(envs, actions):
+            env.step_async(a)
+        return [env.step_wait() for env in envs]
+    return [env.step(a) for env, a in zip(envs, actions)]
+
+
+@torch.inference_mode()
 def run_wave(
     model: torch.nn.Module,
     envs: Sequence[Any],
@@ -47,6 +63,9 @@ def run_wave(
     device: torch.device | str = "cpu",
 ) -> list[tuple[int, bool, int]]:
     """Run one episode per env, all in lock step, with greedy actions and the KV cache.
+
+    Envs that live in processes of their own (``step_async``/``step_wait``, Memory Gym's) are sent every action of
+    a step before any answer is read, so they step side by side.
 
     Args:
         model: a :class:`memory.model.MemoryTransformer` (put in eval mode here).
@@ -60,21 +79,24 @@ def run_wave(
     """
     model.eval()
     n = len(seeds)
-    obs = [envs[i].reset(seed=int(seeds[i]))[0] for i in range(n)]
+    obs = _reset_all(envs[:n], seeds)
     alive = list(range(n))  # env indices still running, in cache row order
     success = [False] * n
     steps = [0] * n
-    cache = model.init_cache(n)
-    prev: torch.Tensor | None = None
     max_steps = int(getattr(model, "max_steps", 1 << 30))
+    bounds = [getattr(env, "max_steps", None) for env in envs[:n]]
+    longest = max(bounds) if all(isinstance(b, int) for b in bounds) else max_steps
+    cache = model.init_cache(n, max_steps=min(longest, max_steps))
+    prev: torch.Tensor | None = None
     while alive:
         if cache.steps >= max_steps:
             break
         batch = torch.as_tensor(np.stack([obs[i] for i in alive]), device=device)
         actions = model.step(batch, cache, prev).argmax(-1)
         keep = []
-        for row, i in enumerate(alive):
-            o, _, terminated, truncated, info = envs[i].step(int(actions[row]))
+        # One read of the actions for the whole wave (per element it would be a device sync each on a GPU).
+        for row, (i, (o, _, terminated, truncated, info)) in enumerate(
+                zip(alive, _step_all([envs[i] for i in alive], actions.tolist()))):
             steps[i] += 1
             obs[i] = o
             if terminated or truncated:
@@ -88,6 +110,12 @@ def run_wave(
             alive = [alive[row] for row in keep]
         prev = actions
     return [(int(seeds[i]), success[i], steps[i]) for i in range(n)]
+
+
+def close_envs(envs: list[Any]) -> None:
+    """Close and forget the envs an :func:`evaluate` call kept in ``envs``."""
+    while envs:
+        envs.pop().close()
 
 
 # Worker state, set once per process by _init_worker.
@@ -124,6 +152,7 @@ def evaluate(
     wave: int = 64,
     progress: bool = False,
     model: torch.nn.Module | None = None,
+    envs: list[Any] | None = None,
 ) -> dict[str, Any]:
     """Success rate over ``len(seeds)`` trials.
 
@@ -137,6 +166,9 @@ def evaluate(
         wave: episodes stepped together per worker.
         progress: show a tqdm bar over trials.
         model: for ``workers=0``, the model to use as is (e.g. on a GPU).
+        envs: for ``workers=0``, a list to take the envs from and to keep the ones built here in, for the next
+            call (the caller closes them: :func:`close_envs`); None builds them here and closes them at the end.
+            A Memory Gym env is a process of its own, whose start costs far more than its episode.
 
     Returns:
         ``{"success_rate", "trials", "successes", "mean_steps", "failed_seeds" (first 20)}``.
@@ -164,7 +196,10 @@ def evaluate(
                 model.load_state_dict(state_dict)
             device = next(model.parameters()).device
             was_training = model.training
-            envs = [make_task_env(task, **env_kwargs) for _ in range(size)]
+            kept = envs is not None
+            envs = envs if kept else []
+            while len(envs) < size:
+                envs.append(make_task_env(task, **env_kwargs))
             try:
                 for chunk in chunks:
                     results.extend(run_wave(model, envs[: len(chunk)], chunk, device=device))
@@ -172,8 +207,8 @@ def evaluate(
                         bar.update(len(chunk))
             finally:
                 model.train(was_training)
-                for env in envs:
-                    env.close()
+                if not kept:
+                    close_envs(envs)
         else:
             state = {k: v.detach().cpu() for k, v in state_dict.items()}
             ctx = multiprocessing.get_context("spawn")
@@ -197,4 +232,4 @@ def evaluate(
     }
 
 
-__all__ = ["eval_seeds", "evaluate", "run_wave"]
+__all__ = ["close_envs", "eval_seeds", "evaluate", "run_wave"]

@@ -140,8 +140,9 @@ def test_a_needed_file_that_is_gone_is_refused_not_restarted_from_scratch(tmp_pa
 
 
 # -- lifelong: a t-DGR run killed during its second bucket's generator training -----------------------------------
-LIFELONG = ["--strategy", "tdgr", "--set", "train.epochs_per_bucket=2",
-            "--set", "strategy_options.tdgr.generator_ckpt_every=10"]
+# one rollout worker and no replay-quality probe: only the time of the four runs is cut, not a code path they test
+LIFELONG = ["--strategy", "tdgr", "--set", "train.epochs_per_bucket=2", "--set", "eval.workers=1",
+            "--set", "strategy_options.tdgr.generator_ckpt_every=10", "--set", "strategy_options.tdgr.quality_demos=0"]
 
 
 @pytest.fixture(scope="module")

@@ -102,10 +102,42 @@ class RemoteMemoryGymEnv(gymnasium.Env):
 
     def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         """Advance one step (see :meth:`LocalMemoryGymEnv.step`)."""
+        self.step_async(action)
+        return self.step_wait()
+
+    # Split calls, as gymnasium's AsyncVectorEnv has them: a caller with many envs sends every request first and
+    # then collects the answers, so that the env processes step side by side instead of one after another.
+    def reset_async(self, *, seed: int | None = None) -> None:
+        """Send a reset (answered by :meth:`reset_wait`)."""
+        super().reset(seed=seed)
+        self._request("reset", seed)
+
+    def reset_wait(self) -> tuple[np.ndarray, dict]:
+        """The answer to :meth:`reset_async`."""
+        return self._answer("reset")
+
+    def step_async(self, action: int) -> None:
+        """Send a step (answered by :meth:`step_wait`)."""
         a = int(action)
         if not 0 <= a < self.action_space.n:
             raise ValueError(f"{self.task} action {action!r} not in [0, {self.action_space.n})")
-        return self._call("step", a)
+        self._request("step", a)
+
+    def step_wait(self) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """The answer to :meth:`step_async`."""
+        return self._answer("step")
+
+    def _request(self, command: str, *args: Any) -> None:
+        while self._pending:
+            self._receive(self._pending.pop(0))
+        self._send(command, *args)
+        self._pending = [command]
+
+    def _answer(self, command: str) -> Any:
+        if self._pending != [command]:
+            raise RuntimeError(f"{command}_wait without a {command}_async before it (pending: {self._pending})")
+        self._pending = []
+        return self._receive(command)
 
     @property
     def pid(self) -> int | None:

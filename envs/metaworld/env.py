@@ -22,6 +22,7 @@ from typing import Any, Literal
 import gymnasium as gym
 import mujoco
 import numpy as np
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
 from envs.metaworld.benchmarks import canonical_task
@@ -105,7 +106,7 @@ class MetaWorldEnv(gym.Env):
             self.action_space.seed(int(seed))
         # Clear solver warm-starts and contacts so an episode does not depend on the one before it.
         mujoco.mj_resetData(self._env.model, self._env.data)
-        obs, info = self._env.reset()
+        obs, info = _reset_settling_once(self._env)
         return obs.astype(np.float32), info
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
@@ -120,6 +121,32 @@ class MetaWorldEnv(gym.Env):
     def __reduce__(self) -> tuple:
         # MuJoCo state does not pickle; a copy is a fresh simulator of the same task (call reset(seed=...)).
         return (_rebuild, (self.task, self.max_episode_steps))
+
+
+def _reset_settling_once(env: Any) -> tuple[np.ndarray, dict]:
+    """``SawyerXYZEnv.reset`` (Meta-World 3.1), with its first ``reset_model`` call's hand settling skipped.
+
+    Meta-World's reset runs ``reset_model`` twice: once itself, then again inside gymnasium's ``MujocoEnv.reset``
+    after ``mj_resetData`` has thrown the simulator state of the first away. Each call draws the episode's random
+    positions and settles the hand for 50 simulator steps; only the second call's state is kept, but the first
+    call's draws move the random generator, so it must still run. Its settling is most of a reset (about 12 of
+    23 ms on a core) and is skipped here; the episodes are bit-identical (checked over every v3 task in the tests).
+    """
+    def settle_nothing(*args: Any, **kwargs: Any) -> None:
+        # What the rest of the first reset_model reads (frames of bodies, the hand's position) without the steps.
+        mujoco.mj_forward(env.model, env.data)
+        env.init_tcp = env.tcp_center
+
+    env.curr_path_length = 0
+    env._reset_hand = settle_nothing
+    try:
+        env.reset_model()
+    finally:
+        del env._reset_hand
+    obs, info = MujocoEnv.reset(env)
+    env._prev_obs = obs[:18].copy()
+    obs[18:36] = env._prev_obs
+    return obs.astype(np.float64), info
 
 
 def _rebuild(task: str, max_episode_steps: int) -> MetaWorldEnv:

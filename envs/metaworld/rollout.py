@@ -20,11 +20,12 @@ Examples:
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import os
 import weakref
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 import numpy as np
 import torch
@@ -73,6 +74,25 @@ def merge_shards(results: Sequence[np.ndarray]) -> np.ndarray:
     return merged
 
 
+# Thread pools of the numeric libraries; a worker runs one simulator at a time, so one thread each.
+_THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _one_thread_children() -> Iterator[None]:
+    # A spawned child reads these when it loads numpy; setting them in the child itself comes too late.
+    saved = {k: os.environ.get(k) for k in _THREAD_VARS}
+    os.environ.update({k: "1" for k in _THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _shutdown(processes: list, conns: list) -> None:
     for conn in conns:
         try:
@@ -108,13 +128,14 @@ class EvalPool:
         self.envs_per_task = envs_per_task
         ctx = mp.get_context(start_method)
         self._conns, self._processes = [], []
-        for i in range(self.workers):
-            parent, child = ctx.Pipe()
-            p = ctx.Process(target=eval_worker, args=(child,), daemon=True, name=f"metaworld-eval-{i}")
-            p.start()
-            child.close()
-            self._conns.append(parent)
-            self._processes.append(p)
+        with _one_thread_children():
+            for i in range(self.workers):
+                parent, child = ctx.Pipe()
+                p = ctx.Process(target=eval_worker, args=(child,), daemon=True, name=f"metaworld-eval-{i}")
+                p.start()
+                child.close()
+                self._conns.append(parent)
+                self._processes.append(p)
         self._finalizer = weakref.finalize(self, _shutdown, self._processes, self._conns)
 
     def __enter__(self) -> EvalPool:
