@@ -104,6 +104,7 @@ class TunerConfig:
     normalise: Literal["causal", "square"] = "square"  # the thesis scale (memory/loss.py)
     rows: Literal["all", "obs"] = "all"
     split_mode: Literal["interleave", "contiguous"] = "interleave"
+    recall: Literal["observations", "tokens"] | None = None  # None: the task's own (memory/tokens.py, recall)
 
 
 @dataclass
@@ -531,7 +532,7 @@ def plot_sample(module, ds, indices, cfg: MemoryConfig, folder: Path) -> Path:
     batch = ds.collate([i])
     maps = module.attention_maps(batch.to(module.device))
     length = int(ds.lengths[i])
-    expert = expert_of(ds.pairs_of(i), length, self_pairs=cfg.tuner.self_pairs)
+    expert = expert_of(ds.pairs_of(i), length, self_pairs=cfg.tuner.self_pairs, recall=cfg.tuner.recall or ds.recall)
     title = f"{cfg.task}, {cfg.method} (lam {cfg.tuner.lam:g}), seed {cfg.seed}: trajectory {i}, {length} steps"
     return plot_attention({k: v[0] for k, v in maps.items()}, expert, length=length,
                           path=folder / "attention.png", title=title)

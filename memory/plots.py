@@ -201,11 +201,12 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def expert_of(pairs: Tensor, length: int, *, self_pairs: bool) -> Tensor:
-    """The E that is drawn: :func:`memory.tokens.expert_matrix` of one trajectory."""
+def expert_of(pairs: Tensor, length: int, *, self_pairs: bool, recall: str = "observations") -> Tensor:
+    """The E that is drawn: :func:`memory.tokens.expert_matrix` of one trajectory (``recall`` as there)."""
     from memory.tokens import expert_matrix
 
-    return expert_matrix(torch.as_tensor(pairs, dtype=torch.long).reshape(-1, 2), int(length), self_pairs=self_pairs)
+    return expert_matrix(torch.as_tensor(pairs, dtype=torch.long).reshape(-1, 2), int(length), self_pairs=self_pairs,
+                         recall=recall)
 
 
 __all__ = ["expert_of", "plot_attention", "plot_curves", "read_curves"]

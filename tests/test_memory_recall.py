@@ -138,3 +138,23 @@ def test_searing_spotlights_small_tunes_one_head_and_the_split_stays_available()
     split = build_config(task="searing-spotlights", method="attention-tuner", preset="small",
                          overrides=["model.n_heads=4", "tuner.heads=split"])
     assert (split.tuner.heads, split.model.n_heads) == ("split", 4)
+
+
+def test_the_recall_mapping_is_a_config_key_and_what_is_drawn_follows_it():
+    from memory.annotate.frames import expert_preview
+    from memory.fit import ConfigError
+    from memory.plots import expert_of
+
+    assert build_config(task="searing-spotlights", method="attention-tuner", preset="smoke").tuner.recall is None
+    cfg = build_config(task="hallway", method="attention-tuner", preset="smoke", overrides=["tuner.recall=tokens"])
+    assert cfg.tuner.recall == "tokens"
+    assert AttentionTunerConfig(**{k: getattr(cfg.tuner, k) for k in ("lam", "recall")}).recall_of(None) == "tokens"
+    with pytest.raises(ConfigError, match="tuner.recall"):
+        build_config(task="hallway", method="attention-tuner", preset="smoke", overrides=["tuner.recall=actions"])
+    pairs = _all_previous(4)
+    drawn = expert_of(pairs, 4, self_pairs=False, recall="tokens")
+    _assert_all_previous_tokens(drawn, 4)
+    assert not expert_of(pairs, 4, self_pairs=False)[:, 1::2].any()
+    preview = expert_preview(pairs.tolist(), 4, recall="tokens")
+    assert sorted(map(tuple, preview["ones"])) == sorted(map(tuple, drawn.nonzero().tolist()))
+    assert preview["recall"] == "tokens" and any(col % 2 for _, col in preview["ones"])

@@ -160,7 +160,7 @@ def create_app(store: AnnotationStore, *, frame_kind: str | None = None, allowed
             "pairs": pairs or [],
             "annotated": pairs is not None,
             "version": pairs_version(pairs),
-            "expert": frames.expert_preview(pairs, length),
+            "expert": frames.expert_preview(pairs, length, recall=store.ds.recall),
             "annotation_seconds": store.annotation_seconds(i),
             "seed": int(store.ds.seeds[i]),
             "success": bool(store.ds.success[i]),

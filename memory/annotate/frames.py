@@ -92,20 +92,22 @@ def action_names(task: str, num_actions: int, manifest: dict[str, Any]) -> list[
     return [str(a) for a in range(num_actions)]
 
 
-def expert_preview(pairs: Sequence[Sequence[int]] | None, length: int, *, self_pairs: bool = False) -> dict[str, Any]:
+def expert_preview(pairs: Sequence[Sequence[int]] | None, length: int, *, self_pairs: bool = False,
+                   recall: str = "observations") -> dict[str, Any]:
     """The expert attention matrix E of one demonstration, in the form the page draws.
 
     Args:
         pairs: its pairs (``None``: unannotated, E is all zeros).
         length: its number of steps ``T``.
-        self_pairs: as :func:`memory.tokens.expert_matrix`.
+        self_pairs, recall: as :func:`memory.tokens.expert_matrix` (the dataset's task gives ``recall``:
+            :attr:`memory.data.TaskSpec.recall`).
 
     Returns:
         ``size`` (2T tokens), ``ones`` (the ``[row, col]`` entries of E that are 1: query row, key column),
         ``token_step`` and ``token_kind`` (``"o"`` or ``"a"``) of every token position.
     """
     table = torch.as_tensor(pairs if pairs else np.zeros((0, 2)), dtype=torch.long).reshape(-1, 2)
-    E = tokens.expert_matrix(table, length, self_pairs=self_pairs)
+    E = tokens.expert_matrix(table, length, self_pairs=self_pairs, recall=recall)
     positions = torch.arange(E.shape[0])
     steps = tokens.timestep_of(positions)
     kinds = ["o" if int(tokens.obs_position(int(t))) == int(k) else "a" for k, t in zip(positions, steps)]
@@ -115,4 +117,5 @@ def expert_preview(pairs: Sequence[Sequence[int]] | None, length: int, *, self_p
         "token_step": steps.tolist(),
         "token_kind": kinds,
         "self_pairs": bool(self_pairs),
+        "recall": recall,
     }
