@@ -50,7 +50,7 @@ class LayerKV:
         """Append ``[B, H, L, d_head]`` keys and values; return views of everything stored so far."""
         n = k.shape[2]
         if self.k is None:
-            cap = max(16, n, self.capacity)
+            cap = self.capacity if self.capacity >= n else max(16, n)
             self.k = k.new_empty(*k.shape[:2], cap, k.shape[3])
             self.v = v.new_empty(*v.shape[:2], cap, v.shape[3])
         elif self.length + n > self.k.shape[2]:
@@ -69,6 +69,16 @@ class LayerKV:
         """Keep only the batch rows in ``index`` (e.g. drop finished episodes)."""
         if self.k is not None:
             self.k, self.v = self.k[index], self.v[index]
+
+    def keep(self, index: Tensor) -> None:
+        """Keep only the cached tokens at ``index`` (``[B, n]`` positions per row, in order); evict the rest."""
+        if self.k is None:
+            return
+        n = index.shape[1]
+        idx = index[:, None, :, None].expand(-1, self.k.shape[1], -1, self.k.shape[3])
+        self.k[:, :, :n] = self.k[:, :, : self.length].gather(2, idx)
+        self.v[:, :, :n] = self.v[:, :, : self.length].gather(2, idx)
+        self.length = n
 
 
 def _causal_mask(n_query: int, n_key: int, device) -> Tensor:

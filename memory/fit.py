@@ -139,6 +139,12 @@ class EvalConfig:
     wave: int = 64
     every_n_epochs: int = 0  # also a quick in-process success estimate during training (0: off)
     trials_during_training: int = 100
+    # A bounded key-value cache for the rollouts (memory/cache.py); cache_tokens None keeps every token (the thesis).
+    cache_tokens: int | None = None
+    cache_policy: str = "attention"  # attention | recency
+    cache_window: int | None = None  # recent tokens always kept (default cache_tokens // 2)
+    cache_heads: str = "tuned"  # tuned: the tuned head, (tuner.layers[0], tuner.head) | all: every head's mean
+    cache_score: str = "max"  # max | sum of the attention a token has received
 
 
 @dataclass
@@ -186,10 +192,32 @@ class MemoryConfig:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is {self.model.n_layers}")
         if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
             raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is {self.model.n_heads}")
+        try:  # the policy keys are checked with or without a budget
+            cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
+        except ValueError as err:
+            raise ConfigError(f"config key 'eval.cache_*': {err}") from None
         if self.train.select == "val-loss" and not self.data.val_fraction > 0:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
                               "'data.val_fraction' is 0")
         self.epochs()
+
+
+def cache_budget(cfg: MemoryConfig, tokens: int | None | str = "config", policy: str | None = None):
+    """The rollouts' :class:`memory.cache.CacheBudget` from ``eval.cache_*`` (None: every token is kept).
+
+    ``tokens`` and ``policy`` replace the config's (``memory.evaluate`` sweeps them over one trained run).
+    """
+    from memory.cache import CacheBudget
+
+    e = cfg.eval
+    tokens = e.cache_tokens if tokens == "config" else tokens
+    if tokens is None:
+        return None
+    if e.cache_heads not in ("tuned", "all"):
+        raise ValueError(f"cache heads must be 'tuned' or 'all', got {e.cache_heads!r}")
+    heads = "all" if e.cache_heads == "all" else ((cfg.tuner.layers[0] if cfg.tuner.layers else 0, cfg.tuner.head),)
+    return CacheBudget(tokens=tokens, policy=policy or e.cache_policy, window=e.cache_window, heads=heads,
+                       score=e.cache_score)
 
 
 def _get(obj: Any, dotted: str) -> Any:
@@ -467,7 +495,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     model = module.model.cpu() if cfg.eval.workers != 0 else module.model
     result = evaluate(spec, model.state_dict(), task=cfg.task, env_kwargs=cfg.data.env_kwargs,
                       seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers, wave=cfg.eval.wave,
-                      progress=interactive, model=model)
+                      progress=interactive, model=model, budget=cache_budget(cfg))
     eval_seconds = time.time() - eval_started
     plot_path = curves_path = None
     if cfg.plots:

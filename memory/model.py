@@ -25,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from memory.attention import CausalSelfAttention, LayerKV
+from memory.cache import CacheBudget
 from memory.embedders import ActionEmbedder, MinigridEmbedder, NatureCNN
 from memory.tokens import step_mask
 
@@ -51,11 +52,24 @@ class KVCache:
         layers: one :class:`LayerKV` per Transformer layer.
         steps: observations consumed so far (the timestep of the next observation).
         batch_size: number of episodes.
+        budget: at most this many cached tokens, the rest evicted (:class:`memory.cache.CacheBudget`); None keeps
+            every token.
+        scores: ``[B, length]`` each cached token's eviction score (with a budget).
+        positions: ``[B, length]`` each cached token's position in the episode (``2t`` for ``o_t``, ``2t + 1`` for
+            ``a_t``; with a budget).
     """
 
     layers: list[LayerKV]
     batch_size: int
     steps: int = 0
+    budget: CacheBudget | None = None
+    scores: Tensor | None = None
+    positions: Tensor | None = None
+
+    @property
+    def length(self) -> int:
+        """Tokens cached now (the same in every layer)."""
+        return self.layers[0].length if self.layers else 0
 
     def select(self, index: Tensor) -> None:
         """Keep only the episodes in ``index`` (a long or bool tensor over the batch), e.g. to drop finished ones."""
@@ -64,7 +78,32 @@ class KVCache:
             index = index.nonzero().squeeze(1)
         for layer in self.layers:
             layer.select(index)
+        if self.scores is not None:
+            self.scores, self.positions = self.scores[index], self.positions[index]
         self.batch_size = len(index)
+
+    def make_room(self, n_new: int) -> None:
+        """With a budget, evict tokens so that ``n_new`` more fit in it (see :mod:`memory.cache`)."""
+        length = self.length
+        if self.budget is None or length + n_new <= self.budget.tokens:
+            return
+        index = self.budget.keep_index(self.scores, length, self.budget.tokens - n_new)
+        for layer in self.layers:
+            layer.keep(index)
+        self.scores, self.positions = self.scores.gather(1, index), self.positions.gather(1, index)
+
+    def add_scores(self, positions: Tensor, received: Tensor | None) -> None:
+        """Record the new tokens' ``positions`` ``[B, n]`` and add ``received`` ``[B, length]`` attention (or None)."""
+        B, n = positions.shape
+        if self.scores is None:
+            self.scores = positions.new_zeros((B, 0), dtype=torch.float32)
+            self.positions = positions.new_zeros((B, 0))
+        self.scores = torch.cat([self.scores, self.scores.new_zeros(B, n)], dim=1)
+        self.positions = torch.cat([self.positions, positions], dim=1)
+        if received is not None:
+            received = received.float()
+            self.scores = (torch.maximum(self.scores, received) if self.budget.score == "max"
+                           else self.scores + received)
 
 
 class TransformerLayer(nn.Module):
@@ -158,18 +197,23 @@ class MemoryTransformer(nn.Module):
             x = layer(x)
         return self.output(x[:, 0::2])
 
-    def init_cache(self, batch_size: int, *, max_steps: int | None = None) -> KVCache:
+    def init_cache(self, batch_size: int, *, max_steps: int | None = None,
+                   budget: CacheBudget | None = None) -> KVCache:
         """An empty cache for ``batch_size`` episodes that will be stepped together with :meth:`step`.
 
         ``max_steps`` (the longest episode, at most the model's ``max_steps``) sizes its storage once, where that
-        takes at most 256 MB; past it, or without it, storage grows by doubling.
+        takes at most 256 MB; past it, or without it, storage grows by doubling. ``budget`` bounds the cached
+        tokens (:class:`memory.cache.CacheBudget`; None: every token is kept); its storage is sized to it.
         """
         capacity = 0
-        if max_steps is not None:
-            tokens = 2 * min(int(max_steps), self.max_steps)
-            if 2 * self.n_layers * batch_size * tokens * self.d_model * 4 <= 256 << 20:
-                capacity = tokens
-        return KVCache(layers=[LayerKV(capacity=capacity) for _ in self.layers], batch_size=batch_size)
+        tokens = 2 * min(int(max_steps), self.max_steps) if max_steps is not None else None
+        if budget is not None:
+            budget.scoring_heads(self.n_layers, self.n_heads)  # names a head the model has
+            tokens = budget.tokens if tokens is None else min(tokens, budget.tokens)
+        if tokens is not None and 2 * self.n_layers * batch_size * tokens * self.d_model * 4 <= 256 << 20:
+            capacity = tokens
+        return KVCache(layers=[LayerKV(capacity=capacity) for _ in self.layers], batch_size=batch_size,
+                       budget=budget)
 
     def step(self, obs_t: Tensor, cache: KVCache, prev_action: Tensor | None = None) -> Tensor:
         """Incremental decoding: append ``a_{t-1}`` (when given) and ``o_t`` to the cache; return logits of ``a_t``.
@@ -198,10 +242,28 @@ class MemoryTransformer(nn.Module):
         if prev_action is not None:
             tokens.insert(0, self.action_embedder(prev_action) + pe[t - 1])
         x = self._tokens(torch.stack(tokens, dim=1))
+        budget, received, handles = cache.budget, [], []
+        if budget is not None:
+            cache.make_room(len(tokens))
+
+            def hook(module: nn.Module, probs: dict[int, Tensor]) -> None:
+                # each scoring head's largest attention from this step's queries, to every cached token
+                received.extend(p.amax(dim=1) for p in probs.values())
+
+            for l, heads in budget.scoring_heads(self.n_layers, self.n_heads).items():
+                handles.append(self.layers[l].self_attention.register_attention_hook(heads, hook))
         last = len(self.layers) - 1
-        for i, (layer, kv) in enumerate(zip(self.layers, cache.layers)):
-            # a_{t-1}'s output after the last layer feeds nothing (later tokens read only the cached keys/values)
-            x = layer(x, kv, last_only=i == last)
+        try:
+            for i, (layer, kv) in enumerate(zip(self.layers, cache.layers)):
+                # a_{t-1}'s output after the last layer feeds nothing (later tokens read only the cached keys/values)
+                x = layer(x, kv, last_only=i == last)
+        finally:
+            for handle in handles:
+                handle.remove()
+        if budget is not None:
+            first = 2 * t - (len(tokens) - 1)
+            positions = torch.arange(first, 2 * t + 1, device=x.device).expand(x.shape[0], len(tokens))
+            cache.add_scores(positions, torch.stack(received).mean(0) if received else None)
         cache.steps = t + 1
         return self.output(x[:, -1])
 

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from memory.cache import CacheBudget
 from memory.data import EVAL_SEED_BASE, SEED_STRIDE, make_task_env
 
 
@@ -61,6 +62,7 @@ def run_wave(
     seeds: Sequence[int],
     *,
     device: torch.device | str = "cpu",
+    budget: CacheBudget | None = None,
 ) -> list[tuple[int, bool, int]]:
     """Run one episode per env, all in lock step, with greedy actions and the KV cache.
 
@@ -72,6 +74,7 @@ def run_wave(
         envs: one env per seed (reused across waves; each is reset with its seed).
         seeds: the reset seeds.
         device: where the model runs.
+        budget: bound the key-value cache (:class:`memory.cache.CacheBudget`); None keeps every token.
 
     Returns:
         ``[(seed, success, steps)]`` in the order of ``seeds``. An episode the model cannot continue (longer than its
@@ -86,7 +89,7 @@ def run_wave(
     max_steps = int(getattr(model, "max_steps", 1 << 30))
     bounds = [getattr(env, "max_steps", None) for env in envs[:n]]
     longest = max(bounds) if all(isinstance(b, int) for b in bounds) else max_steps
-    cache = model.init_cache(n, max_steps=min(longest, max_steps))
+    cache = model.init_cache(n, max_steps=min(longest, max_steps), budget=budget)
     prev: torch.Tensor | None = None
     while alive:
         if cache.steps >= max_steps:
@@ -122,7 +125,8 @@ def close_envs(envs: list[Any]) -> None:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(spec: Mapping[str, Any], state: Mapping[str, torch.Tensor], task: str, env_kwargs: dict) -> None:
+def _init_worker(spec: Mapping[str, Any], state: Mapping[str, torch.Tensor], task: str, env_kwargs: dict,
+                 budget: CacheBudget | None = None) -> None:
     torch.set_num_threads(1)
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -131,14 +135,14 @@ def _init_worker(spec: Mapping[str, Any], state: Mapping[str, torch.Tensor], tas
     model = build_policy(spec)
     model.load_state_dict(state)
     model.eval()
-    _WORKER.update(model=model, task=task, env_kwargs=env_kwargs, envs=[])
+    _WORKER.update(model=model, task=task, env_kwargs=env_kwargs, envs=[], budget=budget)
 
 
 def _run_chunk(seeds: Sequence[int]) -> list[tuple[int, bool, int]]:
     envs = _WORKER["envs"]
     while len(envs) < len(seeds):
         envs.append(make_task_env(_WORKER["task"], **_WORKER["env_kwargs"]))
-    return run_wave(_WORKER["model"], envs[: len(seeds)], seeds)
+    return run_wave(_WORKER["model"], envs[: len(seeds)], seeds, budget=_WORKER["budget"])
 
 
 def evaluate(
@@ -153,6 +157,7 @@ def evaluate(
     progress: bool = False,
     model: torch.nn.Module | None = None,
     envs: list[Any] | None = None,
+    budget: CacheBudget | None = None,
 ) -> dict[str, Any]:
     """Success rate over ``len(seeds)`` trials.
 
@@ -169,6 +174,7 @@ def evaluate(
         envs: for ``workers=0``, a list to take the envs from and to keep the ones built here in, for the next
             call (the caller closes them: :func:`close_envs`); None builds them here and closes them at the end.
             A Memory Gym env is a process of its own, whose start costs far more than its episode.
+        budget: bound the rollouts' key-value cache (:class:`memory.cache.CacheBudget`); None keeps every token.
 
     Returns:
         ``{"success_rate", "trials", "successes", "mean_steps", "failed_seeds" (first 20)}``.
@@ -202,7 +208,7 @@ def evaluate(
                 envs.append(make_task_env(task, **env_kwargs))
             try:
                 for chunk in chunks:
-                    results.extend(run_wave(model, envs[: len(chunk)], chunk, device=device))
+                    results.extend(run_wave(model, envs[: len(chunk)], chunk, device=device, budget=budget))
                     if bar is not None:
                         bar.update(len(chunk))
             finally:
@@ -213,7 +219,7 @@ def evaluate(
             state = {k: v.detach().cpu() for k, v in state_dict.items()}
             ctx = multiprocessing.get_context("spawn")
             with ctx.Pool(min(workers, len(chunks)), initializer=_init_worker,
-                          initargs=(dict(spec), state, task, env_kwargs)) as pool:
+                          initargs=(dict(spec), state, task, env_kwargs, budget)) as pool:
                 for part in pool.imap_unordered(_run_chunk, chunks):
                     results.extend(part)
                     if bar is not None:

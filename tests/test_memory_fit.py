@@ -263,3 +263,38 @@ def test_no_annotated_held_out_trajectory_logs_no_memory_loss(env, tmp_path):
     m = _metrics(run)
     assert m["settings"]["annotated_fraction_realised"] == 0.0
     assert m["val_loss_memory"] is None and m["val_loss_il"] > 0  # not measured, rather than a perfect 0
+
+
+def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(uninterrupted, tmp_path, capsys):
+    import shutil
+
+    from memory.evaluate import main as evaluate_main
+
+    run = tmp_path / "run"
+    shutil.copytree(uninterrupted, run)
+    metrics = json.loads((run / "metrics.json").read_text())
+    covering = 2 * metrics["settings"]["model"]["max_steps"]
+    argv = [str(run), "--tokens", f"4,{covering}", "--policies", "attention,recency", "--workers", "0"]
+    assert evaluate_main(argv) == 0
+    rows = json.loads((run / "cache_budget.json").read_text())["rows"]
+    assert [(r["policy"], r["tokens"]) for r in rows] == [("full", None), ("attention", 4), ("attention", covering),
+                                                          ("recency", 4), ("recency", covering)]
+    # the full cache reproduces the run's own evaluation, and so does any budget that covers the episode
+    assert rows[0]["success_rate"] == metrics["success_rate"] and rows[0]["trials"] == metrics["eval"]["trials"]
+    assert rows[2]["success_rate"] == rows[4]["success_rate"] == metrics["success_rate"]
+    capsys.readouterr()
+    assert evaluate_main(argv) == 0  # every row is there: nothing is evaluated again
+    assert "success" not in capsys.readouterr().err
+    assert json.loads((run / "cache_budget.json").read_text())["rows"] == rows
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--tokens", "1"], "integers >= 2"), (["--tokens", "8,x"], "got 'x'"), (["--policies", "lru"], "got 'lru'")])
+def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_path, capsys):
+    from memory.evaluate import main as evaluate_main
+
+    with pytest.raises(SystemExit) as exc:
+        evaluate_main([str(tmp_path), *argv])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert evaluate_main([str(tmp_path / "missing")]) == 2
+    assert "memory.evaluate: error:" in capsys.readouterr().err

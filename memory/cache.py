@@ -1,0 +1,107 @@
+"""A bounded key-value cache for rollouts: at most ``tokens`` cached tokens, the rest evicted.
+
+A Transformer policy keeps the keys and values of every past token, so memory and step cost grow with the episode;
+a robot that works for hours cannot afford that. With a :class:`CacheBudget` the cache of
+:meth:`memory.model.MemoryTransformer.step` holds at most ``tokens`` tokens. Before the tokens of a new step are
+appended it makes room: the ``window`` most recent tokens always stay, and the remaining places go to
+
+- ``policy="recency"``: the next most recent tokens (a sliding window of ``tokens``);
+- ``policy="attention"``: the older tokens with the highest score, where a token's score is the largest attention
+  probability (``score="max"``) or the sum of them (``"sum"``) it has received so far from the scoring heads' queries.
+
+The scoring heads (``heads``) are ``[(layer, head), ...]``; the default ``(0, 0)`` is the head AttentionTuner tunes
+(the thesis' layer 1, head 1), which its memory loss teaches to attend to the observations that will be needed. A
+vanilla model scored by the same head, or by ``heads="all"`` (every head of every layer, their mean), is the
+comparison. Every layer keeps the same token positions, so a kept token is kept whole. Positions are encoded in the
+tokens themselves (the model adds its positional code before the first layer), so eviction needs no re-indexing;
+the episode is still bounded by the model's ``max_steps``.
+
+With ``tokens`` at least the episode's ``2T`` tokens nothing is ever evicted and the logits are those of the full
+cache (tested).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor
+
+__all__ = ["CacheBudget", "POLICIES", "SCORES"]
+
+POLICIES = ("recency", "attention")
+SCORES = ("max", "sum")
+
+
+@dataclass(frozen=True)
+class CacheBudget:
+    """How many tokens a rollout's cache may hold and which ones it keeps (see the module docstring).
+
+    Args:
+        tokens: the most tokens cached at any time (at least 2: one step appends ``a_{t-1}`` and ``o_t``).
+        policy: ``"recency"`` or ``"attention"``.
+        window: the most recent tokens that are always kept (default ``tokens // 2``, at most ``tokens - 2``).
+        heads: the scoring heads, ``[(layer, head), ...]`` or ``"all"``; only read by ``policy="attention"``.
+        score: ``"max"`` or ``"sum"`` of the attention a token has received.
+    """
+
+    tokens: int
+    policy: Literal["recency", "attention"] = "attention"
+    window: int | None = None
+    heads: tuple[tuple[int, int], ...] | Literal["all"] = ((0, 0),)
+    score: Literal["max", "sum"] = "max"
+
+    def __post_init__(self) -> None:
+        if isinstance(self.tokens, bool) or not isinstance(self.tokens, int) or self.tokens < 2:
+            raise ValueError(f"cache tokens must be an integer >= 2 (a step appends two tokens), got {self.tokens!r}")
+        if self.policy not in POLICIES:
+            raise ValueError(f"cache policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+        if self.score not in SCORES:
+            raise ValueError(f"cache score must be one of {', '.join(SCORES)}, got {self.score!r}")
+        window = min(self.tokens // 2, self.tokens - 2) if self.window is None else self.window
+        if not 0 <= window <= self.tokens - 2:
+            raise ValueError(f"cache window must be in [0, tokens - 2 = {self.tokens - 2}], got {self.window!r}")
+        object.__setattr__(self, "window", int(window))
+        if self.heads != "all":
+            heads = tuple((int(l), int(h)) for l, h in self.heads)
+            if not heads:
+                raise ValueError("cache heads must name at least one (layer, head), or be 'all'")
+            object.__setattr__(self, "heads", heads)
+
+    @property
+    def label(self) -> str:
+        """A short name for reports: ``attention-16``, ``recency-8``."""
+        return f"{self.policy}-{self.tokens}"
+
+    def scoring_heads(self, n_layers: int, n_heads: int) -> dict[int, tuple[int, ...]]:
+        """``{layer: (head, ...)}`` whose attention scores the tokens (empty for ``recency``)."""
+        if self.policy != "attention":
+            return {}
+        pairs = ([(l, h) for l in range(n_layers) for h in range(n_heads)] if self.heads == "all" else self.heads)
+        by_layer: dict[int, list[int]] = {}
+        for l, h in pairs:
+            if not (0 <= l < n_layers and 0 <= h < n_heads):
+                raise ValueError(f"cache scoring head (layer {l}, head {h}) is not in a model of {n_layers} layers "
+                                 f"of {n_heads} heads")
+            by_layer.setdefault(l, []).append(h)
+        return {l: tuple(sorted(set(hs))) for l, hs in by_layer.items()}
+
+    def keep_index(self, scores: Tensor, length: int, keep: int) -> Tensor:
+        """``[B, keep]`` sorted positions of the ``length`` cached tokens that stay when room is made.
+
+        Args:
+            scores: ``[B, length]`` the tokens' scores (ignored by ``recency``).
+            length: tokens cached now.
+            keep: how many stay (``< length``).
+        """
+        B = scores.shape[0]
+        window = min(self.window, keep)
+        recent = torch.arange(length - window, length, device=scores.device).expand(B, window)
+        older = keep - window
+        if self.policy == "recency" or older == 0:
+            chosen = torch.arange(length - keep, length - window, device=scores.device).expand(B, older)
+        else:
+            # the highest-scored of the tokens before the window; ties go to the earlier token (stable order)
+            chosen = torch.sort(scores[:, : length - window], dim=1, descending=True, stable=True).indices[:, :older]
+        return torch.cat([chosen, recent], dim=1).sort(dim=1).values

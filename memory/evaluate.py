@@ -1,0 +1,125 @@
+"""Evaluate a finished memory run again, under bounded key-value caches: success rate against the cache budget.
+
+The trained weights a run evaluated (``checkpoints/last.ckpt``, or ``best.ckpt`` with ``train.select: val-loss``)
+are rolled out on the run's own evaluation seeds once per budget of ``--tokens`` and policy of ``--policies``
+(:mod:`memory.cache`), and once with the full cache. Rows are written to ``RUN_DIR/cache_budget.json`` as they
+finish, so a killed evaluation continues where it stopped; ``--force`` recomputes them.
+
+Examples:
+    python -m memory.evaluate runs/hallway-attention-tuner-small-1 --tokens 8,16,32 --policies attention,recency
+    python -m memory.evaluate runs/hallway-vanilla-small-1 --tokens 8,16 --heads all --trials 200
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from configs.errors import UsageError
+from configs.integrity import DamagedFileError, read_torch
+from configs.run import RunFolder, write_json_atomic
+
+RESULTS = "cache_budget.json"
+
+
+def _tokens(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        try:
+            value = int(part)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"--tokens takes comma-separated integers >= 2, got {part!r}") from None
+        if value < 2:
+            raise argparse.ArgumentTypeError(f"--tokens takes integers >= 2 (a step appends two tokens), got {value}")
+        out.append(value)
+    return out
+
+
+def _policies(text: str) -> list[str]:
+    from memory.cache import POLICIES
+
+    out = [p.strip() for p in text.split(",")]
+    for p in out:
+        if p not in POLICIES:
+            raise argparse.ArgumentTypeError(f"--policies takes {', '.join(POLICIES)}, got {p!r}")
+    return out
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m memory.evaluate", description=__doc__.split("\n\n")[0],
+                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir", help="a finished memory.fit run folder (with metrics.json)")
+    p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
+    p.add_argument("--policies", type=_policies, default=["attention", "recency"],
+                   help="eviction policies (default attention,recency)")
+    p.add_argument("--heads", choices=("tuned", "all"), default=None,
+                   help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
+    p.add_argument("--window", type=int, default=None, help="recent tokens always kept (default K // 2)")
+    p.add_argument("--trials", type=int, default=None, help="evaluation trials (default the run's eval.trials)")
+    p.add_argument("--workers", type=int, default=None, help="rollout processes (default every core; 0: in process)")
+    p.add_argument("--force", action="store_true", help="recompute rows already in cache_budget.json")
+    return p
+
+
+def load_policy(folder: RunFolder, metrics: dict[str, Any]):
+    """The model and weights the run evaluated."""
+    from memory.module import build_policy
+
+    selected = metrics.get("selected", {}).get("by", "last")
+    path = folder.checkpoints / ("best.ckpt" if selected == "val-loss" else "last.ckpt")
+    if not path.is_file():
+        raise UsageError(f"{path} is missing: the run's evaluated weights are needed (records keep no checkpoints)")
+    state = read_torch(path)["state_dict"]
+    model = build_policy(metrics["settings"]["model"])
+    model.load_state_dict({k.removeprefix("model."): v for k, v in state.items() if k.startswith("model.")})
+    return model.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        from memory.fit import cache_budget, resume_config
+        from memory.rollout import eval_seeds, evaluate
+
+        folder = RunFolder.open(args.run_dir)
+        if not folder.metrics_path.is_file():
+            raise UsageError(f"{folder.path} has no metrics.json: the run has not finished")
+        metrics = json.loads(folder.metrics_path.read_text())
+        cfg = resume_config(folder.load_config())
+        cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
+        cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
+        trials = cfg.eval.trials if args.trials is None else args.trials
+        model = load_policy(folder, metrics)
+        budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]
+    except (UsageError, DamagedFileError, ValueError) as err:
+        print(f"memory.evaluate: error: {err}", file=sys.stderr)
+        return 2
+    out = folder.path / RESULTS
+    rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else json.loads(out.read_text())["rows"]
+    seeds = eval_seeds(cfg.seed, trials)
+    for budget in budgets:
+        key = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
+               "window": budget.window if budget else None,
+               "heads": (budget.heads if budget.heads == "all" else [list(h) for h in budget.heads]) if budget else None,
+               "score": budget.score if budget else None, "trials": trials}
+        if any({k: r[k] for k in key} == key for r in rows):
+            continue
+        started = time.time()
+        result = evaluate(metrics["settings"]["model"], model.state_dict(), task=cfg.task,
+                          env_kwargs=cfg.data.env_kwargs, seeds=seeds, workers=args.workers, wave=cfg.eval.wave,
+                          model=model, budget=budget)
+        rows.append({**key, "success_rate": result["success_rate"], "mean_steps": result["mean_steps"],
+                     "seconds": time.time() - started})
+        write_json_atomic(out, {"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": rows})
+        print(f"memory.evaluate: {budget.label if budget else 'full cache':>14}: success {result['success_rate']:.3f} "
+              f"over {trials} trials", file=sys.stderr)
+    print(json.dumps({"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
