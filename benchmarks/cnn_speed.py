@@ -3,12 +3,12 @@
 Variants, each timed on the same batch of random uint8 frames as the model gets them (HWC), alternated ``--rounds``
 times and the best of each kept:
 
-- ``float32``: the encoder as it is (its ``memory_format`` default);
+- ``float32``: the frames as they come (``memory_format="input"``);
 - ``float32 NCHW``: the frames made contiguous channels-first before the first convolution;
 - ``float32 channels_last``: the frames and the convolution weights in channels-last order;
 - ``bf16 autocast``, ``bf16 autocast channels_last``: the same under ``torch.autocast(bfloat16)``
   (``train.precision: bf16-mixed``);
-- ``compiled`` (with ``--compile``): ``torch.compile`` of the fastest float32 variant (its compile time is printed).
+- ``compiled`` (with ``--compile``): ``torch.compile`` of the ``float32`` variant (its compile time is printed).
 
 It prints microseconds per frame (forward + backward, gradients of the weights as in training) and each variant's
 ratio to ``float32`` at the same frame size (above 1: faster), and the cost of 84x84 against 42x42.
@@ -52,15 +52,14 @@ def step_fn(model: NatureCNN, frames: torch.Tensor, *, autocast: bool) -> Callab
 
 def variants(size: int, d_model: int, frames: torch.Tensor, compile_: bool) -> dict[str, Callable[[], None]]:
     out = {}
-    for name, fmt, autocast in (("float32", None, False), ("float32 NCHW", "contiguous", False),
-                                ("float32 channels_last", "channels_last", False), ("bf16 autocast", None, True),
+    for name, fmt, autocast in (("float32", "input", False), ("float32 NCHW", "contiguous", False),
+                                ("float32 channels_last", "channels_last", False), ("bf16 autocast", "input", True),
                                 ("bf16 autocast channels_last", "channels_last", True)):
         torch.manual_seed(0)
-        kw = {} if fmt is None else {"memory_format": fmt}
-        out[name] = step_fn(NatureCNN(d_model, frame_size=size, **kw), frames, autocast=autocast)
+        out[name] = step_fn(NatureCNN(d_model, frame_size=size, memory_format=fmt), frames, autocast=autocast)
     if compile_:
         torch.manual_seed(0)
-        model = NatureCNN(d_model, frame_size=size)
+        model = NatureCNN(d_model, frame_size=size, memory_format="input")
         compiled = torch.compile(model)
         start = time.perf_counter()
         step_fn(compiled, frames, autocast=False)()

@@ -79,7 +79,9 @@ class NatureCNN(nn.Module):
         memory_format: the convolutions' layout, the same numbers up to float rounding: ``"input"`` takes the
             frames as they come (HWC frames permuted to NCHW are channels-last in memory) with NCHW weights,
             ``"contiguous"`` copies the frames to NCHW first, ``"channels_last"`` keeps frames and weights
-            channels-last (``benchmarks/cnn_speed.py`` measures them).
+            channels-last; ``"auto"`` (default) is ``"contiguous"`` for frames of 64 pixels or more (1.20x at 84x84
+            in float32 on one core) and ``"input"`` below (the same speed at 42x42), as measured by
+            ``benchmarks/cnn_speed.py`` (docs/results/speed.md).
 
     Examples:
         >>> NatureCNN(d_model=16)(torch.zeros(2, 84, 84, 3, dtype=torch.uint8)).shape
@@ -87,10 +89,13 @@ class NatureCNN(nn.Module):
     """
 
     def __init__(self, d_model: int = 512, frame_size: int = 84,
-                 memory_format: Literal["input", "contiguous", "channels_last"] = "input") -> None:
+                 memory_format: Literal["auto", "input", "contiguous", "channels_last"] = "auto") -> None:
         super().__init__()
-        if memory_format not in ("input", "contiguous", "channels_last"):
-            raise ValueError(f"memory_format must be 'input', 'contiguous' or 'channels_last', got {memory_format!r}")
+        if memory_format not in ("auto", "input", "contiguous", "channels_last"):
+            raise ValueError(f"memory_format must be 'auto', 'input', 'contiguous' or 'channels_last', "
+                             f"got {memory_format!r}")
+        if memory_format == "auto":
+            memory_format = "contiguous" if frame_size >= 64 else "input"
         self.frame_size = int(frame_size)
         self.memory_format = memory_format
         self.cnn = nn.Sequential(

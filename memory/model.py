@@ -282,7 +282,7 @@ def build_model(kind: Literal["minigrid", "nature"], *, num_actions: int, obs_sh
             ``memory_format``; ``benchmarks/cnn_speed.py`` measures the choices).
     """
     d_model = sizes.get("d_model", 512)
-    memory_format = sizes.pop("cnn_memory_format", "input")
+    memory_format = sizes.pop("cnn_memory_format", "auto")
     if kind == "minigrid":
         if obs_shape is not None and tuple(obs_shape) != (7, 7, 3):
             raise ValueError(f"the minigrid embedder takes (7, 7, 3) observations, got obs_shape={tuple(obs_shape)}")

@@ -84,6 +84,13 @@ def test_the_nature_cnns_layouts_give_the_same_features(memory_format):
     torch.testing.assert_close(other(frames), ref(frames), rtol=1e-5, atol=1e-5)
 
 
+def test_the_nature_cnns_default_layout_is_the_measured_fastest_for_its_frame_size():
+    assert NatureCNN(16, frame_size=84).memory_format == "contiguous"
+    assert NatureCNN(16, frame_size=42).memory_format == "input"
+    with pytest.raises(ValueError, match="memory_format must be .*got 'nhwc'"):
+        NatureCNN(16, memory_format="nhwc")
+
+
 class _OneByOne:
     """Hides an env's split calls, so that a wave steps it the plain way."""
 
