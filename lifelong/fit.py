@@ -46,9 +46,9 @@ from lifelong.stream import Stream
 STRATEGIES: dict[str, str] = {
     "finetune": "callbacks.finetune:FinetuneStrategy",
     "multitask": "callbacks.multitask:MultitaskStrategy",
-    "tdgr": "callbacks.replay:TDGRStrategy",
-    "dgr": "callbacks.replay:DGRStrategy",
-    "cril": "callbacks.replay:CRILStrategy",
+    "tdgr": "callbacks.replay.tdgr:TDGRStrategy",
+    "dgr": "callbacks.replay.tdgr:DGRStrategy",
+    "cril": "callbacks.replay.cril:CRILStrategy",
     "ewc": "callbacks.ewc:EWCStrategy",
     "packnet": "callbacks.packnet:PackNetStrategy",
     "l2": "callbacks.l2:L2Strategy",

@@ -18,15 +18,9 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from callbacks.replay import (
-    DGRStrategy,
-    TDGRStrategy,
-    check_ratio,
-    num_trajectories,
-    replay_count,
-    spread_evenly,
-    trajectory_lengths,
-)
+from callbacks.replay.budget import check_ratio, num_trajectories, replay_count, spread_evenly, trajectory_lengths
+from callbacks.replay.generation import flatten_units
+from callbacks.replay.tdgr import DGRStrategy, TDGRStrategy
 from configs import ConfigError, RunFolder, to_dict
 from envs.metaworld import Benchmark, BucketPart, collect_demonstrations
 from envs.metaworld.benchmarks import Bucket
@@ -175,7 +169,7 @@ def test_windowed_plan_concatenates_windows_to_whole_trajectories():
     units = s.units(plan)
     assert units[TIMESTEP].tolist() == [0, 16, 32] * 2  # window starts 0, 16, 32 of each of the 2 trajectories
     fake = torch.randn(units.shape[0], 16, 39)
-    flat = s._flatten(fake, units)
+    flat = flatten_units(fake, units)
     for k in range(2):
         ts = flat[TIMESTEP][flat[TRAJECTORY] == k]
         assert ts.tolist() == list(range(37))  # concatenated and cut at L

@@ -1,9 +1,9 @@
 """The replay-quality figure of the generative-replay strategies (the thesis' generation-quality ablation).
 
 After every bucket the generator's quality on held-out real demonstrations of each task seen so far is recorded
-(``callbacks.replay``: the average diffusion loss for diffusion generators); this draws one line per task over the
-buckets and their average, so a rising line shows how much generative replay has degraded the generation of that
-past task.
+(``callbacks.replay.quality``: the average diffusion loss for diffusion generators); this draws one line per task
+over the buckets and their average, so a rising line shows how much generative replay has degraded the generation
+of that past task.
 """
 
 from __future__ import annotations
