@@ -2,7 +2,7 @@
 
 Both paths train the same :class:`memory.module.MemoryImitation` (same model, same imitation + AttentionTuner
 loss, fused Adam, gradient-norm clipping as in the ``small`` preset) on the same batches of a real LTMB dataset
-(Hallway expert demonstrations made by ``memory.data.generate_dataset``, collated by the dataset itself):
+(Hallway expert demonstrations made by ``memory.data.generation.generate_dataset``, collated by the dataset itself):
 
 - ``raw``: a hand-written loop, ``for batch: loss = module.losses(batch)["total"]; backward; clip; step``;
 - ``lightning``: ``pl.Trainer.fit`` over a DataLoader of the same index batches (no checkpoints, no loggers, no
@@ -29,7 +29,7 @@ import lightning.pytorch as pl
 import torch
 from torch.utils.data import DataLoader
 
-from memory.data import generate_dataset
+from memory.data.generation import generate_dataset
 from memory.module import MemoryImitation
 
 SIZES = {

@@ -18,7 +18,7 @@ class RolloutSuccess(pl.Callback):
     """Every ``every_n_epochs`` training epochs, roll the policy out on ``seeds`` and log ``eval/success``.
 
     Args:
-        task: a task registered in :data:`memory.data.TASKS`.
+        task: a task registered in :data:`memory.data.tasks.TASKS`.
         env_kwargs: its environment settings.
         seeds: evaluation seeds (:func:`memory.rollout.eval_seeds`).
         every_n_epochs: how often.

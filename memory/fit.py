@@ -231,7 +231,7 @@ def _names(folder: str) -> list[str]:
 
 
 def accepted_tasks() -> list[str]:
-    from memory.data import TASKS
+    from memory.data.tasks import TASKS
 
     return [t for t in _names("tasks") if t in TASKS]
 
@@ -367,7 +367,8 @@ def resume_hooks(run_dir: RunFolder) -> dict[str, Any]:
 
 def prepare_data(cfg: MemoryConfig, *, progress: bool = True):
     """The dataset of a config, with its ablations applied, and a record of what was done."""
-    from memory.data import generate_dataset, keep_annotated_fraction, perturb_pairs
+    from memory.data.ablations import keep_annotated_fraction, perturb_pairs
+    from memory.data.generation import generate_dataset
 
     ds = generate_dataset(
         cfg.task, n=cfg.data.n, seed=cfg.data.seed, env_kwargs=cfg.data.env_kwargs, workers=cfg.data.workers,
@@ -393,7 +394,7 @@ def prepare_data(cfg: MemoryConfig, *, progress: bool = True):
 
 
 def _env_max_steps(cfg: MemoryConfig) -> int:
-    from memory.data import make_task_env
+    from memory.data.tasks import make_task_env
 
     env = make_task_env(cfg.task, **cfg.data.env_kwargs)
     try:
@@ -411,7 +412,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, best_checkpoint_callback, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard
     from configs import make_loggers
-    from memory.data import TASKS
+    from memory.data.tasks import TASKS
     from memory.module import MemoryImitation
     from memory.rollout import eval_seeds, evaluate
 

@@ -164,7 +164,7 @@ class AttentionTunerConfig:
         split_mode: how :func:`split_pairs_across_heads` deals keys out.
         recall: how pairs map onto tokens (:func:`memory.tokens.batch_expert_matrix`): ``"observations"``,
             ``"tokens"`` (``o_p`` and ``a_p``), or ``None`` (default): the task's annotator setting, which a collated
-            batch carries as ``recall_tokens`` (:attr:`memory.data.TaskSpec.recall`; Searing Spotlights: tokens).
+            batch carries as ``recall_tokens`` (:attr:`memory.data.tasks.TaskSpec.recall`; Searing Spotlights: tokens).
     """
 
     lam: float = 10.0
@@ -219,7 +219,7 @@ class AttentionTunerConfig:
 
         ``pairs_list`` is a list of ``[K_b, 2]`` or a collated ``[B, K_max, 2]`` padded with -1 (see
         :func:`memory.tokens.batch_expert_matrix`). E is built on the device of ``lengths``. ``recall_tokens`` is a
-        collated batch's per-trajectory flag (:data:`memory.data.RECALL_TOKENS`), used when ``recall`` is None.
+        collated batch's per-trajectory flag (:data:`memory.data.reader.RECALL_TOKENS`), used when ``recall`` is None.
 
         With ``"split"`` every head's share gets the self-pairs too (so each head has a target in every row).
         """

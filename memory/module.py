@@ -6,7 +6,7 @@ matrix E built from the memory dependency pairs. The vanilla Transformer is the 
 same model, the same forward pass and capture, the memory BCE still computed and logged (detached) so the two
 methods' curves can be compared, but it adds nothing to the gradient.
 
-Batches are the padded TensorDicts of :meth:`memory.data.DemoDataset.collate` (each padded to its own longest
+Batches are the padded TensorDicts of :meth:`memory.data.reader.DemoDataset.collate` (each padded to its own longest
 episode). Logged: ``loss/il``, ``loss/memory`` (unscaled BCE), ``loss/total``, ``train/acc`` (``_step`` values every
 ``log_every_n_steps`` steps, ``_epoch`` means at each epoch's end), and on the held-out
 split ``val/acc``, ``val/acc_memory`` (accuracy at the steps q that recall something, the decisions the task is
@@ -30,7 +30,7 @@ from tensordict import TensorDict
 from torch import Tensor
 
 from memory.attention import AttentionCapture
-from memory.data import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIRS, RECALL_TOKENS
+from memory.data.reader import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIRS, RECALL_TOKENS
 from memory.loss import AttentionTunerConfig, attention_tuner_loss, imitation_loss
 from memory.model import MemoryTransformer, build_model
 from memory.tokens import step_mask

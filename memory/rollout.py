@@ -29,7 +29,8 @@ import numpy as np
 import torch
 
 from memory.cache import CacheBudget
-from memory.data import EVAL_SEED_BASE, SEED_STRIDE, make_task_env
+from memory.data.format import EVAL_SEED_BASE, SEED_STRIDE
+from memory.data.tasks import make_task_env
 
 
 def eval_seeds(run_seed: int, trials: int) -> list[int]:
@@ -164,7 +165,7 @@ def evaluate(
     Args:
         spec: the model spec (:func:`memory.module.build_policy`).
         state_dict: its weights (copied to every worker once).
-        task: a task registered in :data:`memory.data.TASKS`.
+        task: a task registered in :data:`memory.data.tasks.TASKS`.
         env_kwargs: environment settings.
         seeds: one reset seed per trial (:func:`eval_seeds`).
         workers: worker processes (default: every core); ``0`` runs in this process, with ``model`` if given.

@@ -77,7 +77,7 @@ def test_thesis_settings():
 
 def test_dataset_cache_key_hashes_the_settings_the_env_runs_with():
     """Equivalent ways of giving the settings share one cached dataset; a real change gets its own."""
-    from memory.data import cache_key
+    from memory.data.generation import cache_key
 
     def key(task, kw):
         return cache_key(task, n=10, seed=0, env_kwargs=kw)[0]

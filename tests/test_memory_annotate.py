@@ -33,7 +33,9 @@ from memory.annotate.__main__ import main as annotate_main
 from memory.annotate.app import create_app
 from memory.annotate.screenshot import CHROMIUM, CHROMIUM_ARGS
 from memory.annotate.store import TIMES, AnnotationStore
-from memory.data import ANNOTATIONS, DatasetWriter, load_dataset
+from memory.data.format import ANNOTATIONS
+from memory.data.reader import load_dataset
+from memory.data.writer import DatasetWriter
 
 pytestmark = pytest.mark.browser
 

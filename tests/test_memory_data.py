@@ -12,17 +12,13 @@ import numpy as np
 import pytest
 import torch
 
-from memory import data as md
-from memory.data import (
-    DatasetError,
-    DatasetWriter,
-    compact_annotations,
-    generate_dataset,
-    keep_annotated_fraction,
-    load_dataset,
-    perturb_pairs,
-    set_trajectory_pairs,
-)
+from memory.data import generation
+from memory.data.ablations import keep_annotated_fraction, perturb_pairs
+from memory.data.annotations import append_trajectory, compact_annotations, set_trajectory_pairs
+from memory.data.format import SEED_STRIDE, DatasetError, manifest_checksum, sha256_file
+from memory.data.generation import cache_key, generate_dataset
+from memory.data.reader import load_dataset, read_annotations
+from memory.data.writer import DatasetWriter
 
 
 def _write(root: Path, *, m: int = 6, obs_shape=(7, 7, 3), seed: int = 0, pairs_fn=None) -> list[dict]:
@@ -46,8 +42,8 @@ def _rewrite_array(root: Path, name: str, values: np.ndarray) -> None:
     values = np.ascontiguousarray(values, dtype=np.dtype(spec["dtype"]))
     (root / spec["file"]).write_bytes(values.tobytes())
     spec["shape"] = list(values.shape)
-    spec["sha256"] = md._sha256(root / spec["file"])
-    manifest["checksum"] = md._manifest_checksum(manifest)
+    spec["sha256"] = sha256_file(root / spec["file"])
+    manifest["checksum"] = manifest_checksum(manifest)
     (root / "manifest.json").write_text(json.dumps(manifest))
 
 
@@ -142,14 +138,14 @@ def test_annotation_edits_merge_atomically_and_compact(tmp_path):
     assert ds.pairs_of(2).tolist() == [[0, 2], [1, 2]]
     assert len(ds.pairs_of(3)) == 0 and not bool(ds.annotated[3])
     assert ds.pairs_of(1).tolist() == sorted(trajs[1]["pairs"].tolist())  # untouched
-    assert md.read_annotations(root)["trajectories"]["2"]["seconds"] == 4.5
+    assert read_annotations(root)["trajectories"]["2"]["seconds"] == 4.5
     # Two writers at once (two browser tabs): every edit survives.
     threads = [threading.Thread(target=set_trajectory_pairs, args=(root, i % 6, [[0, 1]])) for i in range(12)]
     for t in threads:
         t.start()
     for t in threads:
         t.join()
-    assert sorted(md.read_annotations(root)["trajectories"]) == [str(i) for i in range(6)]
+    assert sorted(read_annotations(root)["trajectories"]) == [str(i) for i in range(6)]
     before = load_dataset(root)
     compact_annotations(root)
     assert not (root / "annotations.json").exists()
@@ -193,11 +189,11 @@ def test_generate_caches_and_rebuilds_corrupt_cache(tmp_path, monkeypatch):
     kwargs = dict(n=6, seed=5, env_kwargs={"length": 2}, cache_dir=tmp_path, progress=False)
     ds = generate_dataset("hallway", workers=0, **kwargs)
     assert len(ds) == 6 and ds.success.all() and len(ds.pairs) > 0
-    assert ds.seeds.tolist() == [5 * md.SEED_STRIDE + i for i in range(6)]
+    assert ds.seeds.tolist() == [5 * SEED_STRIDE + i for i in range(6)]
     root = ds.root
     calls = []
-    real = md._produce
-    monkeypatch.setattr(md, "_produce", lambda job: calls.append(job) or real(job))
+    real = generation._produce
+    monkeypatch.setattr(generation, "_produce", lambda job: calls.append(job) or real(job))
     again = generate_dataset("hallway", workers=0, **kwargs)
     assert again.root == root and calls == []  # cache hit
     (root / "actions.bin").write_bytes(b"\0" * 8)
@@ -216,11 +212,11 @@ def test_a_second_generation_of_the_same_dataset_waits_and_reuses_the_first(tmp_
     import threading
 
     kwargs = dict(n=3, seed=2, env_kwargs={"length": 2}, cache_dir=tmp_path, progress=False)
-    key, what = md.cache_key("hallway", n=3, seed=2, env_kwargs={"length": 2})
+    key, what = cache_key("hallway", n=3, seed=2, env_kwargs={"length": 2})
     name = f"hallway-n3-s2-{key}"
     calls = []
-    real = md._produce
-    monkeypatch.setattr(md, "_produce", lambda job: calls.append(job) or real(job))
+    real = generation._produce
+    monkeypatch.setattr(generation, "_produce", lambda job: calls.append(job) or real(job))
     result = {}
     with open(tmp_path / f".{name}.lock", "a+") as lock:  # another run is generating this dataset
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
@@ -229,7 +225,7 @@ def test_a_second_generation_of_the_same_dataset_waits_and_reuses_the_first(tmp_
         waiter.join(timeout=1.0)
         assert waiter.is_alive() and not calls  # blocked before looking at the cache
         # The other run finishes: its dataset is in place when the lock is released.
-        done = md._load_or_generate("hallway", tmp_path / name, key, what, n=3, seed=2, env_kwargs={"length": 2},
+        done = generation._load_or_generate("hallway", tmp_path / name, key, what, n=3, seed=2, env_kwargs={"length": 2},
                                     workers=0, progress=False, num_actions=None)
         assert len(calls) == 3
     waiter.join(timeout=60)
@@ -254,14 +250,14 @@ def test_append_trajectory_validates_and_keeps_the_format(tmp_path):
     rng = np.random.default_rng(1)
     obs = rng.integers(0, 5, size=(4, 7, 7, 3), dtype=np.uint8)
     with pytest.raises(DatasetError, match=r"trajectory 3, pair \(3, 1\): p > q"):
-        md.append_trajectory(root, obs, [0, 1, 2, 3], [[3, 1]])
+        append_trajectory(root, obs, [0, 1, 2, 3], [[3, 1]])
     with pytest.raises(DatasetError, match=r"trajectory 3, step 2: action 7 not in \[0, 7\)"):
-        md.append_trajectory(root, obs, [0, 1, 7, 3])
+        append_trajectory(root, obs, [0, 1, 7, 3])
     with pytest.raises(DatasetError, match=r"observations of shape \[4, 7, 7, 1\], expected \[4, 7, 7, 3\]"):
-        md.append_trajectory(root, obs[..., :1], [0, 1, 2, 3])
+        append_trajectory(root, obs[..., :1], [0, 1, 2, 3])
     assert len(load_dataset(root)) == 3  # refused appends left nothing behind
-    assert md.append_trajectory(root, obs, [0, 1, 2, 3], None, seed=-1, success=True) == 3
-    assert md.append_trajectory(root, obs[:2], [5, 6], [[0, 1]], seed=42) == 4
+    assert append_trajectory(root, obs, [0, 1, 2, 3], None, seed=-1, success=True) == 3
+    assert append_trajectory(root, obs[:2], [5, 6], [[0, 1]], seed=42) == 4
     ds = load_dataset(root, verify=True)  # checksums of the rewritten files hold
     assert len(ds) == 5 and ds.manifest["num_steps"] == sum(t["length"] for t in trajs) + 6
     assert torch.equal(ds.episode(3)["observation"], torch.from_numpy(obs))

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from memory.data import RECALL_TOKENS, TASKS, DatasetWriter, load_dataset
+from memory.data.reader import RECALL_TOKENS, load_dataset
+from memory.data.tasks import TASKS
+from memory.data.writer import DatasetWriter
 from memory.fit import build_config
 from memory.loss import AttentionTunerConfig
 from memory.module import MemoryImitation

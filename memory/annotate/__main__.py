@@ -72,7 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: --port must be in [0, 65535], got {args.port}", file=sys.stderr)
         return 2
 
-    from memory.data import DatasetError
+    from memory.data.format import DatasetError
 
     try:
         if args.summary:

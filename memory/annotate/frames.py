@@ -84,7 +84,7 @@ def action_names(task: str, num_actions: int, manifest: dict[str, Any]) -> list[
     names = manifest.get("action_names")
     if isinstance(names, list) and len(names) == num_actions:
         return [str(n) for n in names]
-    from memory.data import TASKS
+    from memory.data.tasks import TASKS
 
     spec = TASKS.get(task)
     if spec is not None and spec.make_env == "envs.ltmb:make_env" and num_actions == len(MINIGRID_ACTIONS):

@@ -1,11 +1,11 @@
 """Play mode: a person drives the dataset's task with the keyboard, and the episode becomes a new demonstration.
 
-The environment is the dataset's own (:func:`memory.data.make_task_env` with the manifest's task and settings), so a
+The environment is the dataset's own (:func:`memory.data.tasks.make_task_env` with the manifest's task and settings), so a
 recorded demonstration has the same observations and actions as the generated ones. The page shows the agent's
 observation, drawn as the filmstrip draws it: the person sees what the agent sees. Collection time runs from the
 reset to the last step, and is saved with the demonstration. Only finished, successful episodes are saved, without
 pairs (annotate them afterwards); they get env seeds from :data:`PLAY_SEED_BASE` on, disjoint from the generated
-(``seed * SEED_STRIDE + i``) and evaluation (:data:`memory.data.EVAL_SEED_BASE` ...) ranges.
+(``seed * SEED_STRIDE + i``) and evaluation (:data:`memory.data.format.EVAL_SEED_BASE` ...) ranges.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from memory import data as md
+from memory.data.tasks import TASKS, make_task_env
 from memory.annotate.store import AnnotationStore, Conflict, NotFound, RequestError
 
 PLAY_SEED_BASE = 3 * 10**12
@@ -60,8 +60,8 @@ class PlayMode:
     def available(self) -> str | None:
         """None when the task can be played here, else why not."""
         task = self.store.ds.task
-        if task not in md.TASKS:
-            return f"task {task!r} has no registered environment (registered: {', '.join(md.TASKS)})"
+        if task not in TASKS:
+            return f"task {task!r} has no registered environment (registered: {', '.join(TASKS)})"
         return None
 
     def start(self, seed: int | None = None) -> tuple[str, PlaySession]:
@@ -74,7 +74,7 @@ class PlayMode:
         elif isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
             raise RequestError(f"seed must be a non-negative integer, got {seed!r}")
         try:
-            env = md.make_task_env(self.store.ds.task, **self.store.ds.env_kwargs)
+            env = make_task_env(self.store.ds.task, **self.store.ds.env_kwargs)
         except (ImportError, TypeError, ValueError) as err:  # e.g. the task's simulator package is not installed
             raise RequestError(f"play mode cannot build the {self.store.ds.task!r} environment: {err}") from None
         obs, _ = env.reset(seed=int(seed))

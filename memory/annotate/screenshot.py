@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from playwright.sync_api import sync_playwright
 
     from envs.ltmb import expert_episode
-    from memory.data import DatasetWriter
+    from memory.data.writer import DatasetWriter
 
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) / "hallway-length5"

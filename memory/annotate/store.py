@@ -1,6 +1,6 @@
 """The annotation tool's hold on one dataset folder: read a demonstration's pairs, change them safely, time the work.
 
-Every change goes through :func:`memory.data.set_trajectory_pairs` (the side file ``annotations.json`` that the loader
+Every change goes through :func:`memory.data.annotations.set_trajectory_pairs` (the side file ``annotations.json`` that the loader
 merges, written atomically under the memory core's lock), so the tool never rewrites the big array files and a crash
 leaves either the old or the new side file. On top of that this store keeps its own exclusive ``fcntl`` lock
 (``annotate.lock``) around each read-check-write, which makes every change a compare-and-set: adding or removing one
@@ -11,7 +11,7 @@ and every demonstration index, timestep and duration is checked before use.
 
 Time is kept beside the dataset in ``annotation_times.json`` (atomic, under the same lock), per trajectory:
 ``annotation_seconds`` (time a person spent on the demonstration in the tool) and ``collection_seconds`` (time taken
-to record it in play mode). It is a file of its own so :func:`memory.data.compact_annotations`, which folds and
+to record it in play mode). It is a file of its own so :func:`memory.data.annotations.compact_annotations`, which folds and
 removes the side file, keeps the times.
 """
 
@@ -30,7 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from memory import data as md
+from memory.data.annotations import append_trajectory, file_lock, set_trajectory_pairs
+from memory.data.format import MANIFEST, DatasetError, check_pairs, write_json_atomic
+from memory.data.reader import load_dataset, read_annotations
 
 TIMES = "annotation_times.json"
 TIMES_FORMAT = "longhorizon.memory.annotation_times"
@@ -92,14 +94,14 @@ class AnnotationStore:
         writable: require a writable folder (False: only read, e.g. for the summary).
 
     Raises:
-        memory.data.DatasetError: the folder is not a valid dataset.
+        memory.data.format.DatasetError: the folder is not a valid dataset.
         PermissionError: ``writable`` and the folder is not writable (the side file could not be saved).
     """
 
     def __init__(self, root: str | Path, *, verify: bool = False, writable: bool = True) -> None:
         self.root = Path(root).resolve()
         self.verify = verify
-        self.ds = md.load_dataset(self.root, verify=verify)
+        self.ds = load_dataset(self.root, verify=verify)
         if writable and not os.access(self.root, os.W_OK):
             raise PermissionError(f"{self.root}: not writable, so annotations could not be saved there")
         self._stamp: tuple[int, int] | None = None
@@ -108,7 +110,7 @@ class AnnotationStore:
     # ------------------------------------------------------------------------------------------- the dataset
 
     def _manifest_stamp(self) -> tuple[int, int]:
-        st = (self.root / md.MANIFEST).stat()
+        st = (self.root / MANIFEST).stat()
         return st.st_mtime_ns, st.st_size
 
     def _load_base(self) -> None:
@@ -135,7 +137,7 @@ class AnnotationStore:
     def refresh(self) -> None:
         """Reopen the dataset if its manifest changed (a demonstration appended, the side file compacted)."""
         if self._manifest_stamp() != self._stamp:
-            self.ds = md.load_dataset(self.root, verify=False)
+            self.ds = load_dataset(self.root, verify=False)
             self._load_base()
 
     def __len__(self) -> int:
@@ -177,7 +179,7 @@ class AnnotationStore:
     # --------------------------------------------------------------------------------------------- the pairs
 
     def _side(self) -> dict[str, Any]:
-        return md.read_annotations(self.root)["trajectories"]
+        return read_annotations(self.root)["trajectories"]
 
     def _pairs_from(self, side: dict[str, Any], i: int) -> list[list[int]] | None:
         entry = side.get(str(i))
@@ -207,18 +209,18 @@ class AnnotationStore:
         p, q = _as_int(p, "p"), _as_int(q, "q")
         n = self.length(i)
         try:
-            md.check_pairs([[p, q]], n, trajectory=i)
-        except md.DatasetError as err:
+            check_pairs([[p, q]], n, trajectory=i)
+        except DatasetError as err:
             raise RequestError(f"refused: {err} (a pair needs 0 <= p <= q < {n})") from None
         return p, q
 
     def _locked(self) -> contextlib.AbstractContextManager[None]:
-        return md.file_lock(self.root / LOCK)
+        return file_lock(self.root / LOCK)
 
     def _write(self, i: int, pairs: list[list[int]] | None) -> None:
         try:
-            md.set_trajectory_pairs(self.root, i, pairs, editor="memory.annotate")
-        except md.DatasetError as err:  # validated above; this is the core's second line of defence
+            set_trajectory_pairs(self.root, i, pairs, editor="memory.annotate")
+        except DatasetError as err:  # validated above; this is the core's second line of defence
             raise RequestError(f"refused: {err}") from None
 
     def add_pair(self, i: Any, p: Any, q: Any) -> bool:
@@ -292,7 +294,7 @@ class AnnotationStore:
         try:
             data = json.loads(path.read_text())
         except json.JSONDecodeError as err:
-            raise md.DatasetError(f"{path}: not valid JSON ({err})") from None
+            raise DatasetError(f"{path}: not valid JSON ({err})") from None
         return data.get("trajectories", {}) if isinstance(data, dict) else {}
 
     def _add_time(self, i: int, key: str, seconds: float) -> float:
@@ -301,7 +303,7 @@ class AnnotationStore:
             entry = times.setdefault(str(i), {})
             entry[key] = round(float(entry.get(key, 0.0)) + seconds, 3)
             entry["updated"] = time.time()
-            md._write_json_atomic(self.root / TIMES, {"format": TIMES_FORMAT, "version": 1, "trajectories": times})
+            write_json_atomic(self.root / TIMES, {"format": TIMES_FORMAT, "version": 1, "trajectories": times})
             return entry[key]
 
     def add_annotation_time(self, i: Any, seconds: Any) -> float:
@@ -326,7 +328,7 @@ class AnnotationStore:
     ) -> int:
         """Append a recorded demonstration (unannotated) and its collection time; returns its index."""
         with self._locked():
-            i = md.append_trajectory(self.root, observations, actions, None, seed=seed, success=success)
+            i = append_trajectory(self.root, observations, actions, None, seed=seed, success=success)
         self.refresh()
         self._add_time(i, "collection_seconds", float(collection_seconds))
         return i
