@@ -27,7 +27,7 @@ import time
 import numpy as np
 import torch
 
-from memory.data import TASKS, make_task_env
+from memory.data.tasks import TASKS, make_task_env
 from memory.module import build_policy
 from memory.rollout import close_envs, eval_seeds, evaluate
 

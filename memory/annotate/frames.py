@@ -100,7 +100,7 @@ def expert_preview(pairs: Sequence[Sequence[int]] | None, length: int, *, self_p
         pairs: its pairs (``None``: unannotated, E is all zeros).
         length: its number of steps ``T``.
         self_pairs, recall: as :func:`memory.tokens.expert_matrix` (the dataset's task gives ``recall``:
-            :attr:`memory.data.TaskSpec.recall`).
+            :attr:`memory.data.tasks.TaskSpec.recall`).
 
     Returns:
         ``size`` (2T tokens), ``ones`` (the ``[row, col]`` entries of E that are 1: query row, key column),
