@@ -33,7 +33,7 @@ def synthetic(n: int, obs_dim: int, num_tasks: int, max_timestep: int) -> Tensor
     g = torch.Generator().manual_seed(0)
     return TensorDict({"observation": torch.rand(n, obs_dim, generator=g) * 1.3 - 0.3,
                        "timestep": torch.randint(0, max_timestep, (n,), generator=g),
-                       "task": torch.randint(0, num_tasks, (n,), generator=g)}, batch_size=[n])
+                       "task_id": torch.randint(0, num_tasks, (n,), generator=g)}, batch_size=[n])
 
 
 def make(cfg: GeneratorConfig, args) -> Generator:
@@ -121,7 +121,7 @@ def sampling(cfg: GeneratorConfig, data: TensorDict, args) -> float:
     g = make(cfg, args)
     g.fit_normaliser(data["observation"])
     g.update_range(data["observation"])
-    cond = data[: args.states].select("timestep", "task")
+    cond = data[: args.states].select("timestep", "task_id")
     g.sample(condition=cond[: min(256, len(cond))], seed=0)
     t0 = time.perf_counter()
     g.sample(condition=cond, seed=0)

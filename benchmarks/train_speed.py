@@ -30,8 +30,9 @@ from tensordict import TensorDict
 from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
 from callbacks.guards import EpochSeed, NaNGuard
 from configs import RunFolder, make_loggers
+from configs.keys import ACTION, OBS, TASK, TRAJECTORY
 from envs.metaworld import BucketPart
-from lifelong.data import ACTION, OBS, TASK, TRAJECTORY, StreamDataModule
+from lifelong.data import StreamDataModule
 from lifelong.learner import Learner, make_adam
 from lifelong.strategy import StreamDispatcher
 from lifelong.stream import Stream, StreamBucket

@@ -32,7 +32,8 @@ import torch
 from tensordict import TensorDict
 from torch.func import functional_call, grad, vmap
 
-from lifelong.data import ACTION, OBS, TASK, derive_seed
+from configs.keys import ACTION, OBS, TASK
+from lifelong.data import derive_seed
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy
 from lifelong.stream import StreamBucket

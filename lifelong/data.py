@@ -25,15 +25,9 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
+from configs.keys import ACTION, OBS, TASK, TRAJECTORY
 from lifelong.stream import Stream, StreamBucket
 
-# The keys of demonstrations, buffers and batches, named in one place.
-OBS = "observation"
-ACTION = "action"
-TASK = "task_id"
-TIMESTEP = "timestep"
-TRAJECTORY = "trajectory"
-LENGTH = "length"
 BATCH_KEYS: tuple[str, ...] = (OBS, ACTION, TASK)
 
 

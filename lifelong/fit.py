@@ -36,8 +36,9 @@ from configs import (
     resume_point,
     to_dict,
 )
+from configs.keys import OBS
 from lifelong.config import PRESET_NAMES, LifelongConfig, load_config
-from lifelong.data import OBS, StreamDataModule, load_demonstrations
+from lifelong.data import StreamDataModule, load_demonstrations
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy, StreamDispatcher, check_composition
 from lifelong.stream import Stream
@@ -182,7 +183,11 @@ def fit_stream(
     Returns:
         The trainer and the trained learner.
     """
-    from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, last_checkpoint_callback
+    from callbacks.checkpoint import (
+        AtomicCheckpointIO,
+        SavedConfig,
+        last_checkpoint_callback,
+    )
     from callbacks.guards import EpochSeed, NaNGuard
     from callbacks.optimizer import ResetOptimizer
 

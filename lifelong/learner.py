@@ -26,7 +26,7 @@ from lightning.pytorch.utilities.model_helpers import is_overridden
 from tensordict import TensorDict
 from torch import nn
 
-from lifelong.data import ACTION, OBS, TASK
+from configs.keys import ACTION, OBS, TASK
 
 if TYPE_CHECKING:
     from lifelong.strategy import Strategy
@@ -153,7 +153,9 @@ class Learner(pl.LightningModule):
     def strategies(self) -> list["Strategy"]:
         """The trainer's strategy callbacks, in callback order."""
         if self._strategies is None:
-            from lifelong.strategy import Strategy  # the contract lives in lifelong/, never in callbacks/
+            from lifelong.strategy import (
+                Strategy,  # the contract lives in lifelong/, never in callbacks/
+            )
 
             self._strategies = [cb for cb in self.trainer.callbacks if isinstance(cb, Strategy)]
         return self._strategies

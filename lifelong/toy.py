@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
+from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.generative import (
     DynamicsModel,
     Generator,
@@ -69,9 +70,9 @@ def demonstrations(n: int, path: torch.Tensor, seed: int) -> TensorDict:
     L = path.shape[0]
     obs = path.unsqueeze(0) + NOISE * torch.randn(n, L, 2, generator=g)
     step = torch.cat([path[1:] - path[:-1], torch.zeros(1, 2)])
-    return TensorDict({"observation": obs.reshape(-1, 2), "action": step.repeat(n, 1),
-                       "timestep": torch.arange(L).repeat(n), "trajectory": torch.arange(n).repeat_interleave(L),
-                       "task": torch.zeros(n * L, dtype=torch.long)}, batch_size=[n * L])
+    return TensorDict({OBS: obs.reshape(-1, 2), ACTION: step.repeat(n, 1), TIMESTEP: torch.arange(L).repeat(n),
+                       TRAJECTORY: torch.arange(n).repeat_interleave(L), TASK: torch.zeros(n * L, dtype=torch.long)},
+                      batch_size=[n * L])
 
 
 def _policy(demos: TensorDict, steps: int, seed: int) -> nn.Module:
@@ -82,7 +83,7 @@ def _policy(demos: TensorDict, steps: int, seed: int) -> nn.Module:
     g = torch.Generator().manual_seed(seed)
     for _ in range(steps):
         b = demos[torch.randint(0, demos.shape[0], (256,), generator=g)]
-        loss = F.mse_loss(net(b["observation"]), b["action"])
+        loss = F.mse_loss(net(b[OBS]), b[ACTION])
         opt.zero_grad()
         loss.backward()
         opt.step()
@@ -116,31 +117,31 @@ def run(out: Path, preset: str, seed: int, n_traj: int = 20, progress: bool = Fa
     torch.manual_seed(seed)  # each network's initial weights, so a seed gives the same figures in any folder
     tdgr = Generator(GeneratorConfig(**cfg), obs_dim=2, num_tasks=1, max_timestep=L, meta={"toy": "zigzag"})
     train_generator(tdgr, demos, steps=p["gen_steps"], ckpt_dir=ckpt / "tdgr", seed=seed, progress=progress)
-    cond = TensorDict({"timestep": torch.arange(L).repeat(n_traj)}, batch_size=[n_traj * L])
-    trajs["t-DGR"] = tdgr.sample(condition=cond, seed=seed)["observation"].reshape(n_traj, L, 2).cpu()
+    cond = TensorDict({TIMESTEP: torch.arange(L).repeat(n_traj)}, batch_size=[n_traj * L])
+    trajs["t-DGR"] = tdgr.sample(condition=cond, seed=seed)[OBS].reshape(n_traj, L, 2).cpu()
     timings["t-DGR"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     torch.manual_seed(seed + 1)
     dgr = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
-    train_generator(dgr, demos.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "dgr",
+    train_generator(dgr, demos.exclude(TIMESTEP), steps=p["gen_steps"], ckpt_dir=ckpt / "dgr",
                     seed=seed, progress=progress)
-    trajs["DGR"] = dgr.sample(n_traj * L, seed=seed)["observation"].reshape(n_traj, L, 2).cpu()
+    trajs["DGR"] = dgr.sample(n_traj * L, seed=seed)[OBS].reshape(n_traj, L, 2).cpu()
     timings["DGR"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    starts = demos[demos["timestep"] == 0]
+    starts = demos[demos[TIMESTEP] == 0]
     torch.manual_seed(seed + 2)
     start_gen = Generator(GeneratorConfig(**cfg, timestep_conditioned=False), obs_dim=2, num_tasks=1, max_timestep=L)
-    train_generator(start_gen, starts.exclude("timestep"), steps=p["gen_steps"], ckpt_dir=ckpt / "cril",
+    train_generator(start_gen, starts.exclude(TIMESTEP), steps=p["gen_steps"], ckpt_dir=ckpt / "cril",
                     seed=seed, progress=progress)
     torch.manual_seed(seed + 3)
     dyn = DynamicsModel(2, 2, 128)
     dyn.fit(transitions(demos), steps=p["aux_steps"], batch_size=256, lr=1e-3, seed=seed)
     policy = _policy(demos, p["aux_steps"], seed)
-    s0 = start_gen.sample(n_traj, seed=seed)["observation"].cpu()
+    s0 = start_gen.sample(n_traj, seed=seed)[OBS].cpu()
     with torch.no_grad():
-        trajs["CRIL"] = dyn.rollout(s0, policy, L)["observation"].cpu()
+        trajs["CRIL"] = dyn.rollout(s0, policy, L)[OBS].cpu()
     timings["CRIL"] = time.perf_counter() - t0
 
     results = {"preset": preset, "seed": seed, "path_length": L, "noise_std": NOISE, "trajectories": n_traj,
@@ -165,7 +166,7 @@ def _plot(file: Path, path: torch.Tensor, demos: TensorDict, trajs: dict, result
     fig, axes = plt.subplots(1, 5, figsize=(22, 4.0), gridspec_kw={"width_ratios": [1, 1, 1, 1, 1.1]})
     colours = plt.cm.viridis(torch.linspace(0, 1, L).numpy())
     ax = axes[0]
-    some = demos["observation"].reshape(-1, L, 2)[:10]
+    some = demos[OBS].reshape(-1, L, 2)[:10]
     for tr in some:
         ax.scatter(tr[:, 0], tr[:, 1], c=colours, s=4, alpha=0.4)
     ax.plot(path[:, 0], path[:, 1], "k-", lw=1)

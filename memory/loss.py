@@ -32,7 +32,12 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from memory.tokens import RECALL_MODES, batch_expert_matrix, step_mask, valid_attention_mask
+from memory.tokens import (
+    RECALL_MODES,
+    batch_expert_matrix,
+    step_mask,
+    valid_attention_mask,
+)
 
 __all__ = [
     "imitation_loss",
@@ -219,7 +224,7 @@ class AttentionTunerConfig:
 
         ``pairs_list`` is a list of ``[K_b, 2]`` or a collated ``[B, K_max, 2]`` padded with -1 (see
         :func:`memory.tokens.batch_expert_matrix`). E is built on the device of ``lengths``. ``recall_tokens`` is a
-        collated batch's per-trajectory flag (:data:`memory.data.reader.RECALL_TOKENS`), used when ``recall`` is None.
+        collated batch's per-trajectory flag (:data:`configs.keys.RECALL_TOKENS`), used when ``recall`` is None.
 
         With ``"split"`` every head's share gets the self-pairs too (so each head has a target in every row).
         """

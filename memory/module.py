@@ -20,7 +20,6 @@ Examples:
 from __future__ import annotations
 
 import math
-
 from collections.abc import Mapping
 from typing import Any
 
@@ -29,12 +28,19 @@ import torch
 from tensordict import TensorDict
 from torch import Tensor
 
+from configs.keys import (
+    ACTION,
+    ANNOTATED,
+    LENGTH,
+    OBS,
+    PAIR_COUNT,
+    PAIRS,
+    RECALL_TOKENS,
+)
 from memory.attention import AttentionCapture
-from memory.data.reader import ACTION, ANNOTATED, LENGTH, OBSERVATION, PAIR_COUNT, PAIRS, RECALL_TOKENS
 from memory.loss import AttentionTunerConfig, attention_tuner_loss, imitation_loss
 from memory.model import MemoryTransformer, build_model
 from memory.tokens import step_mask
-
 
 _TRAIN_TERMS = ("total", "il", "memory", "acc")
 _TRAIN_NAMES = ("loss/total", "loss/il", "loss/memory", "train/acc")
@@ -107,7 +113,7 @@ class MemoryImitation(pl.LightningModule):
         self._epoch_count = 0
 
     def forward(self, batch: TensorDict) -> Tensor:
-        return self.model(batch[OBSERVATION], batch[ACTION], batch[LENGTH])
+        return self.model(batch[OBS], batch[ACTION], batch[LENGTH])
 
     def losses(self, batch: TensorDict) -> dict[str, Tensor]:
         """The loss terms and accuracies of one batch (shared by training and validation)."""

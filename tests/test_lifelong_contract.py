@@ -11,14 +11,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from configs import RunFolder
+from configs import RunFolder, UsageError
+from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from envs.metaworld import BucketPart, get_benchmark
 from lifelong.config import LifelongConfig, load_config
-from lifelong.data import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY, BatchSource, EpochBatches
+from lifelong.data import BatchSource, EpochBatches
 from lifelong.fit import build_strategies, fit_stream
 from lifelong.strategy import Strategy, check_composition
 from lifelong.stream import Stream, StreamBucket
-from configs import UsageError
 
 
 def synthetic_demos(num_tasks: int, *, n_traj: int = 4, length: int = 10) -> dict[int, TensorDict]:

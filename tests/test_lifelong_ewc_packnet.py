@@ -19,9 +19,9 @@ from callbacks.ewc import EWCStrategy, empirical_fisher
 from callbacks.l2 import L2Strategy
 from callbacks.packnet import PackNetStrategy, capacity_plan
 from configs import RunFolder, UsageError
+from configs.keys import ACTION, OBS, TASK
 from envs.metaworld import BucketPart, get_benchmark
 from lifelong.config import load_config
-from lifelong.data import ACTION, OBS, TASK
 from lifelong.fit import build_strategies, fit_stream, main
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy, check_composition

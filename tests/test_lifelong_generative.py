@@ -36,7 +36,7 @@ def toy_data(n: int = 2000, seed: int = 0) -> TensorDict:
     k = torch.tensor([keys[i][1] for i in which])
     centre = torch.tensor([MODES[keys[i]] for i in which])
     obs = centre + 0.08 * torch.randn(n, 2, generator=g)
-    return TensorDict({"observation": obs, "timestep": t, "task": k}, batch_size=[n])
+    return TensorDict({"observation": obs, "timestep": t, "task_id": k}, batch_size=[n])
 
 
 def smoke_cfg(**kw) -> GeneratorConfig:
@@ -103,7 +103,7 @@ def test_make_windows_pads_tails_and_keeps_trajectories_apart():
                         "trajectory": torch.tensor([0, 0, 0, 1, 1, 0, 0]),
                         "task_id": torch.tensor([0, 0, 0, 0, 0, 1, 1])}, batch_size=[7])
     one = make_windows(demos, 1)
-    assert one["observation"].shape == (7, 3) and one["task"].tolist() == [0, 0, 0, 0, 0, 1, 1]
+    assert one["observation"].shape == (7, 3) and one["task_id"].tolist() == [0, 0, 0, 0, 0, 1, 1]
     w = make_windows(demos, 3)
     assert w["observation"].shape == (7, 3, 3)
     first = w["observation"][..., 0].tolist()
@@ -125,7 +125,7 @@ def test_diffusion_fits_a_2d_distribution(trained):
 def test_conditioning_on_timestep_and_task_hits_its_own_mode(trained):
     g, _ = trained
     for (t, k), centre in MODES.items():
-        cond = TensorDict({"timestep": torch.full((200,), t), "task": torch.full((200,), k)}, batch_size=[200])
+        cond = TensorDict({"timestep": torch.full((200,), t), "task_id": torch.full((200,), k)}, batch_size=[200])
         s = g.sample(condition=cond, seed=3)["observation"]
         dist = (s - torch.tensor(centre)).norm(dim=1)
         assert float((dist < 0.5).float().mean()) > 0.9, ((t, k), s.mean(0))
@@ -137,12 +137,12 @@ def test_sampling_is_batched_and_deterministic(trained):
     handle = g.ema.register_forward_hook(lambda m, i, o: calls.append(i[0].shape[0]))
     try:
         # 400 conditions over 2 timesteps and 2 tasks, one chunk: exactly sample_steps network calls.
-        cond = toy_data(400).select("timestep", "task")
+        cond = toy_data(400).select("timestep", "task_id")
         a = g.sample(condition=cond, seed=7)
         assert len(calls) == g.cfg.sample_steps and set(calls) == {400}
         calls.clear()
         # More rows than sample_batch: one loop per chunk of 512.
-        big = toy_data(1200).select("timestep", "task")
+        big = toy_data(1200).select("timestep", "task_id")
         out = g.sample(condition=big, seed=7)
         assert len(calls) == 3 * g.cfg.sample_steps and sorted(set(calls)) == [176, 512]
         assert out["observation"].shape == (1200, 2) and torch.equal(out["timestep"], big["timestep"])
@@ -153,7 +153,7 @@ def test_sampling_is_batched_and_deterministic(trained):
     assert torch.equal(a["observation"], b["observation"])
     assert not torch.equal(a["observation"], c["observation"])
     with pytest.raises(ValueError, match=r"timestep values must lie in \[0, 10\)"):
-        g.sample(condition=TensorDict({"timestep": torch.tensor([10]), "task": torch.tensor([0])}, [1]))
+        g.sample(condition=TensorDict({"timestep": torch.tensor([10]), "task_id": torch.tensor([0])}, [1]))
     with pytest.raises(KeyError, match="task"):
         g.sample(condition=TensorDict({"timestep": torch.tensor([1])}, [1]))
 
@@ -275,7 +275,7 @@ def test_checkpoint_from_another_benchmark_or_obs_size_is_refused(tmp_path, trai
     g, _ = trained
     path = g.save(tmp_path / "gen.ckpt")
     back = Generator.load(path, expected_meta={"benchmark": "toy", "obs_dim": 2})
-    x = toy_data(64).select("timestep", "task")
+    x = toy_data(64).select("timestep", "task_id")
     assert torch.equal(back.sample(condition=x, seed=1)["observation"], g.sample(condition=x, seed=1)["observation"])
     with pytest.raises(ValueError, match="benchmark='toy', this run has benchmark='cw10'"):
         Generator.load(path, expected_meta={"benchmark": "cw10"})
@@ -289,7 +289,7 @@ def test_windowed_unet_and_l1_loss_train(tmp_path):
     # The reference code's setting: windows of consecutive frames, L1 loss.
     n = 200
     demos = TensorDict({"observation": torch.randn(n, 3), "timestep": torch.arange(n) % 20,
-                        "trajectory": torch.arange(n) // 20, "task": torch.zeros(n, dtype=torch.long)}, [n])
+                        "trajectory": torch.arange(n) // 20, "task_id": torch.zeros(n, dtype=torch.long)}, [n])
     data = make_windows(demos, 6)
     g = Generator(smoke_cfg(window=6, loss="l1"), obs_dim=3, num_tasks=1, max_timestep=20)
     train_generator(g, data, steps=5, ckpt_dir=tmp_path, seed=0, progress=False)
@@ -303,7 +303,7 @@ def test_dgr_generator_needs_no_timestep(tmp_path):
     data = toy_data(300).exclude("timestep")
     g = make_gen(timestep_conditioned=False)
     train_generator(g, data, steps=5, ckpt_dir=tmp_path, seed=0, progress=False)
-    out = g.sample(condition=TensorDict({"task": torch.tensor([0, 1, 1])}, [3]), seed=0)
+    out = g.sample(condition=TensorDict({"task_id": torch.tensor([0, 1, 1])}, [3]), seed=0)
     assert out["observation"].shape == (3, 2) and "timestep" not in out
     assert g.denoiser.time_mlp is None  # DGR: no timestep path at all
 
@@ -364,7 +364,7 @@ def test_a_later_task_outside_the_first_tasks_spread_is_still_generated(tmp_path
     def task(k: int, n: int = 1500) -> TensorDict:
         obs = torch.stack([torch.randn(n, generator=g) * 0.2 + (2 * k - 1), k * (1 + 0.3 * torch.randn(n, generator=g))], 1)
         return TensorDict({"observation": obs, "timestep": torch.zeros(n, dtype=torch.long),
-                           "task": torch.full((n,), k)}, batch_size=[n])
+                           "task_id": torch.full((n,), k)}, batch_size=[n])
 
     gen = make_gen()
     train_generator(gen, task(0), steps=150, ckpt_dir=tmp_path / "first", seed=0, progress=False)
@@ -395,7 +395,7 @@ def test_task_normaliser_keeps_one_scale_per_task_and_samples_with_it():
     z = gen.normalise(obs, task)
     assert z[:300].std(0).sub(1).abs().max() < 0.01 and z[300:].std(0).sub(1).abs().max() < 0.01
     assert torch.allclose(gen.denormalise(z, task), obs, atol=1e-4)
-    cond = TensorDict({"timestep": torch.zeros(8, dtype=torch.long), "task": torch.tensor([0, 1] * 4)}, batch_size=[8])
+    cond = TensorDict({"timestep": torch.zeros(8, dtype=torch.long), "task_id": torch.tensor([0, 1] * 4)}, batch_size=[8])
     before = gen.sample(condition=cond, seed=3)["observation"]
     gen.obs_mean[1] += 100.0  # moves task 1's samples, and only them, by exactly that
     after = gen.sample(condition=cond, seed=3)["observation"]
@@ -426,10 +426,10 @@ def test_samples_keep_the_spread_of_many_dimensional_states_within_a_timestep(tm
     phase = torch.arange(d) * 0.7
     centre = lambda j: torch.sin(j[:, None].float() * 0.6 + phase)
     obs = centre(t) + 0.05 * torch.randn(n, d, generator=g)
-    data = TensorDict({"observation": obs, "timestep": t, "task": torch.zeros(n, dtype=torch.long)}, batch_size=[n])
+    data = TensorDict({"observation": obs, "timestep": t, "task_id": torch.zeros(n, dtype=torch.long)}, batch_size=[n])
     gen = Generator(smoke_cfg(unet_dim=16, diffusion_steps=1000), obs_dim=d, num_tasks=2, max_timestep=10)
     train_generator(gen, data, steps=1000, ckpt_dir=tmp_path, seed=0, progress=False)
-    cond = data[:1000].select("timestep", "task")
+    cond = data[:1000].select("timestep", "task_id")
     s = gen.sample(condition=cond, seed=1)["observation"]
     spread = (s - centre(cond["timestep"])).pow(2).mean().sqrt()
     # The data's own spread is 0.05. This short training reaches about 0.46 (10 DDIM steps; 0.14 after 2,000 steps

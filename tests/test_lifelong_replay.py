@@ -18,15 +18,22 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from callbacks.replay.budget import check_ratio, num_trajectories, replay_count, spread_evenly, trajectory_lengths
+from callbacks.replay.budget import (
+    check_ratio,
+    num_trajectories,
+    replay_count,
+    spread_evenly,
+    trajectory_lengths,
+)
 from callbacks.replay.generation import flatten_units
 from callbacks.replay.tdgr import DGRStrategy, TDGRStrategy
 from configs import ConfigError, RunFolder, to_dict
+from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from envs.metaworld import Benchmark, BucketPart, collect_demonstrations
 from envs.metaworld.benchmarks import Bucket
 from lifelong import fit
 from lifelong.config import load_config
-from lifelong.data import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY, load_tensordict
+from lifelong.data import load_tensordict
 from lifelong.learner import Learner
 
 TASKS = ("hammer", "push-wall", "faucet-close")
@@ -156,7 +163,7 @@ def test_plan_covers_every_timestep_of_every_past_task_evenly(replay_length):
     assert {t: L for t, _, L in plan} == expect
     units = s.units(plan)
     for task, count, length in plan:
-        ts = units[TIMESTEP][units["task"] == task]
+        ts = units[TIMESTEP][units[TASK] == task]
         # every timestep 0..L-1 exactly `count` times: once per replayed trajectory
         assert torch.equal(torch.bincount(ts, minlength=length), torch.full((length,), count))
     assert torch.unique(units[TRAJECTORY]).numel() == n

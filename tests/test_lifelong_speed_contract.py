@@ -15,8 +15,9 @@ from tensordict import TensorDict
 from callbacks.checkpoint import AtomicCheckpointIO, last_checkpoint_callback
 from callbacks.guards import EpochSeed, NaNGuard, NonFiniteLossError
 from configs import RunFolder, make_loggers
+from configs.keys import ACTION, OBS, TASK, TRAJECTORY
 from envs.metaworld import BucketPart
-from lifelong.data import ACTION, OBS, TASK, TRAJECTORY, BatchSource, EpochBatches, StreamDataModule
+from lifelong.data import BatchSource, EpochBatches, StreamDataModule
 from lifelong.learner import Learner
 from lifelong.strategy import Strategy, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from memory.data.reader import RECALL_TOKENS, load_dataset
+from configs.keys import RECALL_TOKENS
+from memory.data.reader import load_dataset
 from memory.data.tasks import TASKS
 from memory.data.writer import DatasetWriter
 from memory.fit import build_config

@@ -13,7 +13,7 @@ import torch
 from tensordict import TensorDict
 
 from configs import ConfigError
-from lifelong.data import LENGTH, TASK, TRAJECTORY
+from configs.keys import LENGTH, TASK, TRAJECTORY
 
 
 def replay_count(num_trajectories: int, ratio: float) -> int:

@@ -15,12 +15,11 @@ from tensordict import TensorDict
 
 from callbacks.replay.artifacts import save_atomic
 from callbacks.replay.dynamics import clipped_transitions, train_dynamics
-from callbacks.replay.generation import GEN_TASK
 from callbacks.replay.tdgr import ReplayStrategy
 from callbacks.replay.trainer import RunLoggers
 from configs import ConfigError
 from configs.integrity import read_torch
-from lifelong.data import LENGTH, OBS, TASK, TIMESTEP, TRAJECTORY
+from configs.keys import LENGTH, OBS, TASK, TIMESTEP, TRAJECTORY
 
 if TYPE_CHECKING:
     from lifelong.learner import Learner
@@ -57,25 +56,25 @@ class CRILStrategy(ReplayStrategy):
     def to_generator_format(self, td: TensorDict) -> TensorDict:
         first = td[TIMESTEP] == 0
         return TensorDict({OBS: td[OBS][first].float(), TIMESTEP: torch.zeros(int(first.sum()), dtype=torch.long),
-                           GEN_TASK: td[TASK][first].long()}, batch_size=[int(first.sum())])
+                           TASK: td[TASK][first].long()}, batch_size=[int(first.sum())])
 
     def units(self, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
         """One unit per replayed trajectory: its task, length and trajectory id (rolled out from a start state)."""
         tasks = [torch.full((c,), t, dtype=torch.long) for t, c, _ in plan]
         lengths = [torch.full((c,), n, dtype=torch.long) for _, c, n in plan]
         total = sum(c for _, c, _ in plan)
-        return TensorDict({GEN_TASK: torch.cat(tasks), TIMESTEP: torch.zeros(total, dtype=torch.long),
+        return TensorDict({TASK: torch.cat(tasks), TIMESTEP: torch.zeros(total, dtype=torch.long),
                            TRAJECTORY: torch.arange(total), LENGTH: torch.cat(lengths)}, batch_size=[total])
 
     def generate_chunk(self, trainer, learner, gen, units: TensorDict, *, seed: int) -> TensorDict:
         """Start states from the generator, then ``L`` steps rolled out with the learner and the dynamics model."""
         n = units.shape[0]
         cond = TensorDict({TIMESTEP: torch.zeros(n, dtype=torch.long, device=gen.device),
-                           GEN_TASK: units[GEN_TASK].to(gen.device)}, batch_size=[n])
+                           TASK: units[TASK].to(gen.device)}, batch_size=[n])
         start = gen.sample(n, cond, seed=seed)[OBS].float()
         if self._dynamics is None:
             self._dynamics = self.load_dynamics(trainer, start.shape[-1], learner).to(learner.device).eval()
-        task = units[GEN_TASK].to(learner.device)
+        task = units[TASK].to(learner.device)
         steps = int(units[LENGTH].max())
 
         def policy(obs: torch.Tensor) -> torch.Tensor:
@@ -85,7 +84,7 @@ class CRILStrategy(ReplayStrategy):
         ts = torch.arange(steps)[None, :].expand(n, steps)
         keep = ts < units[LENGTH][:, None]
         rep = lambda x: x[:, None].expand(n, steps)[keep]
-        return TensorDict({OBS: traj[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
+        return TensorDict({OBS: traj[keep], TASK: rep(units[TASK]), TIMESTEP: ts[keep],
                            TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 
     def generate(self, trainer, learner, k, plan):

@@ -13,7 +13,7 @@ from tensordict import TensorDict
 
 from callbacks.replay.artifacts import save_atomic
 from configs.integrity import read_torch
-from lifelong.data import ACTION
+from configs.keys import ACTION
 
 
 def clipped_transitions(td: TensorDict) -> TensorDict:

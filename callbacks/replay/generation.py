@@ -21,17 +21,8 @@ from tqdm.auto import tqdm
 
 from callbacks.replay.artifacts import read_json, write_json
 from configs.integrity import checked
-from lifelong.data import (
-    LENGTH,
-    OBS,
-    TASK,
-    TIMESTEP,
-    TRAJECTORY,
-    load_tensordict,
-    save_tensordict,
-)
-
-GEN_TASK = "task"  # the generator library's name for the task condition
+from configs.keys import LENGTH, OBS, TASK, TIMESTEP, TRAJECTORY
+from lifelong.data import load_tensordict, save_tensordict
 
 
 def window_units(plan: Sequence[tuple[int, int, int]], window: int) -> TensorDict:
@@ -53,21 +44,21 @@ def window_units(plan: Sequence[tuple[int, int, int]], window: int) -> TensorDic
             traj += 1
     if not rows_t:
         empty = torch.zeros(0, dtype=torch.long)
-        return TensorDict({GEN_TASK: empty, TIMESTEP: empty, TRAJECTORY: empty, LENGTH: empty}, batch_size=[0])
-    return TensorDict({GEN_TASK: torch.cat(rows_t), TIMESTEP: torch.cat(rows_j), TRAJECTORY: torch.cat(rows_k),
+        return TensorDict({TASK: empty, TIMESTEP: empty, TRAJECTORY: empty, LENGTH: empty}, batch_size=[0])
+    return TensorDict({TASK: torch.cat(rows_t), TIMESTEP: torch.cat(rows_j), TRAJECTORY: torch.cat(rows_k),
                        LENGTH: torch.cat(rows_l)}, batch_size=[sum(r.numel() for r in rows_t)])
 
 
 def flatten_units(obs: torch.Tensor, units: TensorDict) -> TensorDict:
     """Generated units -> flat states; windows are cut at their trajectory's length."""
     if obs.dim() == 2:  # one state per unit
-        return TensorDict({OBS: obs, TASK: units[GEN_TASK].clone(), TIMESTEP: units[TIMESTEP].clone(),
+        return TensorDict({OBS: obs, TASK: units[TASK].clone(), TIMESTEP: units[TIMESTEP].clone(),
                            TRAJECTORY: units[TRAJECTORY].clone()}, batch_size=[obs.shape[0]])
     n, w, _ = obs.shape
     ts = units[TIMESTEP][:, None] + torch.arange(w)[None, :]
     keep = ts < units[LENGTH][:, None]
     rep = lambda x: x[:, None].expand(n, w)[keep]
-    return TensorDict({OBS: obs[keep], TASK: rep(units[GEN_TASK]), TIMESTEP: ts[keep],
+    return TensorDict({OBS: obs[keep], TASK: rep(units[TASK]), TIMESTEP: ts[keep],
                        TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 
 

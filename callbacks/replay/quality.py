@@ -17,9 +17,9 @@ from tensordict import TensorDict
 
 from callbacks.replay.artifacts import write_json
 from callbacks.replay.budget import trajectory_keys
-from callbacks.replay.generation import GEN_TASK
 from callbacks.replay.plots import NON_METRICS, plot_replay_quality
-from lifelong.data import OBS, TASK, TIMESTEP, derive_seed
+from configs.keys import OBS, TASK, TIMESTEP
+from lifelong.data import derive_seed
 
 if TYPE_CHECKING:
     from lifelong.generative import Generator
@@ -73,8 +73,8 @@ def beyond_length_quality(gen: Generator, real: TensorDict, own: int, longest: i
     last = real[real[TIMESTEP].long() >= counts[inverse] - tail]
     task = int(real[TASK][0])
     steps = torch.linspace(own, longest - 1, samples).round().long()
-    beyond = TensorDict({TIMESTEP: steps, GEN_TASK: torch.full_like(steps, task)}, batch_size=[samples])
-    at_last = TensorDict({TIMESTEP: last[TIMESTEP].long(), GEN_TASK: torch.full_like(last[TIMESTEP].long(), task)},
+    beyond = TensorDict({TIMESTEP: steps, TASK: torch.full_like(steps, task)}, batch_size=[samples])
+    at_last = TensorDict({TIMESTEP: last[TIMESTEP].long(), TASK: torch.full_like(last[TIMESTEP].long(), task)},
                          batch_size=last.shape)
     raw = last[OBS].float().reshape(last.shape[0], -1).cpu()
     fake_beyond = gen.sample(condition=beyond, seed=derive_seed(seed, "beyond"))[OBS].float().cpu()

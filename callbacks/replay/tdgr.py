@@ -54,7 +54,6 @@ from callbacks.replay.budget import (
     trajectory_lengths,
 )
 from callbacks.replay.generation import (
-    GEN_TASK,
     finished_replay,
     flatten_units,
     generate_in_chunks,
@@ -70,16 +69,8 @@ from callbacks.replay.trainer import (
 )
 from configs import ConfigError, UsageError, check_choice
 from configs.integrity import checked
-from lifelong.data import (
-    ACTION,
-    OBS,
-    TASK,
-    TIMESTEP,
-    TRAJECTORY,
-    BatchSource,
-    derive_seed,
-    load_tensordict,
-)
+from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
+from lifelong.data import BatchSource, derive_seed, load_tensordict
 from lifelong.strategy import Strategy, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
 
@@ -258,7 +249,7 @@ class ReplayStrategy(Strategy):
         # DGR's generator ignores the timestep (its states are i.i.d.); the stored timestep is only the state's slot
         # in the plan, which keeps the budget (n L states) and the buffer layout identical to t-DGR's.
         timestep = units[TIMESTEP] if self.timestep_conditioned else torch.zeros_like(units[TIMESTEP])
-        cond = TensorDict({TIMESTEP: timestep.to(gen.device), GEN_TASK: units[GEN_TASK].to(gen.device)},
+        cond = TensorDict({TIMESTEP: timestep.to(gen.device), TASK: units[TASK].to(gen.device)},
                           batch_size=[n])
         obs = gen.sample(n, cond, seed=seed)[OBS].float().cpu()
         return flatten_units(obs, units)
@@ -404,7 +395,7 @@ class ReplayStrategy(Strategy):
         """Flat steps (observation, timestep, task_id, trajectory) -> the generator's batch keys (windows if W > 1)."""
         from lifelong.generative import make_windows
 
-        steps = TensorDict({OBS: td[OBS].float(), TIMESTEP: td[TIMESTEP].long(), GEN_TASK: td[TASK].long(),
+        steps = TensorDict({OBS: td[OBS].float(), TIMESTEP: td[TIMESTEP].long(), TASK: td[TASK].long(),
                             TRAJECTORY: td[TRAJECTORY].long()}, batch_size=td.shape)
         return make_windows(steps, self.window)
 

@@ -32,15 +32,13 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from configs.keys import ACTION, ATTEMPT, LENGTH, OBS, TIMESTEP, TRAJECTORY
 from envs.metaworld import cache
 from envs.metaworld.benchmarks import canonical_task
 from envs.metaworld.env import MAX_EPISODE_STEPS, quiet_metaworld_warnings
 from envs.metaworld.workers import _init_worker, demo_attempts
 
-OBSERVATION, ACTION, TIMESTEP, TRAJECTORY, LENGTH, ATTEMPT = (
-    "observation", "action", "timestep", "trajectory", "length", "attempt",
-)
-DEMO_KEYS = (OBSERVATION, ACTION, TIMESTEP, TRAJECTORY, LENGTH, ATTEMPT)
+DEMO_KEYS = (OBS, ACTION, TIMESTEP, TRAJECTORY, LENGTH, ATTEMPT)
 """Keys of a demonstration TensorDict (batch ``[total_steps]``):
 ``observation`` f32 [39], ``action`` f32 [4] (raw), ``timestep`` i64 (0-based step in its trajectory),
 ``trajectory`` i64 (0..n-1), ``length`` i64 (its trajectory's length, per step), ``attempt`` i64 (the attempt
@@ -54,7 +52,7 @@ def _to_tensordict(trajectories: list[tuple[int, np.ndarray, np.ndarray]]) -> Te
     rep = lambda values: torch.repeat_interleave(torch.tensor(values, dtype=torch.int64), torch.tensor(lengths))  # noqa: E731
     return TensorDict(
         {
-            OBSERVATION: torch.from_numpy(np.concatenate([o for _, o, _ in trajectories])).float(),
+            OBS: torch.from_numpy(np.concatenate([o for _, o, _ in trajectories])).float(),
             ACTION: torch.from_numpy(np.concatenate([a for _, _, a in trajectories])).float(),
             TIMESTEP: torch.cat([torch.arange(n, dtype=torch.int64) for n in lengths]),
             TRAJECTORY: rep(list(range(len(trajectories)))),

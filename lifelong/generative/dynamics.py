@@ -4,7 +4,7 @@ CRIL replays trajectories by sampling start states from a generator and rolling 
 the previous learner and this model. Interface used by the ``cril`` strategy:
 
 * ``DynamicsModel(obs_dim, act_dim, hidden, *, layers=3, num_tasks=0)``;
-* ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task"`` when
+* ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task_id"`` when
   ``num_tasks > 0``): MSE of the normalised delta;
 * ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: a seeded training loop (batches from
   ``(seed, step)``, global RNG untouched), normaliser refitted on each call's data;
@@ -24,6 +24,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
+from configs.keys import ACTION, NEXT_OBS, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.data import derive_seed
 from lifelong.generative.windows import task_column
 
@@ -32,15 +33,15 @@ def transitions(demos: TensorDict) -> TensorDict:
     """``(observation, action, next_observation, task)`` of every step that has a successor in its trajectory.
 
     ``demos`` are flat steps (``"observation"``, ``"action"``, ``"timestep"``, ``"trajectory"``, optionally
-    ``"task"``/``"task_id"``), in trajectory order as ``envs.metaworld.collect_demonstrations`` writes them.
+    ``"task_id"``), in trajectory order as ``envs.metaworld.collect_demonstrations`` writes them.
     """
-    traj = demos["trajectory"]
+    traj = demos[TRAJECTORY]
     task = task_column(demos)
     task = torch.zeros_like(traj) if task is None else task
-    same = (traj[1:] == traj[:-1]) & (task[1:] == task[:-1]) & (demos["timestep"][1:] == demos["timestep"][:-1] + 1)
+    same = (traj[1:] == traj[:-1]) & (task[1:] == task[:-1]) & (demos[TIMESTEP][1:] == demos[TIMESTEP][:-1] + 1)
     idx = torch.nonzero(same).squeeze(1)
-    return TensorDict({"observation": demos["observation"][idx], "action": demos["action"][idx],
-                       "next_observation": demos["observation"][idx + 1], "task": task[idx].long()},
+    return TensorDict({OBS: demos[OBS][idx], ACTION: demos[ACTION][idx], NEXT_OBS: demos[OBS][idx + 1],
+                       TASK: task[idx].long()},
                       batch_size=[idx.numel()])
 
 
@@ -84,7 +85,7 @@ class DynamicsModel(nn.Module):
         """
         if bool(self.norm_fitted) and not force:
             return
-        s, s2 = batch["observation"].float(), batch["next_observation"].float()
+        s, s2 = batch[OBS].float(), batch[NEXT_OBS].float()
         self.obs_mean.copy_(s.mean(0))
         self.obs_std.copy_(s.std(0, unbiased=False).clamp_min(1e-2))
         self.delta_std.copy_((s2 - s).std(0, unbiased=False).clamp_min(1e-4))
@@ -94,7 +95,7 @@ class DynamicsModel(nn.Module):
         parts = [(obs - self.obs_mean) / self.obs_std, action]
         if self.num_tasks:
             if task is None:
-                raise KeyError(f"a task-conditioned dynamics model ({self.num_tasks} tasks) needs 'task'")
+                raise KeyError(f"a task-conditioned dynamics model ({self.num_tasks} tasks) needs {TASK!r}")
             parts.append(F.one_hot(task.long(), self.num_tasks).to(obs.dtype))
         return torch.cat(parts, dim=-1)
 
@@ -104,7 +105,7 @@ class DynamicsModel(nn.Module):
 
     def loss(self, batch: TensorDict) -> torch.Tensor:
         """MSE between predicted and true normalised deltas."""
-        s, a, s2 = batch["observation"].float(), batch["action"].float(), batch["next_observation"].float()
+        s, a, s2 = batch[OBS].float(), batch[ACTION].float(), batch[NEXT_OBS].float()
         pred = self.net(self._inputs(s, a, task_column(batch)))
         return F.mse_loss(pred, (s2 - s) / self.delta_std)
 
@@ -154,6 +155,6 @@ class DynamicsModel(nn.Module):
             acts.append(a)
             if j + 1 < steps:
                 s = self(s, a, None if task is None else task.to(dev))
-        return TensorDict({"observation": torch.stack(obs, 1), "action": torch.stack(acts, 1),
-                           "timestep": torch.arange(int(steps), device=dev).expand(n, int(steps))},
+        return TensorDict({OBS: torch.stack(obs, 1), ACTION: torch.stack(acts, 1),
+                           TIMESTEP: torch.arange(int(steps), device=dev).expand(n, int(steps))},
                           batch_size=[n, int(steps)])

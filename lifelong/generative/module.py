@@ -7,7 +7,7 @@ is kept apart from the denoiser (:class:`~lifelong.generative.unet.TemporalUnet`
 (:mod:`lifelong.generative.gan`) plugs into the same face.
 
 Batches are TensorDicts with ``"observation"`` (``[B, obs_dim]`` for window 1, else ``[B, W, obs_dim]``),
-``"timestep"`` ``[B]`` (0-based; the window's first frame) and ``"task"`` ``[B]`` (``"task_id"`` is accepted too).
+``"timestep"`` ``[B]`` (0-based; the window's first frame) and ``"task_id"`` ``[B]`` (:mod:`configs.keys`).
 Training batches built by :func:`~lifelong.generative.train.train_generator` also carry their noise (diffusion:
 ``"noise"``, ``"diffusion_step"``; GAN: ``"z"``, ``"alpha"``, ``"z_gen"``) drawn from a generator seeded by
 ``(seed, step)``, so training never reads the global RNG and a resumed run is bit-identical.
@@ -26,13 +26,14 @@ import torch
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from configs.keys import OBS, TASK, TIMESTEP
 from lifelong.data import derive_seed
 from lifelong.generative.config import GeneratorConfig
 from lifelong.generative.diffusion import GaussianDiffusion
 from lifelong.generative.gan import Critic, GANGenerator, gradient_penalty
 from lifelong.generative.quality import energy_distance, nearest_neighbour_distance
 from lifelong.generative.unet import TemporalUnet
-from lifelong.generative.windows import OBS, TASK, TIMESTEP, task_column
+from lifelong.generative.windows import task_column
 
 _CORE_META = ("obs_dim", "num_tasks", "max_timestep", "window")
 
@@ -57,7 +58,7 @@ class Generator(pl.LightningModule):
         >>> cfg = GeneratorConfig(diffusion_steps=10, sampler="ddim", sample_steps=5, unet_dim=8)
         >>> g = Generator(cfg, obs_dim=3, num_tasks=2, max_timestep=50)
         >>> g.fit_normaliser(torch.randn(100, 3))
-        >>> cond = TensorDict({"timestep": torch.arange(4), "task": torch.tensor([0, 1, 0, 1])}, batch_size=[4])
+        >>> cond = TensorDict({"timestep": torch.arange(4), "task_id": torch.tensor([0, 1, 0, 1])}, batch_size=[4])
         >>> g.sample(condition=cond, seed=0)["observation"].shape
         torch.Size([4, 3])
     """
@@ -219,7 +220,7 @@ class Generator(pl.LightningModule):
 
     # -- batches ----------------------------------------------------------------------------------------------
     def check_batch(self, batch: TensorDict) -> TensorDict:
-        """Validate a data TensorDict (keys, shapes, timestep and task ranges); returns it with ``"task"``."""
+        """Validate a data TensorDict (keys, shapes, timestep and task ranges); returns it with ``"task_id"``."""
         if OBS not in batch:
             raise KeyError(f"generator data need {OBS!r}; got keys {sorted(batch.keys())}")
         obs = batch[OBS]
@@ -232,7 +233,7 @@ class Generator(pl.LightningModule):
         if self.cfg.task_conditioned:
             if task is None:
                 if self.num_tasks > 1:
-                    raise KeyError(f"generator data need 'task' (or 'task_id'); got keys {sorted(batch.keys())}")
+                    raise KeyError(f"generator data need {TASK!r}; got keys {sorted(batch.keys())}")
                 task = torch.zeros(batch.shape[0], dtype=torch.long, device=obs.device)
             self._check_range("task", task, self.num_tasks)
             if TASK not in batch:
@@ -382,7 +383,7 @@ class Generator(pl.LightningModule):
             if task is None:
                 if self.num_tasks > 1:
                     raise KeyError(f"a task-conditioned generator over {self.num_tasks} tasks needs "
-                                   "condition['task']")
+                                   f"condition[{TASK!r}]")
                 task = torch.zeros(m, dtype=torch.long)
             self._check_range("task", task, self.num_tasks)
             cond.set(TASK, task.long())
@@ -401,7 +402,7 @@ class Generator(pl.LightningModule):
 
         Args:
             n: how many (required without ``condition``; else must equal its length).
-            condition: TensorDict ``[n]`` with ``"timestep"`` and ``"task"`` (long), each needed only when the
+            condition: TensorDict ``[n]`` with ``"timestep"`` and ``"task_id"`` (long), each needed only when the
                 generator is conditioned on it.
             seed: makes the samples reproducible (default: drawn from the global torch RNG).
             progress: a progress bar over the chunks.

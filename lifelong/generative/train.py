@@ -28,9 +28,10 @@ from lightning.pytorch.utilities import rank_zero_only
 from lightning.pytorch.utilities.seed import isolate_rng
 from tensordict import TensorDict
 
+from configs.keys import OBS, TASK, TIMESTEP
 from lifelong.data import buffer_rows, derive_seed, make_buffer
 from lifelong.generative.module import Generator
-from lifelong.generative.windows import OBS, TASK, TIMESTEP, task_column
+from lifelong.generative.windows import task_column
 
 CKPT_NAME = "last.ckpt"
 _STATE_KEY = "train_generator"
@@ -119,7 +120,7 @@ def _device(accelerator: str, generator: Generator) -> torch.device:
 
 
 def prepare_data(generator: Generator, data: TensorDict) -> TensorDict:
-    """The keys a generator trains on (``"task_id"`` renamed to ``"task"``), validated, on the CPU."""
+    """The keys a generator trains on, validated, on the CPU."""
     data = generator.check_batch(data)
     keys = [OBS] + [k for k in (TIMESTEP, TASK) if k in data]
     return data.select(*keys).to("cpu")

@@ -5,16 +5,12 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDict
 
-OBS, TIMESTEP, TASK, TRAJECTORY = "observation", "timestep", "task", "trajectory"
-TASK_ALIASES = (TASK, "task_id")  # lifelong.data calls the bucket's task column "task_id"
+from configs.keys import OBS, TASK, TIMESTEP, TRAJECTORY
 
 
 def task_column(td: TensorDict) -> torch.Tensor | None:
-    """The task ids of ``td`` (``"task"``, or ``lifelong.data``'s ``"task_id"``), or None if it has neither."""
-    for key in TASK_ALIASES:
-        if key in td:
-            return td[key]
-    return None
+    """The task ids of ``td``, or None if it has none."""
+    return td[TASK] if TASK in td else None
 
 
 def make_windows(demos: TensorDict, window: int) -> TensorDict:
@@ -22,7 +18,7 @@ def make_windows(demos: TensorDict, window: int) -> TensorDict:
 
     Args:
         demos: flat steps with ``"observation"`` ``[N, obs_dim]``, ``"timestep"`` ``[N]`` (0-based),
-            ``"trajectory"`` ``[N]`` (needed for windows > 1) and ``"task"`` or ``"task_id"`` ``[N]`` (0 if absent);
+            ``"trajectory"`` ``[N]`` (needed for windows > 1) and ``"task_id"`` ``[N]`` (0 if absent);
             e.g. ``envs.metaworld.collect_demonstrations`` output or ``trainer.datamodule.bucket_data(i)``.
         window: 1: the states themselves; W > 1: for every frame of every trajectory, the W consecutive frames
             starting there (trajectories are told apart by ``(task, trajectory)``). Windows running past the end
@@ -31,7 +27,7 @@ def make_windows(demos: TensorDict, window: int) -> TensorDict:
 
     Returns:
         TensorDict ``[N]`` with ``"observation"`` (``[N, obs_dim]`` or ``[N, W, obs_dim]``), ``"timestep"`` (of the
-        window's first frame) and ``"task"`` (long).
+        window's first frame) and ``"task_id"`` (long).
 
     Examples:
         >>> td = TensorDict({"observation": torch.arange(5.).unsqueeze(1), "timestep": torch.tensor([0, 1, 2, 0, 1]),

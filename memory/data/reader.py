@@ -12,6 +12,16 @@ import numpy as np
 import torch
 from tensordict import MemoryMappedTensor, TensorDict
 
+from configs.keys import (
+    ACTION,
+    ANNOTATED,
+    INDEX,
+    LENGTH,
+    OBS,
+    PAIR_COUNT,
+    PAIRS,
+    RECALL_TOKENS,
+)
 from memory.data.format import (
     ANNOTATIONS,
     ANNOTATIONS_FORMAT,
@@ -26,16 +36,6 @@ from memory.data.format import (
     sorted_unique,
 )
 from memory.data.tasks import TASKS
-
-# Batch keys, named in one place.
-OBSERVATION = "observation"
-ACTION = "action"
-LENGTH = "length"
-ANNOTATED = "annotated"
-PAIRS = "pairs"  # padded [B, K_max, 2] (p, q), rows past pair_count are -1
-PAIR_COUNT = "pair_count"
-INDEX = "index"
-RECALL_TOKENS = "recall_tokens"  # [B] bool: the task's pairs recall tokens, not only observations (memory.tokens)
 
 
 @dataclasses.dataclass
@@ -105,7 +105,7 @@ class DemoDataset:
         """Trajectory ``i`` as a TensorDict of batch size ``[T]`` (keys observation, action)."""
         start, length = int(self.offsets[i]), int(self.lengths[i])
         return TensorDict(
-            {OBSERVATION: self.observations[start : start + length].clone(), ACTION: self.actions[start : start + length].clone()},
+            {OBS: self.observations[start : start + length].clone(), ACTION: self.actions[start : start + length].clone()},
             batch_size=[length],
         )
 
@@ -139,7 +139,7 @@ class DemoDataset:
                 pairs[row, :k] = self.pairs[self._pair_start[i] : self._pair_start[i + 1], 1:]
         return TensorDict(
             {
-                OBSERVATION: obs,
+                OBS: obs,
                 ACTION: act,
                 LENGTH: lengths.clone(),
                 ANNOTATED: self.annotated[idx].clone(),
