@@ -2,7 +2,7 @@
 
 Every change goes through :func:`memory.data.annotations.set_trajectory_pairs` (the side file ``annotations.json`` that the loader
 merges, written atomically under the memory core's lock), so the tool never rewrites the big array files and a crash
-leaves either the old or the new side file. On top of that this store keeps its own exclusive ``fcntl`` lock
+leaves either the old or the new side file. On top of that this store keeps its own exclusive lock
 (``annotate.lock``) around each read-check-write, which makes every change a compare-and-set: adding or removing one
 pair applies to the pairs as they are on disk at that moment (two tabs adding pairs both keep theirs), and replacing
 the whole set (``put``) is refused with :class:`Conflict` when the set changed since the client last saw it (its

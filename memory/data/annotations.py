@@ -4,16 +4,16 @@ into the arrays, and appending a trajectory recorded by hand; all under the data
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
 import tempfile
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from filelock import FileLock
 
 from memory.data.format import (
     ANNOTATIONS,
@@ -30,15 +30,17 @@ from memory.data.format import (
 from memory.data.reader import load_dataset, map_array, read_annotations
 
 
-@contextlib.contextmanager
-def file_lock(path: Path) -> Iterator[None]:
-    """Hold an exclusive ``flock`` on ``path`` (created if missing) for the ``with`` block; other holders wait."""
-    with open(path, "a+") as lock:
-        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(lock.fileno(), fcntl.LOCK_UN)
+def file_lock(path: Path) -> FileLock:
+    """An exclusive lock on ``path`` (created if missing) for a ``with`` block; other holders wait.
+
+    ``filelock``'s native lock: ``flock`` on POSIX, so it also excludes a process holding ``path`` with
+    ``fcntl.flock``. The lock file is kept after release, so every holder locks the same file.
+
+    Examples:
+        >>> with file_lock(root / ANNOTATIONS_LOCK):  # doctest: +SKIP
+        ...     data = read_annotations(root)
+    """
+    return FileLock(path, preserve_lock_file=True)
 
 
 def set_trajectory_pairs(
