@@ -46,6 +46,7 @@ import torch
 from tensordict import TensorDict
 
 from callbacks.replay import artifacts, quality
+from callbacks.replay import priority as by_drift
 from callbacks.replay.budget import (
     check_ratio,
     num_trajectories,
@@ -103,6 +104,10 @@ class ReplayStrategy(Strategy):
         generator_checkpoint: start from this generator checkpoint instead of a fresh one (refused when it was
             trained on another benchmark or observation size).
         generator_ckpt_every: generator (and dynamics) training steps between resumable checkpoints.
+        priority: how the replay budget is dealt out over the past tasks: ``"uniform"`` (the thesis: evenly) or
+            ``"drift"``, by how far the learner has drifted on each (:mod:`callbacks.replay.priority`).
+        priority_temperature: the softmax temperature of ``"drift"`` (large: nearly even).
+        priority_states: generated states per task in the drift probe.
     """
 
     name: ClassVar[str] = "replay"
@@ -122,6 +127,9 @@ class ReplayStrategy(Strategy):
         generation_chunk: int = 8192,
         generator_checkpoint: str | None = None,
         generator_ckpt_every: int = 1000,
+        priority: Literal["uniform", "drift"] = "uniform",
+        priority_temperature: float = 1.0,
+        priority_states: int = 256,
     ) -> None:
         from lifelong.generative import GeneratorConfig
 
@@ -141,6 +149,8 @@ class ReplayStrategy(Strategy):
             raise ConfigError(f"generator_ckpt_every must be positive, got {generator_ckpt_every!r}")
         self.ckpt_every = int(generator_ckpt_every)
         self.generator_cfg = self._make_config(GeneratorConfig, generator_config, "generator_config")
+        self.priority, self.priority_temperature, self.priority_states = by_drift.check_priority(
+            priority, priority_temperature, priority_states)
         # -- checkpointed state (small): what the generator has seen, where its files are ------------------------
         self.seen_tasks: list[int] = []
         self.task_lengths: dict[int, int] = {}
@@ -149,6 +159,8 @@ class ReplayStrategy(Strategy):
         self.replay_file: str | None = None
         self.replay_bucket = -1
         self.quality: list[dict[str, Any]] = []
+        self.priority_file: str | None = None  # the drift probes after the last finished bucket
+        self.priority_log: list[dict[str, Any]] = []  # per bucket start: drift, weights and counts per task
         # -- in memory only ------------------------------------------------------------------------------------
         self._source: BatchSource | None = None
         self._source_file: str | None = None
@@ -163,7 +175,7 @@ class ReplayStrategy(Strategy):
             self.replay_file, self.replay_bucket = None, -1
             return
         real = trainer.datamodule.bucket_data(bucket_index)
-        plan = self.plan(real)
+        plan = self.plan(real, self.replay_weights(trainer, learner, bucket_index))
         if sum(c for _, c, _ in plan) == 0:
             self.replay_file, self.replay_bucket = None, -1
             return
@@ -188,6 +200,8 @@ class ReplayStrategy(Strategy):
         for t, n in trajectory_lengths(real).items():
             self.task_lengths[t] = max(self.task_lengths.get(t, 0), n)
         self.seen_tasks = sorted(set(self.seen_tasks) | set(self.task_lengths))
+        if self.priority == "drift":
+            self.update_probes(trainer, learner, bucket_index, real)
         self.measure_quality(trainer, bucket_index, real[OBS].shape[-1])
 
     def train_models(self, trainer, learner, k: int, real: TensorDict, replay: TensorDict | None) -> None:
@@ -199,19 +213,75 @@ class ReplayStrategy(Strategy):
                               steps=self.train_steps())
 
     # -- replay -------------------------------------------------------------------------------------------------
-    def plan(self, real: TensorDict) -> list[tuple[int, int, int]]:
+    def plan(self, real: TensorDict, weights: Mapping[int, float] | None = None) -> list[tuple[int, int, int]]:
         """``(task, trajectories, length)`` per past task for the current bucket ``real``.
 
-        ``n = r |D| / (1 - r)`` trajectories over the tasks the generator has seen, as evenly as integers allow;
-        ``length`` is ``L``, the longest trajectory seen so far (including this bucket's), or the task's own.
+        ``n = r |D| / (1 - r)`` trajectories over the tasks the generator has seen, as evenly as integers allow, or
+        by ``weights`` (task -> weight, :meth:`replay_weights`) when given; ``length`` is ``L``, the longest
+        trajectory seen so far (including this bucket's), or the task's own.
         """
         n = replay_count(num_trajectories(real), self.replay_ratio)
         tasks = sorted(self.seen_tasks)
         longest = max([*self.task_lengths.values(), *trajectory_lengths(real).values()])
         if longest > self.max_timestep:
             raise ValueError(f"{self.name}: a trajectory of {longest} steps exceeds max_timestep={self.max_timestep}")
+        counts = (spread_evenly(n, len(tasks)) if weights is None
+                  else [by_drift.allocate(n, weights)[t] for t in tasks])
         return [(t, c, longest if self.replay_length == "global" else self.task_lengths[t])
-                for t, c in zip(tasks, spread_evenly(n, len(tasks)))]
+                for t, c in zip(tasks, counts)]
+
+    # -- prioritised replay (callbacks/replay/priority.py) ------------------------------------------------------
+    def replay_weights(self, trainer: pl.Trainer, learner: Learner, k: int) -> dict[int, float] | None:
+        """Bucket start ``k``: the weights of the past tasks in the replay budget (None: evenly, the thesis)."""
+        if self.priority != "drift" or self.priority_file is None:
+            return None
+        probes = by_drift.unpack(torch.load(checked(self._dir(trainer) / self.priority_file), weights_only=True))
+        probes = {t: probes[t] for t in self.seen_tasks if t in probes}
+        drift = by_drift.drift(learner.act, probes)
+        weights = by_drift.priority_weights(drift, self.priority_temperature)
+        n = replay_count(num_trajectories(trainer.datamodule.bucket_data(k)), self.replay_ratio)
+        counts = by_drift.allocate(n, weights)
+        names = StreamDispatcher.find(trainer).stream.task_names
+        row = {"bucket": k + 1, "drift": {names[t]: drift[t] for t in drift},
+               "weights": {names[t]: weights[t] for t in weights}, "trajectories": {names[t]: counts[t] for t in counts}}
+        self.priority_log = [r for r in self.priority_log if r["bucket"] != k + 1] + [row]
+        run = self._run_dir(trainer)
+        if trainer.is_global_zero and run is not None:
+            artifacts.write_json(run / "replay_priority.json", {"strategy": self.name, "priority": self.priority,
+                                                                "temperature": self.priority_temperature,
+                                                                "buckets": self.priority_log})
+        if trainer.is_global_zero:
+            print(f"[{self.name}] bucket {k + 1}: replay weights by drift: "
+                  f"{by_drift.describe(weights, counts, names)}", flush=True)
+            for logger in trainer.loggers:
+                logger.log_metrics({f"{self.name}/priority/{names[t]}": w for t, w in weights.items()},
+                                   step=trainer.global_step)
+        return weights
+
+    def update_probes(self, trainer: pl.Trainer, learner: Learner, k: int, real: TensorDict) -> None:
+        """Bucket end ``k``: fresh drift probes for the bucket's tasks (states from the new generator, labelled by
+        the learner as it stands now), the previous ones kept for the other tasks; written once, seeded."""
+        name = f"priority-bucket-{k + 1:02d}.pt"
+        path = self._dir(trainer) / name
+        if rank_zero_work(trainer) and not path.is_file():
+            previous = ({} if self.priority_file is None else by_drift.unpack(
+                torch.load(checked(self._dir(trainer) / self.priority_file), weights_only=True)))
+            gen = self.load_generator(trainer, int(real[OBS].shape[-1])).to(learner.device)
+            gen.eval()
+            fresh = {}
+            for t in sorted(int(x) for x in torch.unique(real[TASK]).tolist()):
+                length = self.task_lengths[t]
+                units = self.units([(t, -(-self.priority_states // length), length)])
+                seed = self._seed(trainer, "priority", k, t)
+                with torch.no_grad():
+                    states = self.generate_chunk(trainer, learner, gen, units, seed=seed)
+                pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))
+                states = states[pick[: self.priority_states]]
+                fresh[t] = TensorDict({OBS: states[OBS], TASK: states[TASK],
+                                       ACTION: learner.act(states[OBS], states[TASK])}, batch_size=states.shape)
+            artifacts.save_atomic(by_drift.pack(by_drift.merge_probes(previous, fresh)), path)
+        barrier(trainer)
+        self.priority_file = name
 
     def units(self, plan: Sequence[tuple[int, int, int]]) -> TensorDict:
         """The generator calls a plan needs (:func:`callbacks.replay.generation.window_units`)."""
@@ -470,13 +540,14 @@ class ReplayStrategy(Strategy):
     # -- state ----------------------------------------------------------------------------------------------------
     def resume_files(self, state: Mapping[str, Any]) -> list[str]:
         """The generator a resumed run replays from and trains on, and the replay it trains with."""
-        return [f for f in (state.get("generator_file"), state.get("replay_file")) if f]
+        return [f for f in (state.get("generator_file"), state.get("replay_file"), state.get("priority_file")) if f]
 
     def state_dict(self) -> dict[str, Any]:
         return {"seen_tasks": list(self.seen_tasks), "task_lengths": {int(k): int(v) for k, v in self.task_lengths.items()},
                 "generator_file": self.generator_file, "generator_bucket": self.generator_bucket,
                 "replay_file": self.replay_file, "replay_bucket": self.replay_bucket,
-                "quality": [dict(r) for r in self.quality]}
+                "quality": [dict(r) for r in self.quality], "priority_file": self.priority_file,
+                "priority_log": [dict(r) for r in self.priority_log]}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.seen_tasks = [int(t) for t in state["seen_tasks"]]
@@ -486,6 +557,8 @@ class ReplayStrategy(Strategy):
         self.replay_file = state["replay_file"]
         self.replay_bucket = int(state["replay_bucket"])
         self.quality = [dict(r) for r in state["quality"]]
+        self.priority_file = state.get("priority_file")  # (absent from runs made before prioritised replay)
+        self.priority_log = [dict(r) for r in state.get("priority_log", [])]
         self._source = None
 
 

@@ -7,6 +7,8 @@ strategy_options:
     replay_length: global
     max_timestep: 200
     quality_demos: 10
+    priority: uniform          # uniform: the budget spread evenly (thesis) | drift: by the learner's drift per task
+    priority_temperature: 1.0  # drift: softmax temperature (callbacks/replay/priority.py)
     generator_config:
       window: 1
       loss: l2

@@ -10,6 +10,8 @@ strategy_options:
     replay_length: global      # global: L = longest trajectory seen so far (thesis); per_task: the reference code
     max_timestep: 200          # the demonstrations' step limit (data.max_steps)
     quality_demos: 10          # held-out expert demonstrations per task for the replay-quality curve
+    priority: uniform          # uniform: the budget spread evenly (thesis) | drift: by the learner's drift per task
+    priority_temperature: 1.0  # drift: softmax temperature (callbacks/replay/priority.py)
     generator_config:
       window: 1                # thesis: single states s_j given j; the reference code used 16-frame windows
       loss: l2                 # thesis equation; l1 is the reference code's
