@@ -1,0 +1,15 @@
+# Replay that favours what the learner is losing (callbacks/replay/priority.py) against the thesis' even spread.
+# Not a thesis table: its Future Work. The uniform rows are the t-DGR rows of cw10 and bb10 (the same runs).
+table: prioritised-replay
+chapter: lifelong
+title: "t-DGR with the replay budget by the learner's drift per task against the thesis' even spread"
+axes:
+  strategy: [tdgr]
+  benchmark: [cw10, bb10]
+  priority: {values: [uniform, drift], set: "strategy_options.{strategy}.priority", default: uniform}
+metrics: [average_success, forward_transfer, forgetting]
+reference: {priority: uniform}
+seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
+thesis:
+  - {strategy: tdgr, benchmark: cw10, priority: uniform, average_success: [81.9, 3.3], forward_transfer: [-0.3, 4.9], forgetting: [14.4, 2.5]}
+  - {strategy: tdgr, benchmark: bb10, priority: uniform, average_success: [81.7, 3.4]}
