@@ -19,12 +19,13 @@ import shutil
 import tempfile
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from configs.errors import UsageError
+from configs.errors import ConfigError, UsageError
 from configs.integrity import CONFIG_HEADER, DamagedFileError, config_problem, seal_config_text, unsealed_config_problem
 
 
@@ -199,21 +200,102 @@ def _appending_csv_logger(save_dir: str, name: str, version: str):
     return AppendingCSVLogger(save_dir=save_dir, name=name, version=version)
 
 
-def make_loggers(run: RunFolder) -> list:
-    """Lightning loggers writing into ``run.logs``: CSV always, TensorBoard when it is installed.
+LOGGERS: tuple[str, ...] = ("csv", "tensorboard", "wandb", "mlflow")
+DEFAULT_LOGGERS: tuple[str, ...] = ("csv", "tensorboard")
+# What each logger needs installed (the csv logger needs nothing).
+_LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb", "mlflow": "mlflow"}
 
-    The same folders are reused on resume, and the CSV rows of the interrupted run are kept: logs of a resumed run
-    continue where they stopped.
+
+def check_loggers(names: Sequence[str] | None) -> tuple[str, ...] | None:
+    """The names of a ``loggers`` config key, validated (None: the default set).
+
+    Raises:
+        ConfigError: an unknown name (naming it and the accepted ones), or one whose package is not installed.
     """
-    from lightning.pytorch.loggers import TensorBoardLogger
+    if names is None:
+        return None
+    if isinstance(names, str):
+        names = [names]
+    import importlib.util
 
-    loggers: list = [_appending_csv_logger(str(run.path), "logs", "csv")]
-    try:
-        import tensorboard  # noqa: F401
-    except ImportError:
-        pass
-    else:
-        loggers.append(TensorBoardLogger(save_dir=str(run.path), name="logs", version="tensorboard"))
+    out = []
+    for name in names:
+        if name not in LOGGERS:
+            raise ConfigError(f"logger {name!r} is not one of {', '.join(LOGGERS)}")
+        package = _LOGGER_PACKAGES.get(name)
+        if package is not None and importlib.util.find_spec(package) is None:
+            raise ConfigError(f"logger {name!r} needs the {package!r} package: pip install {package}")
+        if name not in out:
+            out.append(name)
+    return tuple(out)
+
+
+def _run_key(run: RunFolder, name: str, make: Callable[[], str]) -> str:
+    """An id kept in the run folder (``logs/<name>``), made once, so a resumed run logs into the same remote run."""
+    path = run.logs / name
+    if path.is_file():
+        return path.read_text().strip()
+    value = make()
+    run.logs.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(value + "\n")
+    tmp.replace(path)
+    return value
+
+
+def make_loggers(run: RunFolder, names: Sequence[str] | None = None, *, project: str = "longhorizon") -> list:
+    """Lightning loggers writing into ``run.logs``.
+
+    Args:
+        run: the run folder.
+        names: of :data:`LOGGERS`; None: CSV always and TensorBoard when it is installed. A named logger whose
+            package is missing is refused (naming what to install).
+        project: the W&B project and MLflow experiment (``WANDB_PROJECT`` / ``MLFLOW_EXPERIMENT_NAME`` win).
+
+    The same folders are reused on resume and the CSV rows of the interrupted run are kept: logs of a resumed run
+    continue where they stopped. W&B and MLflow log into the same remote run after a resume, through an id kept in
+    ``logs/wandb-id`` / ``logs/mlflow-run-id``. W&B follows its own environment (``WANDB_MODE=offline`` writes
+    under ``logs/wandb`` only); MLflow logs to ``MLFLOW_TRACKING_URI``, by default a file store in ``logs/mlruns``.
+
+    Raises:
+        ConfigError: an unknown logger, or a named one that is not installed.
+    """
+    import importlib.util
+
+    explicit = check_loggers(names)
+    chosen = explicit if explicit is not None else DEFAULT_LOGGERS
+    loggers: list = []
+    for name in chosen:
+        package = _LOGGER_PACKAGES.get(name)
+        if explicit is None and package is not None and importlib.util.find_spec(package) is None:
+            continue  # the default set takes TensorBoard only where it is installed
+        if name == "csv":
+            loggers.append(_appending_csv_logger(str(run.path), "logs", "csv"))
+        elif name == "tensorboard":
+            from lightning.pytorch.loggers import TensorBoardLogger
+
+            loggers.append(TensorBoardLogger(save_dir=str(run.path), name="logs", version="tensorboard"))
+        elif name == "wandb":
+            import secrets
+
+            from lightning.pytorch.loggers import WandbLogger
+
+            run_id = _run_key(run, "wandb-id", lambda: secrets.token_hex(8))
+            loggers.append(WandbLogger(project=os.environ.get("WANDB_PROJECT", project), name=run.path.name,
+                                       id=run_id, resume="allow", save_dir=str(run.logs)))
+        elif name == "mlflow":
+            from lightning.pytorch.loggers import MLFlowLogger
+
+            uri = os.environ.get("MLFLOW_TRACKING_URI")
+            if uri is None:  # a file store in the run folder: MLflow 3 serves it only when asked to
+                uri = (run.logs / "mlruns").resolve().as_uri()
+                os.environ.setdefault("MLFLOW_ALLOW_FILE_STORE", "true")
+            stored = run.logs / "mlflow-run-id"
+            logger = MLFlowLogger(experiment_name=os.environ.get("MLFLOW_EXPERIMENT_NAME", project),
+                                  run_name=run.path.name, tracking_uri=uri,
+                                  run_id=stored.read_text().strip() if stored.is_file() else None)
+            _run_key(run, "mlflow-run-id", lambda: logger.run_id)
+            loggers.append(logger)
     return loggers
 
 

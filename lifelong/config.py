@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from configs import CONFIG_ROOT, ConfigError, check_choice, compose, deep_merge, load_yaml
+from configs.run import check_loggers
 
 LIFELONG_CONFIGS = CONFIG_ROOT / "lifelong"
 PRESET_NAMES: tuple[str, ...] = ("smoke", "small", "paper")
@@ -81,6 +82,7 @@ class TrainerConfig:
     strategy: str = "auto"  # "auto" becomes "ddp" when devices * num_nodes > 1
     progress_bar: bool | None = None  # None: when stderr is a terminal (a background run's log stays readable)
     threads: int | None = None  # torch intra-op threads; None leaves torch's default
+    loggers: list[str] | None = None  # csv, tensorboard, wandb, mlflow; None: csv, and tensorboard when installed
 
 
 @dataclass
@@ -124,6 +126,10 @@ class LifelongConfig:
             if not ok:
                 section, name = key.split(".")
                 raise ConfigError(f"config key {key!r} {why}, got {getattr(getattr(self, section), name)!r}")
+        try:
+            check_loggers(self.trainer.loggers)
+        except ConfigError as err:
+            raise ConfigError(f"config key 'trainer.loggers': {err}") from None
 
 
 def preset_path(preset: str) -> Path:

@@ -217,7 +217,7 @@ def fit_stream(
         num_nodes=cfg.trainer.num_nodes,
         precision=cfg.trainer.precision,
         strategy=ddp_strategy(cfg),
-        logger=make_loggers(run),
+        logger=make_loggers(run, cfg.trainer.loggers),
         callbacks=[
             EpochSeed(cfg.seed),
             NaNGuard(describe=dispatcher.describe),

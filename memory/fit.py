@@ -39,6 +39,7 @@ from configs import (
     to_dict,
 )
 from configs.errors import ConfigError
+from configs.run import check_loggers
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
 COMMAND = "python -m memory.fit"
@@ -128,6 +129,7 @@ class TrainConfig:
     log_every_n_steps: int = 10
     gradient_clip_val: float | None = None  # clip the gradient norm (None: off, as in the thesis)
     progress_bar: bool | None = None  # default: when stderr is a terminal
+    loggers: list[str] | None = None  # csv, tensorboard, wandb, mlflow; None: csv, and tensorboard when installed
 
 
 @dataclass
@@ -192,6 +194,10 @@ class MemoryConfig:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is {self.model.n_layers}")
         if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
             raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is {self.model.n_heads}")
+        try:
+            check_loggers(self.train.loggers)
+        except ConfigError as err:
+            raise ConfigError(f"config key 'train.loggers': {err}") from None
         try:  # the policy keys are checked with or without a budget
             cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
         except ValueError as err:
@@ -463,7 +469,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         accelerator=cfg.train.accelerator,
         devices=1,
         precision=cfg.train.precision,
-        logger=make_loggers(run_dir),
+        logger=make_loggers(run_dir, cfg.train.loggers),
         callbacks=callbacks,
         plugins=[AtomicCheckpointIO()],
         default_root_dir=str(run_dir.path),
