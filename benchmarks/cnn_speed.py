@@ -70,7 +70,8 @@ def variants(size: int, d_model: int, frames: torch.Tensor, compile_: bool) -> d
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--frames", type=int, default=512, help="frames per forward/backward (default 512)")
     p.add_argument("--d-model", type=int, default=128, help="output width (the small presets' 128; paper 512)")
     p.add_argument("--threads", type=int, default=1)

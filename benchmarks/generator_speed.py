@@ -82,7 +82,8 @@ def raw_gan_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
 
     g = make(cfg, args)
     g.fit_normaliser(data["observation"])
-    adam = lambda params: make_adam(params, lr=cfg.gan_lr, betas=cfg.gan_betas, eps=cfg.eps, weight_decay=0.0)
+    def adam(params):
+        return make_adam(params, lr=cfg.gan_lr, betas=cfg.gan_betas, eps=cfg.eps, weight_decay=0.0)
     opt_g, opt_c = adam(g.gen.parameters()), adam(g.critic.parameters())
     n, b, dev = data.shape[0], cfg.batch_size, data.device
 

@@ -1,13 +1,15 @@
-"""Kill soak: a smoke run killed with SIGKILL at N seeded moments, resumed each time, compared with an uninterrupted one.
+"""Kill soak: a smoke run killed with SIGKILL at N seeded moments, resumed each time, compared with an uninterrupted
+one.
 
-For each chapter it runs the smoke preset once without interruption (the reference, timed), draws N moments
-uniformly over the reference's wall time from ``--seed``, then runs the same command again and kills it at those
-moments, resuming it with ``--resume`` after every kill. A moment is a point on the reference's timeline of events
-(its own log lines and each epoch's checkpoint): an attempt is killed as long after the moment's last event as the
-moment was, counted from when the attempt reaches that event (a resumed one stands at its checkpoint's event once
-it has started up), or at once if it reaches a later event first. So the kills spread over the whole run rather than
-piling up in start-ups, and every kill lands on a machine faster or slower than the reference's. The finished run must then match the reference exactly: the learner's weights in the
-final checkpoint, the success matrix and ``metrics.json`` (timing fields and run-folder paths left out).
+For each chapter it runs the smoke preset once without interruption (the reference, timed), draws N moments uniformly
+over the reference's wall time from ``--seed``, then runs the same command again and kills it at those moments, resuming
+it with ``--resume`` after every kill. A moment is a point on the reference's timeline of events (its own log lines and
+each epoch's checkpoint): an attempt is killed as long after the moment's last event as the moment was, counted from
+when the attempt reaches that event (a resumed one stands at its checkpoint's event once it has started up), or at once
+if it reaches a later event first. So the kills spread over the whole run rather than piling up in start-ups, and every
+kill lands on a machine faster or slower than the reference's. The finished run must then match the reference exactly:
+the learner's weights in the final checkpoint, the success matrix and ``metrics.json`` (timing fields and run-folder
+paths left out).
 
 Every kill is printed with where the run stood (the checkpoint's epoch and bucket, the run's last log line and the
 newest file under ``strategy_state/`` or the last logged step), so a failure can be replayed with the same seed.
@@ -56,7 +58,8 @@ def prepare_data(chapter: str, args: argparse.Namespace) -> None:
         cfg = _config_from_args(parse_args(chapter_command(chapter, args)[2:]), args.run_seed)
         demonstrations(cfg, list(cfg.tasks), progress=False)
     else:
-        from memory.fit import build_config, prepare_data as memory_data
+        from memory.fit import build_config
+        from memory.fit import prepare_data as memory_data
 
         cfg = build_config(task="hallway", method="attention-tuner", preset="smoke", seed=args.run_seed,
                            overrides=["data.workers=0"])
@@ -151,7 +154,7 @@ class Progress:
     reference event at or after the one it stands at (the run is deterministic, so its lines come in the same order).
     """
 
-    def __init__(self, events: list[tuple[float, str]], run: Path, attempt: "Attempt", start: int,
+    def __init__(self, events: list[tuple[float, str]], run: Path, attempt: Attempt, start: int,
                  pending: bool) -> None:
         self.events, self.run, self.attempt = events, run, attempt
         self.at, self.since = start, None if pending else 0.0  # pending: reached at the end of the start-up
@@ -315,7 +318,8 @@ def soak(chapter: str, args: argparse.Namespace, work: Path) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python benchmarks/kill_soak.py", description=__doc__.split("\n\n")[0],
-                                epilog="examples:" + __doc__.split("Examples:")[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog="examples:" + __doc__.split("Examples:")[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--kills", type=int, default=10, help="SIGKILLs per chapter (default 10)")
     p.add_argument("--seed", type=int, default=0, help="seed of the kill moments (default 0)")
     p.add_argument("--chapter", choices=("lifelong", "memory", "both"), default="both")

@@ -106,11 +106,13 @@ def fit(train_x, train_y, test_x, test_y, *, kind: str, args) -> tuple[float, fl
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=600, help="training steps per probe (default 600)")
     p.add_argument("--batch", type=int, default=64, help="frames per step (default 64)")
     p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
-    p.add_argument("--d-model", type=int, default=128, help="the encoder's output width (default 128, the small preset's)")
+    p.add_argument("--d-model", type=int, default=128,
+                   help="the encoder's output width (default 128, the small preset's)")
     p.add_argument("--frozen", action="store_true", help="train the readout only, on a randomly initialised encoder")
     p.add_argument("--tasks", default=",".join(TASKS), help=f"comma-separated, of {', '.join(TASKS)}")
     p.add_argument("--sizes", default=",".join(map(str, SIZES)), help="comma-separated frame sizes (84, 42)")

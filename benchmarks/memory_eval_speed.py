@@ -34,7 +34,8 @@ from memory.rollout import close_envs, eval_seeds, evaluate
 
 def raw_steps_per_second(task: str, env_kwargs: dict, steps: int) -> float:
     """One env of ``task`` stepped alone in this process with random actions (resets included)."""
-    from envs.memorygym import TASKS as MEMORY_GYM, make_local_env
+    from envs.memorygym import TASKS as MEMORY_GYM
+    from envs.memorygym import make_local_env
 
     env = make_local_env(task, **env_kwargs) if task in MEMORY_GYM else make_task_env(task, **env_kwargs)
     rng = np.random.default_rng(0)
@@ -53,7 +54,8 @@ def raw_steps_per_second(task: str, env_kwargs: dict, steps: int) -> float:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="mortar-mayhem", choices=sorted(TASKS))
     p.add_argument("--frame-size", type=int, default=None, help="Memory Gym frame_size (84 or 42; default 84)")
     p.add_argument("--trials", type=int, default=64, help="episodes per evaluate call")

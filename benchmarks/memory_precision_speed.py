@@ -36,7 +36,8 @@ def best_time(fn, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> dict[str, float]:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--batch", type=int, default=64, help="episodes per batch (default 64, the preset's)")
     p.add_argument("--steps", type=int, default=118, help="steps per episode (default 118, 10 commands)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")

@@ -55,7 +55,8 @@ class SavedConfig(pl.Callback):
     def __init__(self, config: Mapping[str, Any]) -> None:
         self.config = dict(config)
 
-    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule, checkpoint: dict[str, Any]) -> None:
+    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule,
+                           checkpoint: dict[str, Any]) -> None:
         checkpoint[CONFIG_KEY] = self.config
 
 

@@ -163,7 +163,8 @@ class EWCStrategy(Strategy):
 
     # -- state --------------------------------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
-        cpu = (lambda d: None if d is None else {k: v.detach().cpu() for k, v in d.items()})
+        def cpu(d):
+            return (None if d is None else {k: v.detach().cpu() for k, v in d.items()})
         return {"fisher": cpu(self.fisher), "anchor": cpu(self.anchor), "buckets_folded": self.buckets_folded,
                 "lam": self.lam, "gamma": self.gamma}
 

@@ -57,7 +57,8 @@ class NaNGuard(pl.Callback):
 
     accepts_step_chunks = True
 
-    def __init__(self, describe: Callable[[pl.Trainer], str] | None = None, *, every_n_steps: int | None = None) -> None:
+    def __init__(self, describe: Callable[[pl.Trainer], str] | None = None, *,
+                 every_n_steps: int | None = None) -> None:
         self.describe = describe
         self.every_n_steps = every_n_steps
         self._bad: torch.Tensor | None = None
@@ -82,7 +83,8 @@ class NaNGuard(pl.Callback):
     def on_validation_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         self.check(trainer)
 
-    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule, checkpoint: dict[str, Any]) -> None:
+    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule,
+                           checkpoint: dict[str, Any]) -> None:
         self.check(trainer)
 
     def check(self, trainer: pl.Trainer) -> None:
@@ -92,8 +94,10 @@ class NaNGuard(pl.Callback):
         since, self._since, self._checked = self._since, trainer.global_step, trainer.global_step
         if bad is None or not bool(bad):
             return
-        where = self.describe(trainer) if self.describe else f"epoch {trainer.current_epoch}, step {trainer.global_step}"
-        steps = f"step {since + 1}" if trainer.global_step <= since + 1 else f"steps {since + 1} to {trainer.global_step}"
+        where = (self.describe(trainer) if self.describe
+                 else f"epoch {trainer.current_epoch}, step {trainer.global_step}")
+        steps = (f"step {since + 1}" if trainer.global_step <= since + 1
+                 else f"steps {since + 1} to {trainer.global_step}")
         raise NonFiniteLossError(
             f"training loss became NaN or infinite in {steps} (at {where}); lower the learning rate or check the data"
         )

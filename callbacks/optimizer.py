@@ -30,7 +30,7 @@ class ResetOptimizer(StreamCallback):
 
     order: ClassVar[int] = -10
 
-    def on_bucket_start(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+    def on_bucket_start(self, trainer: pl.Trainer, learner: Learner, bucket_index: int, bucket: StreamBucket) -> None:
         if bucket_index == 0:
             return
         for optimizer in trainer.optimizers:

@@ -20,8 +20,9 @@ the slots up to the one that last trained it (``eval_context``). CW20's second p
 in all, evaluated with N = 20 as in the thesis: the second visit of a task trains new free weights on top of all
 frozen ones, and the success matrix gets one column per stream position (``eval_columns``, e.g. ``hammer-v3`` and
 ``hammer-v3#2``), each rolled out with its own slot's mask, so forgetting and average success run over 20 tasks.
-A position not trained yet is rolled out with the current (last fixed) weights. On BB10 (blurry boundaries) pruning happens at every bucket end and all tasks are evaluated with
-the last fixed set of weights (at a bucket end the network holds exactly that: free weights are zero).
+A position not trained yet is rolled out with the current (last fixed) weights. On BB10 (blurry boundaries) pruning
+happens at every bucket end and all tasks are evaluated with the last fixed set of weights (at a bucket end the network
+holds exactly that: free weights are zero).
 
 Capacity: slot ``s`` takes a quarter of what is free, so a layer of ``n`` weights has about ``n * 0.75 ** (s-1)``
 free weights for slot ``s``. A stream with more buckets than some layer can give a weight to is refused before

@@ -54,7 +54,7 @@ def plot_success_heatmap(path: str | Path, matrix: np.ndarray, task_names: Seque
 
 
 def save_figure_atomic(fig, path: str | Path, *, dpi: int = 120) -> None:
-    """Write ``fig`` as a PNG through a temporary file and a rename (a kill never leaves half an image), then close it."""
+    """Write ``fig`` as a PNG through a temporary file and a rename (a kill never leaves half an image); close it."""
     import matplotlib.pyplot as plt
 
     path = Path(path)

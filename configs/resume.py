@@ -75,7 +75,9 @@ class ResumePlan:
         return os.path.relpath(path, self.run.path)
 
     def label(self, point: ResumePoint) -> str:
-        return f"{self.rel(point.path)} ({self.describe(point.ckpt)})" if point.ckpt is not None else self.rel(point.path)
+        if point.ckpt is None:
+            return self.rel(point.path)
+        return f"{self.rel(point.path)} ({self.describe(point.ckpt)})"
 
     @property
     def falls_back(self) -> bool:
@@ -114,7 +116,8 @@ class ResumePlan:
         points = {p.path for p in self.points}
         if any(p != self.run.config_path and p not in points and p.exists() for p in self.damaged):
             steps.append("redo what the damaged files held (seeded: the same results)")
-        return (f"rerun with {command} --resume {self.run.path} --from-previous to {' and '.join(steps) or 'continue'}, "
+        return (f"rerun with {command} --resume {self.run.path} --from-previous to "
+                f"{' and '.join(steps) or 'continue'}, "
                 "or start over with a new --run-dir")
 
     def refusal(self, command: str) -> DamagedFileError:

@@ -92,7 +92,7 @@ class RunFolder:
     @classmethod
     def create(
         cls, path: str | Path | None, *, prefix: str, root: str | Path = "runs", subfolders: bool = True
-    ) -> "RunFolder":
+    ) -> RunFolder:
         """Make a new run folder.
 
         Args:
@@ -114,7 +114,8 @@ class RunFolder:
                 path = Path(root) / f"{prefix}-{stamp}-{n}"
         run = cls(path)
         if run.config_path.exists():
-            raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to continue it")
+            raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
+                             "continue it")
         run.path.mkdir(parents=True, exist_ok=True)
         if subfolders:
             run.checkpoints.mkdir(exist_ok=True)
@@ -122,7 +123,7 @@ class RunFolder:
         return run
 
     @classmethod
-    def open(cls, path: str | Path) -> "RunFolder":
+    def open(cls, path: str | Path) -> RunFolder:
         """Reopen an existing run folder for ``--resume``.
 
         Raises:

@@ -27,8 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError
-from experiments.state import (LOG_FILE, RunLock, RunState, log_tail, read_harness, run_dir, state_of,
-                               write_harness)
+from experiments.state import LOG_FILE, RunLock, RunState, log_tail, read_harness, run_dir, state_of, write_harness
 from experiments.table import RunSpec
 
 ATTEMPTS = 2  # the first try and one retry
@@ -81,7 +80,8 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
             log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
             log.flush()
             proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=child_env(threads), preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+                                    env=child_env(threads),
+                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
             while True:
                 try:
                     rc = proc.wait(timeout=HEARTBEAT_SECONDS)
@@ -291,7 +291,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                 report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
                        + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
         # refresh the running/left counts of runs Ray has started
-        for ref, run_id in pending.items():
+        for run_id in pending.values():
             st = state_of(by_id[run_id], run_root, records)
             states[run_id] = st
         if progress and progress.live:

@@ -272,7 +272,8 @@ class Table:
         for key in NAME_ORDER[self.chapter]:
             if key == "@preset":
                 parts.append(preset)
-            elif key in values and (self.axis_specs[key].identity or not _same(values[key], self.axis_specs[key].default)):
+            elif key in values and (self.axis_specs[key].identity
+                                    or not _same(values[key], self.axis_specs[key].default)):
                 parts.append(_text(values[key]).replace(",", "+"))
         parts += [f"{k}={_text(v)}" for k, v in variant.items() if k not in NAME_ORDER[self.chapter]]
         parts += [s.format(strategy=method).replace("/", "_") for s in self.set]

@@ -88,7 +88,7 @@ class BatchSource:
             raise ValueError(f"a batch source's weight must be in (0, 1), got {self.weight}")
 
     @classmethod
-    def from_tensordict(cls, td: TensorDict, *, weight: float) -> "BatchSource":
+    def from_tensordict(cls, td: TensorDict, *, weight: float) -> BatchSource:
         return cls(buffer=make_buffer(td), weight=weight)
 
     def __len__(self) -> int:

@@ -150,7 +150,7 @@ class Learner(pl.LightningModule):
 
     # -- training -------------------------------------------------------------------------------------------------
     @property
-    def strategies(self) -> list["Strategy"]:
+    def strategies(self) -> list[Strategy]:
         """The trainer's strategy callbacks, in callback order."""
         if self._strategies is None:
             from lifelong.strategy import (

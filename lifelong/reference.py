@@ -130,7 +130,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"[lifelong.reference] {name}: cached at {path}", flush=True)
                 continue
             folder = Path(args.run_root) / reference_key(cfg, name, len(names))
-            run = RunFolder.open(folder) if (folder / RunFolder.CONFIG).is_file() else RunFolder.create(folder, prefix="")
+            if (folder / RunFolder.CONFIG).is_file():
+                run = RunFolder.open(folder)
+            else:
+                run = RunFolder.create(folder, prefix="")
             run.save_config(to_dict(cfg))
             rate = train_reference(cfg, names, k, run=run)
             print(f"[lifelong.reference] {name}: success {rate:.3f} -> {path}", flush=True)

@@ -22,10 +22,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
-import math
 import sys
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -152,7 +151,7 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
     """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
-    from lifelong.fit import build_stream, build_strategies
+    from lifelong.fit import build_strategies, build_stream
     from lifelong.reference import load_reference
 
     if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:

@@ -77,16 +77,16 @@ class StreamCallback(pl.Callback):
 
     order: ClassVar[int] = 50
 
-    def on_bucket_start(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+    def on_bucket_start(self, trainer: pl.Trainer, learner: Learner, bucket_index: int, bucket: StreamBucket) -> None:
         """Before the first epoch of a bucket (and before its first batch is drawn)."""
 
-    def on_bucket_end(self, trainer: pl.Trainer, learner: "Learner", bucket_index: int, bucket: StreamBucket) -> None:
+    def on_bucket_end(self, trainer: pl.Trainer, learner: Learner, bucket_index: int, bucket: StreamBucket) -> None:
         """After the last epoch of a bucket, before that epoch's checkpoint is written."""
 
-    def on_task_start(self, trainer: pl.Trainer, learner: "Learner", task: int, bucket_index: int) -> None:
+    def on_task_start(self, trainer: pl.Trainer, learner: Learner, task: int, bucket_index: int) -> None:
         """Hard-boundary streams only: task ``task`` (its one-hot id) starts at stream position ``bucket_index``."""
 
-    def on_task_end(self, trainer: pl.Trainer, learner: "Learner", task: int, bucket_index: int) -> None:
+    def on_task_end(self, trainer: pl.Trainer, learner: Learner, task: int, bucket_index: int) -> None:
         """Hard-boundary streams only: task ``task`` ends at stream position ``bucket_index``."""
 
 
@@ -115,16 +115,16 @@ class Strategy(StreamCallback):
         """Reshape the stream before training (pure: called again on resume). Default: unchanged."""
         return stream
 
-    def loss_terms(self, learner: "Learner", batch: TensorDict) -> dict[str, torch.Tensor]:
+    def loss_terms(self, learner: Learner, batch: TensorDict) -> dict[str, torch.Tensor]:
         """Named scalar loss terms added to the behavioural-cloning loss. Default: none."""
         return {}
 
-    def batch_sources(self, learner: "Learner") -> dict[str, BatchSource]:
+    def batch_sources(self, learner: Learner) -> dict[str, BatchSource]:
         """Named extra batch sources for the coming epoch. Default: none."""
         return {}
 
     @contextlib.contextmanager
-    def eval_context(self, learner: "Learner", task: int) -> Iterator[None]:
+    def eval_context(self, learner: Learner, task: int) -> Iterator[None]:
         """Wraps the rollouts of ``task``. Default: nothing changes."""
         yield
 
@@ -133,7 +133,7 @@ class Strategy(StreamCallback):
         return None
 
     @contextlib.contextmanager
-    def eval_position_context(self, learner: "Learner", task: int, position: int) -> Iterator[None]:
+    def eval_position_context(self, learner: Learner, task: int, position: int) -> Iterator[None]:
         """Wraps the rollouts of a position column (see :meth:`eval_columns`). Default: ``eval_context(task)``."""
         with self.eval_context(learner, task):
             yield
@@ -215,7 +215,7 @@ class StreamDispatcher(pl.Callback):
         self.current_epoch = 0
 
     @staticmethod
-    def find(trainer: pl.Trainer) -> "StreamDispatcher":
+    def find(trainer: pl.Trainer) -> StreamDispatcher:
         for cb in trainer.callbacks:
             if isinstance(cb, StreamDispatcher):
                 return cb

@@ -35,7 +35,7 @@ class StreamBucket:
     """
 
     index: int
-    parts: tuple["BucketPart", ...]
+    parts: tuple[BucketPart, ...]
     epochs: int
 
     @property
@@ -70,7 +70,7 @@ class Stream:
                 raise ValueError(f"bucket {i} has {b.epochs} epochs; need at least 1")
 
     @classmethod
-    def from_benchmark(cls, benchmark: "Benchmark", *, epochs_per_bucket: int) -> "Stream":
+    def from_benchmark(cls, benchmark: Benchmark, *, epochs_per_bucket: int) -> Stream:
         """One stream bucket per benchmark bucket, each trained ``epochs_per_bucket`` epochs."""
         buckets = tuple(
             StreamBucket(index=i, parts=tuple(b.parts), epochs=int(epochs_per_bucket))
@@ -83,7 +83,7 @@ class Stream:
             name=benchmark.name,
         )
 
-    def replace(self, **changes) -> "Stream":
+    def replace(self, **changes) -> Stream:
         """A copy with some fields changed; new buckets are re-indexed 0..n-1."""
         if "buckets" in changes:
             changes["buckets"] = tuple(dataclasses.replace(b, index=i) for i, b in enumerate(changes["buckets"]))

@@ -20,8 +20,9 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Literal, Sequence
+from typing import Literal
 
 import torch
 import torch.nn.functional as F
@@ -211,7 +212,7 @@ class AttentionCapture:
         self.maps: dict[tuple[int, int], Tensor] = {}
         self._handles: list[RemovableHandle] = []
 
-    def __enter__(self) -> "AttentionCapture":
+    def __enter__(self) -> AttentionCapture:
         if self._handles:
             raise RuntimeError("this AttentionCapture is already active")
         self.maps = {}

@@ -116,7 +116,9 @@ class NatureCNN(nn.Module):
             self.cnn.to(memory_format=torch.channels_last)
 
     def forward(self, obs: Tensor) -> Tensor:
-        """Args: obs ``[N, S, S, 3]``, S = ``frame_size`` (uint8 0..255, or float in [0, 1]). Returns ``[N, d_model]``."""
+        """Args: obs ``[N, S, S, 3]``, S = ``frame_size`` (uint8 0..255, or float in [0, 1]).
+
+        Returns ``[N, d_model]``."""
         s = self.frame_size
         if obs.shape[-3:] != (s, s, 3):
             raise ValueError(f"NatureCNN expects [N, {s}, {s}, 3] HWC frames, got {tuple(obs.shape)}")

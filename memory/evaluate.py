@@ -16,7 +16,6 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
 from configs.errors import UsageError
@@ -51,7 +50,8 @@ def _policies(text: str) -> list[str]:
 
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m memory.evaluate", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+                                epilog=__doc__.split("\n\n", 1)[1],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", help="a finished memory.fit run folder (with metrics.json)")
     p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
     p.add_argument("--policies", type=_policies, default=["attention", "recency"],
@@ -104,7 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     for budget in budgets:
         key = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
                "window": budget.window if budget else None,
-               "heads": (budget.heads if budget.heads == "all" else [list(h) for h in budget.heads]) if budget else None,
+               "heads": ((budget.heads if budget.heads == "all" else [list(h) for h in budget.heads])
+                         if budget else None),
                "score": budget.score if budget else None, "trials": trials}
         if any({k: r[k] for k in key} == key for r in rows):
             continue

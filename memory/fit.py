@@ -191,9 +191,11 @@ class MemoryConfig:
                 raise ConfigError(f"config key {key!r} {why}, got {_get(self, key)!r}")
         for layer in self.tuner.layers:
             if not 0 <= layer < self.model.n_layers:
-                raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is {self.model.n_layers}")
+                raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is "
+                                  f"{self.model.n_layers}")
         if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
-            raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is {self.model.n_heads}")
+            raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is "
+                              f"{self.model.n_heads}")
         try:
             check_loggers(self.train.loggers)
         except ConfigError as err:
@@ -590,15 +592,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--task", help=" | ".join(accepted_tasks()) + " (Memory Gym tasks need memory-gym, see README)")
     p.add_argument("--method", help="attention-tuner | vanilla")
     p.add_argument("--preset", default=None, help="smoke | small | paper (default: paper)")
-    p.add_argument("--seed", type=int, default=None, help="run seed: weights, shuffling, evaluation episodes (default 1)")
-    p.add_argument("--run-dir", default=None, help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="run seed: weights, shuffling, evaluation episodes (default 1)")
+    p.add_argument("--run-dir", default=None,
+                   help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
-                   help="continue a killed run from its last checkpoint, with its saved config (only --accelerator and hardware --set keys may change: train.threads, eval.workers, ...)")
+                   help="continue a killed run from its last checkpoint, with its saved config (only --accelerator "
+                        "and hardware --set keys may change: train.threads, eval.workers, ...)")
     p.add_argument("--from-previous", action="store_true",
-                   help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a stopped "
-                        "copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier checkpoint that does "
-                        "without it (last.prev.ckpt), restoring config.yaml from the checkpoint; without it such a run "
-                        "is refused, naming the file")
+                   help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a "
+                        "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier checkpoint "
+                        "that does without it (last.prev.ckpt), restoring config.yaml from the checkpoint; without it "
+                        "such a run is refused, naming the file")
     p.add_argument("--annotated-fraction", type=float, default=None, metavar="F",
                    help="keep pairs on only this fraction of trajectories (0..1; thesis ablation: 0.001..1)")
     p.add_argument("--annotation-noise", type=float, default=None, metavar="SIGMA",

@@ -128,7 +128,10 @@ class MemoryImitation(pl.LightningModule):
             recall = batch.get(RECALL_TOKENS, None)
             expert = self.tuner.expert_targets(pairs, lengths.cpu(), max_len, n_heads=self.model.n_heads,
                                                recall_tokens=recall.cpu() if recall is not None else None)
-            expert = {k: v.to(self.device) for k, v in expert.items()} if isinstance(expert, dict) else expert.to(self.device)
+            if isinstance(expert, dict):
+                expert = {k: v.to(self.device) for k, v in expert.items()}
+            else:
+                expert = expert.to(self.device)
             memory = attention_tuner_loss(
                 capture.maps,
                 expert,

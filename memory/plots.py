@@ -5,7 +5,8 @@ The maps are exactly what :class:`memory.attention.AttentionCapture` records (so
 key columns, tokens ``o_0, a_0, o_1, ...``), cut to the trajectory's real ``2T`` tokens.
 
 Examples:
-    >>> plot_attention(maps, expert, length=20, path="attention.png", title="hallway, attention-tuner")  # doctest: +SKIP
+    >>> plot_attention(maps, expert, length=20, path="attention.png",  # doctest: +SKIP
+    ...                title="hallway, attention-tuner")
     >>> plot_curves({"AttentionTuner": "runs/at", "vanilla": "runs/v"}, "curves.png")  # doctest: +SKIP
 
 From the shell: ``python -m memory.plots RUN_DIR [RUN_DIR ...] --out curves.png``.
@@ -109,7 +110,8 @@ def read_curves(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
             for column in curves:
                 value = row.get(column)
                 if value not in (None, "") and row.get("step") not in (None, ""):
-                    curves[column][int(float(row["step"]))] = float(value)  # a resumed run rewrites a step: keep the last
+                    # a resumed run rewrites a step: keep the last
+                    curves[column][int(float(row["step"]))] = float(value)
     return {column: sorted(points.items()) for column, points in curves.items()}
 
 

@@ -183,7 +183,8 @@ def evaluate(
     env_kwargs = dict(env_kwargs or {})
     seeds = [int(s) for s in seeds]
     if not seeds:
-        return {"success_rate": float("nan"), "trials": 0, "successes": 0, "mean_steps": float("nan"), "failed_seeds": []}
+        return {"success_rate": float("nan"), "trials": 0, "successes": 0, "mean_steps": float("nan"),
+                "failed_seeds": []}
     workers = (os.cpu_count() or 1) if workers is None else workers
     # Enough chunks to balance the workers, each at most one wave.
     size = max(1, min(wave, -(-len(seeds) // max(1, 2 * workers))))

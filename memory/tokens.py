@@ -27,8 +27,8 @@ Design decisions (documented here because the data pipeline, the loss and the pl
   action rows). The functions here take the flag explicitly.
 - **Recall of tokens.** ``recall="observations"`` (every task but one) maps a pair onto the ``o_p`` column only.
   ``recall="tokens"`` also sets ``E[o_q, a_p] = 1`` for a pair with ``p < q``: the recalled step is its observation
-  *and* the action taken there. Searing Spotlights needs it (:data:`memory.data.tasks.TASKS` sets it per task): in the dark
-  the agent's position is its start plus every move it has made since, so the thesis' annotator attends to all
+  *and* the action taken there. Searing Spotlights needs it (:data:`memory.data.tasks.TASKS` sets it per task): in
+  the dark the agent's position is its start plus every move it has made since, so the thesis' annotator attends to all
   previous tokens, actions included (appendix, "Sample expert attention heatmaps"), and with the observation-only
   mapping every action column of its E would be a 0 target pulling the head off the moves. For ``p == q`` the action
   ``a_q`` comes after ``o_q`` and is out of the causal window, so only ``o_q`` is set.
@@ -42,7 +42,8 @@ Design decisions (documented here because the data pipeline, the loss and the pl
 
 from __future__ import annotations
 
-from typing import Literal, Sequence
+from collections.abc import Sequence
+from typing import Literal
 
 import torch
 from torch import Tensor

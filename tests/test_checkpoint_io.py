@@ -1,7 +1,7 @@
 """Checkpoints are written atomically and every epoch reseeds the same way."""
 
-import torch
 import lightning.pytorch as pl
+import torch
 
 from callbacks.checkpoint import AtomicCheckpointIO
 from callbacks.guards import EpochSeed

@@ -16,13 +16,13 @@ from pathlib import Path
 import pytest
 import torch
 from tensordict import TensorDict
+from test_lifelong_fit import common, demo_cache  # noqa: F401 (demo_cache is a fixture)
+from test_memory_fit import FAST, REPO, _comparable, env  # noqa: F401 (env is a fixture)
 
 from callbacks.checkpoint import AtomicCheckpointIO
 from configs import RunFolder
 from configs.integrity import file_problem
 from lifelong.data import save_tensordict
-from test_lifelong_fit import common, demo_cache  # noqa: F401 (demo_cache is a fixture)
-from test_memory_fit import FAST, REPO, _comparable, env  # noqa: F401 (env is a fixture)
 
 TDGR = "strategy_state/TDGRStrategy__name____tdgr__"
 

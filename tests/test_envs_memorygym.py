@@ -156,7 +156,8 @@ def test_frames_are_images_row_major():
 
 
 def test_frame_size_42_is_the_block_mean_of_the_84_frame():
-    """frame_size=42: each pixel the rounded mean of a 2x2 block of the full frame, in both env kinds; others refused."""
+    """frame_size=42: each pixel the rounded mean of a 2x2 block of the full frame, in both env kinds; others
+    refused."""
     actions = [3, 3, 1, 3, 0, 2, 3]
     frames = {}
     for size, make in ((84, make_local_env), (42, make_local_env), (42, make_env)):
@@ -215,7 +216,8 @@ def test_expert_succeeds_with_well_formed_pairs(task, episodes):
         assert episode.seed == seed, f"{task} seed {seed}: no variant finished it, layout {episode.seed} replaced it"
         T = len(episode)
         assert episode.observations.shape == (T, 84, 84, 3) and episode.observations.dtype == np.uint8
-        assert episode.actions.dtype == np.int64 and ((0 <= episode.actions) & (episode.actions < NUM_ACTIONS[task])).all()
+        assert episode.actions.dtype == np.int64
+        assert ((0 <= episode.actions) & (episode.actions < NUM_ACTIONS[task])).all()
         p, q = episode.pairs.T
         assert len(p) and ((0 <= p) & (p < q) & (q < T)).all()
         assert len(np.unique(episode.pairs, axis=0)) == len(episode.pairs)
@@ -402,7 +404,8 @@ def test_fit_smoke_runs_end_to_end(task, method, fit_env, tmp_path):
     metrics = json.loads((run / "metrics.json").read_text())
     settings = metrics["settings"]
     assert metrics["eval"]["trials"] == 16 and 0.0 <= metrics["success_rate"] <= 1.0
-    assert settings["model"]["kind"] == "nature" and settings["model"]["num_actions"] == (9 if task == "searing-spotlights" else 4)
+    assert settings["model"]["kind"] == "nature"
+    assert settings["model"]["num_actions"] == (9 if task == "searing-spotlights" else 4)
     assert settings["method"] == method and settings["lam"] == (10.0 if method == "attention-tuner" else 0.0)
     if task == "mortar-mayhem":
         assert settings["env_kwargs"]["command_count"] == [2] and settings["max_length"] == 9

@@ -16,6 +16,7 @@ from envs.metaworld import (
     ScriptedExpertPolicy,
     UnknownNameError,
     bucket_indices,
+    cache,
     collect_demonstrations,
     demo_stats,
     episode_seed,
@@ -24,7 +25,6 @@ from envs.metaworld import (
     make_env,
     merge_shards,
 )
-from envs.metaworld import cache
 
 CW10 = (
     "hammer-v3", "push-wall-v3", "faucet-close-v3", "push-back-v3", "stick-pull-v3",

@@ -31,7 +31,8 @@ def test_presets_change_sizes_only():
     base = load_config(preset="paper", strategies=["finetune"])
     for preset in ("smoke", "small"):
         cfg = load_config(preset=preset, strategies=["finetune"])
-        changed = {f.name for f in dataclasses.fields(cfg.train) if getattr(cfg.train, f.name) != getattr(base.train, f.name)}
+        changed = {f.name for f in dataclasses.fields(cfg.train)
+                   if getattr(cfg.train, f.name) != getattr(base.train, f.name)}
         assert changed <= sizes, changed
         assert cfg.train.observation_norm == base.train.observation_norm and cfg.train.clip_actions
 

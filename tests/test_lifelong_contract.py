@@ -181,8 +181,8 @@ def _source(n: int, task: int) -> BatchSource:
 
 
 def test_batch_source_mixes_at_the_stated_proportion():
-    current = TensorDict({OBS: torch.zeros(100, 39), ACTION: torch.zeros(100, 4), TASK: torch.zeros(100, dtype=torch.long)},
-                         batch_size=[100])
+    current = TensorDict({OBS: torch.zeros(100, 39), ACTION: torch.zeros(100, 4),
+                          TASK: torch.zeros(100, dtype=torch.long)}, batch_size=[100])
     batches = list(EpochBatches(current, {"replay": _source(50, 7)}, batch_size=32, seed=0))
     total = sum(b.shape[0] for b in batches)
     replay = sum(int((b[TASK] == 7).sum()) for b in batches)

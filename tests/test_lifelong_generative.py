@@ -42,7 +42,8 @@ def toy_data(n: int = 2000, seed: int = 0) -> TensorDict:
 def smoke_cfg(**kw) -> GeneratorConfig:
     base = {"diffusion_steps": 50, "sampler": "ddim", "sample_steps": 10, "unet_dim": 16, "unet_mults": (1, 2, 2, 2),
                 "batch_size": 128, "lr": 2e-3, "ema_start": 0, "ema_every": 1, "ema_decay": 0.9, "log_every": 10,
-                "gan_hidden": (64,) * 6, "gan_critic_hidden": (64, 64), "gan_noise_dim": 8, "gan_time_dim": 16, "gan_lr": 1e-3,
+                "gan_hidden": (64,) * 6, "gan_critic_hidden": (64, 64), "gan_noise_dim": 8, "gan_time_dim": 16,
+                "gan_lr": 1e-3,
                 "n_critic": 5, "sample_batch": 512, "std_floor": 0.01}
     base.update(kw)
     return GeneratorConfig(**base)
@@ -362,7 +363,8 @@ def test_a_later_task_outside_the_first_tasks_spread_is_still_generated(tmp_path
     g = torch.Generator().manual_seed(1)
 
     def task(k: int, n: int = 1500) -> TensorDict:
-        obs = torch.stack([torch.randn(n, generator=g) * 0.2 + (2 * k - 1), k * (1 + 0.3 * torch.randn(n, generator=g))], 1)
+        obs = torch.stack([torch.randn(n, generator=g) * 0.2 + (2 * k - 1),
+                           k * (1 + 0.3 * torch.randn(n, generator=g))], 1)
         return TensorDict({"observation": obs, "timestep": torch.zeros(n, dtype=torch.long),
                            "task_id": torch.full((n,), k)}, batch_size=[n])
 
@@ -395,11 +397,13 @@ def test_task_normaliser_keeps_one_scale_per_task_and_samples_with_it():
     z = gen.normalise(obs, task)
     assert z[:300].std(0).sub(1).abs().max() < 0.01 and z[300:].std(0).sub(1).abs().max() < 0.01
     assert torch.allclose(gen.denormalise(z, task), obs, atol=1e-4)
-    cond = TensorDict({"timestep": torch.zeros(8, dtype=torch.long), "task_id": torch.tensor([0, 1] * 4)}, batch_size=[8])
+    cond = TensorDict({"timestep": torch.zeros(8, dtype=torch.long), "task_id": torch.tensor([0, 1] * 4)},
+                      batch_size=[8])
     before = gen.sample(condition=cond, seed=3)["observation"]
     gen.obs_mean[1] += 100.0  # moves task 1's samples, and only them, by exactly that
     after = gen.sample(condition=cond, seed=3)["observation"]
-    assert torch.allclose(after[0::2], before[0::2]) and torch.allclose(after[1::2] - before[1::2], torch.full((4, 2), 100.0))
+    assert torch.allclose(after[0::2], before[0::2])
+    assert torch.allclose(after[1::2] - before[1::2], torch.full((4, 2), 100.0))
     with pytest.raises(ValueError, match="task ids"):
         gen.fit_normaliser(obs, force=True)
     with pytest.raises(ConfigError, match="task_conditioned"):
@@ -424,7 +428,8 @@ def test_samples_keep_the_spread_of_many_dimensional_states_within_a_timestep(tm
     n, d = 3000, 12
     t = torch.randint(0, 10, (n,), generator=g)
     phase = torch.arange(d) * 0.7
-    centre = lambda j: torch.sin(j[:, None].float() * 0.6 + phase)
+    def centre(j):
+        return torch.sin(j[:, None].float() * 0.6 + phase)
     obs = centre(t) + 0.05 * torch.randn(n, d, generator=g)
     data = TensorDict({"observation": obs, "timestep": t, "task_id": torch.zeros(n, dtype=torch.long)}, batch_size=[n])
     gen = Generator(smoke_cfg(unet_dim=16, diffusion_steps=1000), obs_dim=d, num_tasks=2, max_timestep=10)
@@ -449,6 +454,7 @@ def test_toy_command_is_reproducible_and_orders_the_methods(tmp_path):
             m.pop("train_seconds")
     assert a == b  # the same seed in another folder: the same networks, samples and figures
     m = a["methods"]
-    assert set(m) == {"CRIL", "DGR", "t-DGR"} and all(len(v["per_timestep_distance"]) == a["path_length"] for v in m.values())
+    assert set(m) == {"CRIL", "DGR", "t-DGR"}
+    assert all(len(v["per_timestep_distance"]) == a["path_length"] for v in m.values())
     assert m["t-DGR"]["mean_distance"] < m["DGR"]["mean_distance"]  # the timestep keeps t-DGR's points in order
     assert (runs[0] / "toy.png").stat().st_size > 0

@@ -5,7 +5,6 @@ import pytest
 
 from lifelong.metrics import aggregate_seeds, cw_metrics, forgetting, forward_transfer, mean_ci90
 
-
 # Three tasks, hard boundaries. Rows: before training, after bucket 1, 2, 3.
 M = np.array(
     [

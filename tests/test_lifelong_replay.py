@@ -244,7 +244,8 @@ def test_two_task_smoke_run(strategy, cache, tmp_path, request):
         assert "beyond_length_energy" not in past
     assert replay.shape[0] == 27 * L
     # labels come from the learner at the bucket start (bucket-01.ckpt), not the one trained on bucket 2
-    before, after = learner_from(run / "checkpoints" / "bucket-01.ckpt"), learner_from(run / "checkpoints" / "last.ckpt")
+    before = learner_from(run / "checkpoints" / "bucket-01.ckpt")
+    after = learner_from(run / "checkpoints" / "last.ckpt")
     labels = replay[ACTION]
     assert torch.allclose(before.act(replay[OBS], replay[TASK]), labels, atol=1e-6)
     assert (after.act(replay[OBS], replay[TASK]) - labels).abs().max() > 1e-3
@@ -342,7 +343,8 @@ def test_kills_mid_generation_and_mid_generator_training_resume_to_the_same_resu
     done = list(folders[0].glob("chunk-*"))
     assert 6 <= len(done) < 111  # 27 x 82 states in chunks of 20
     # kill 2: the resumed run, in the middle of bucket 2's generator training
-    train = lambda: next(state.glob("*/bucket-02/generator-train/last.ckpt"), None)
+    def train():
+        return next(state.glob("*/bucket-02/generator-train/last.ckpt"), None)
     _kill_when(["--resume", str(cut)], lambda: train() is not None)
     assert not (cut / "metrics.json").exists(), "the kill came too late to test anything"
     progress = torch.load(train(), weights_only=False)["train_generator"]

@@ -170,7 +170,8 @@ def test_keep_annotated_fraction_keeps_the_stated_fraction(tmp_path):
 
 def test_perturb_pairs_noise_statistics(tmp_path):
     root = tmp_path / "ds"
-    _write(root, m=400, obs_shape=(2, 2, 3), pairs_fn=lambda i, n: np.array([[max(0, n // 2 - k), n - 1] for k in range(3)]))
+    _write(root, m=400, obs_shape=(2, 2, 3),
+           pairs_fn=lambda i, n: np.array([[max(0, n // 2 - k), n - 1] for k in range(3)]))
     ds = load_dataset(root)
     out, stats = perturb_pairs(ds, 2.0, seed=0)
     assert abs(stats["p_shift_mean"]) < 0.2 and stats["p_shift_std"] == pytest.approx(2.0, abs=0.2)
@@ -225,8 +226,8 @@ def test_a_second_generation_of_the_same_dataset_waits_and_reuses_the_first(tmp_
         waiter.join(timeout=1.0)
         assert waiter.is_alive() and not calls  # blocked before looking at the cache
         # The other run finishes: its dataset is in place when the lock is released.
-        done = generation._load_or_generate("hallway", tmp_path / name, key, what, n=3, seed=2, env_kwargs={"length": 2},
-                                    workers=0, progress=False, num_actions=None)
+        done = generation._load_or_generate("hallway", tmp_path / name, key, what, n=3, seed=2,
+                                            env_kwargs={"length": 2}, workers=0, progress=False, num_actions=None)
         assert len(calls) == 3
     waiter.join(timeout=60)
     assert not waiter.is_alive()

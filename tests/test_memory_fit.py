@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
-import math
 import subprocess
 import sys
 import time
@@ -65,11 +65,14 @@ def test_presets_resolve_to_the_thesis_settings():
         (["--task", "maze", "--method", "vanilla"],
          "unknown task 'maze'; accepted: counting, hallway, mortar-mayhem, mystery-path, ordering, searing-spotlights"),
         (["--task", "hallway", "--method", "rnn"], "unknown method 'rnn'; accepted: attention-tuner, vanilla"),
-        (["--task", "hallway", "--method", "vanilla", "--preset", "huge"], "unknown preset 'huge'; accepted: paper, small, smoke"),
+        (["--task", "hallway", "--method", "vanilla", "--preset", "huge"],
+         "unknown preset 'huge'; accepted: paper, small, smoke"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.lrr=1"], "unknown config key 'train.lrr'"),
-        (["--task", "hallway", "--method", "vanilla", "--set", "train.lr=fast"], "config key 'train.lr' must be a number"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.lr=fast"],
+         "config key 'train.lr' must be a number"),
         (["--task", "hallway", "--method", "vanilla", "--set", "tuner.layers=[7]"], "config key 'tuner.layers'"),
-        (["--task", "hallway", "--method", "vanilla", "--annotated-fraction", "2"], "config key 'data.annotated_fraction'"),
+        (["--task", "hallway", "--method", "vanilla", "--annotated-fraction", "2"],
+         "config key 'data.annotated_fraction'"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.lr_schedule=linear"],
          "config key 'train.lr_schedule' must be one of constant, cosine, got 'linear'"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.select=best"],
@@ -170,7 +173,8 @@ def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
     # Lightning refuses to clip a fused optimiser's gradients under mixed precision; the module then uses foreach.
     run = tmp_path / "bf16"
     out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
-                "--set", "train.epochs=2", "--set", "train.precision=bf16-mixed", "--set", "train.gradient_clip_val=1.0",
+                "--set", "train.epochs=2", "--set", "train.precision=bf16-mixed",
+                "--set", "train.gradient_clip_val=1.0",
                 "--set", "eval.trials=0", *FAST], env)
     assert out.returncode == 0, out.stderr[-3000:]
     ckpt = torch.load(run / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)

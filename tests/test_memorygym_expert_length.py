@@ -19,7 +19,8 @@ def test_held_off_layouts_end_within_the_thesis_longest():
     lengths = [len(expert_episode("searing-spotlights", seed=s, env_kwargs=SETTINGS)) for s in HELD_OFF]
     assert max(lengths) <= 75, lengths
     # The layouts still hold off an expert that never walks straight.
-    patient = [len(rollout_expert("searing-spotlights", seed=s, env_kwargs=SETTINGS, patience=None)[0]) for s in HELD_OFF]
+    patient = [len(rollout_expert("searing-spotlights", seed=s, env_kwargs=SETTINGS, patience=None)[0])
+               for s in HELD_OFF]
     assert max(patient) > 150 and all(p > n for p, n in zip(patient, lengths)), (patient, lengths)
 
 

@@ -83,7 +83,8 @@ class CRILStrategy(ReplayStrategy):
         traj = self._dynamics.rollout(start.to(learner.device), policy, steps, task=task)[OBS].cpu()
         ts = torch.arange(steps)[None, :].expand(n, steps)
         keep = ts < units[LENGTH][:, None]
-        rep = lambda x: x[:, None].expand(n, steps)[keep]
+        def rep(x):
+            return x[:, None].expand(n, steps)[keep]
         return TensorDict({OBS: traj[keep], TASK: rep(units[TASK]), TIMESTEP: ts[keep],
                            TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 

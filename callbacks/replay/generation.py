@@ -57,7 +57,8 @@ def flatten_units(obs: torch.Tensor, units: TensorDict) -> TensorDict:
     n, w, _ = obs.shape
     ts = units[TIMESTEP][:, None] + torch.arange(w)[None, :]
     keep = ts < units[LENGTH][:, None]
-    rep = lambda x: x[:, None].expand(n, w)[keep]
+    def rep(x):
+        return x[:, None].expand(n, w)[keep]
     return TensorDict({OBS: obs[keep], TASK: rep(units[TASK]), TIMESTEP: ts[keep],
                        TRAJECTORY: rep(units[TRAJECTORY])}, batch_size=[int(keep.sum())])
 

@@ -543,7 +543,8 @@ class ReplayStrategy(Strategy):
         return [f for f in (state.get("generator_file"), state.get("replay_file"), state.get("priority_file")) if f]
 
     def state_dict(self) -> dict[str, Any]:
-        return {"seen_tasks": list(self.seen_tasks), "task_lengths": {int(k): int(v) for k, v in self.task_lengths.items()},
+        return {"seen_tasks": list(self.seen_tasks),
+                "task_lengths": {int(k): int(v) for k, v in self.task_lengths.items()},
                 "generator_file": self.generator_file, "generator_bucket": self.generator_bucket,
                 "replay_file": self.replay_file, "replay_bucket": self.replay_bucket,
                 "quality": [dict(r) for r in self.quality], "priority_file": self.priority_file,

@@ -126,7 +126,8 @@ def _rollout(task: str, *, n: int, max_steps: int, seed: int, workers: int, prog
         bar.close()
     successes = [(k, obs, act) for k, (ok, obs, act) in sorted(done.items()) if ok][:n]
     if len(successes) < n:
-        raise RuntimeError(f"{task}: only {len(successes)} of {n} scripted rollouts succeeded in {max_attempts} attempts")
+        raise RuntimeError(f"{task}: only {len(successes)} of {n} scripted rollouts succeeded in {max_attempts} "
+                           "attempts")
     return _to_tensordict(successes)
 
 

@@ -49,7 +49,8 @@ class GaussianDiffusion(nn.Module):
         alphas = 1.0 - betas
         ab = torch.cumprod(alphas, 0)
         ab_prev = torch.cat([torch.ones(1, dtype=ab.dtype), ab[:-1]])
-        reg = lambda name, v: self.register_buffer(name, v.float(), persistent=False)
+        def reg(name, v):
+            return self.register_buffer(name, v.float(), persistent=False)
         reg("betas", betas)
         reg("alphas_cumprod", ab)
         reg("alphas_cumprod_prev", ab_prev)

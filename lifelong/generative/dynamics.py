@@ -109,7 +109,8 @@ class DynamicsModel(nn.Module):
         pred = self.net(self._inputs(s, a, task_column(batch)))
         return F.mse_loss(pred, (s2 - s) / self.delta_std)
 
-    def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3, seed: int = 0) -> list[float]:
+    def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3,
+            seed: int = 0) -> list[float]:
         """Train ``steps`` Adam steps on ``data`` (batches drawn from ``(seed, step)``, the normaliser refitted on
         ``data``); returns the losses."""
         from lifelong.learner import make_adam

@@ -39,7 +39,8 @@ _CORE_META = ("obs_dim", "num_tasks", "max_timestep", "window")
 
 
 def _same(a: Any, b: Any) -> bool:
-    norm = lambda v: list(v) if isinstance(v, tuple) else v
+    def norm(v):
+        return list(v) if isinstance(v, tuple) else v
     return norm(a) == norm(b)
 
 
@@ -299,7 +300,8 @@ class Generator(pl.LightningModule):
         x0 = self._x0(batch).flatten(1)
         t, k = self._cond(batch)
         nc = cfg.n_critic
-        split = lambda v: None if v is None else v.reshape(nc, -1, *v.shape[1:])
+        def split(v):
+            return None if v is None else v.reshape(nc, -1, *v.shape[1:])
         xs, ts, ks, zs, alphas = split(x0), split(t), split(k), split(batch["z"]), split(batch["alpha"])
         d_loss = torch.zeros(())
         for i in range(nc):
@@ -431,9 +433,9 @@ class Generator(pl.LightningModule):
             gen = torch.Generator(device=dev).manual_seed(derive_seed(seed, "sample", c))
             b = stop - start
             if cfg.backbone == "diffusion":
-                x = self.diffusion.sample(lambda x_t, s, t=t, k=k: self.ema(x_t, s, t, k), (b, cfg.window, self.obs_dim),
-                                          sampler=cfg.sampler, steps=cfg.sample_steps, generator=gen, device=dev,
-                                          clip=self._clip_bounds(k))
+                x = self.diffusion.sample(lambda x_t, s, t=t, k=k: self.ema(x_t, s, t, k),
+                                          (b, cfg.window, self.obs_dim), sampler=cfg.sampler, steps=cfg.sample_steps,
+                                          generator=gen, device=dev, clip=self._clip_bounds(k))
             else:
                 z = torch.randn(b, cfg.gan_noise_dim, generator=gen, device=dev)
                 x = self.gen(z, t, k).reshape(b, cfg.window, self.obs_dim)

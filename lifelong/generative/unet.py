@@ -16,9 +16,9 @@ than ``nn.Conv1d`` here), and the resampling layers become identities: a residua
 channels (widths ``dim * mults``, skip connections, Mish), the same function class at a fraction of the cost.
 One change there: GroupNorm over a length-1 axis normalises each group of a few channels on its own, which erases
 most of the signal (with 2 channels per group every output is +-1; a first version could not fit a 2-D toy), so
-the window-1 layout normalises over all channels at once (one group, i.e. LayerNorm). Longer windows down-sample with stride-2
-convolutions while the length exceeds 1 and up-sample (nearest, then a convolution) back to each skip's exact length,
-so any window length works without padding.
+the window-1 layout normalises over all channels at once (one group, i.e. LayerNorm). Longer windows down-sample with
+stride-2 convolutions while the length exceeds 1 and up-sample (nearest, then a convolution) back to each skip's exact
+length, so any window length works without padding.
 """
 
 from __future__ import annotations
@@ -120,7 +120,8 @@ class TemporalUnet(nn.Module):
 
     Examples:
         >>> net = TemporalUnet(obs_dim=39, window=1, num_tasks=10, dim=16)
-        >>> net(torch.randn(5, 1, 39), torch.zeros(5, dtype=torch.long), torch.arange(5), torch.zeros(5, dtype=torch.long)).shape
+        >>> x, zeros = torch.randn(5, 1, 39), torch.zeros(5, dtype=torch.long)
+        >>> net(x, zeros, torch.arange(5), zeros).shape
         torch.Size([5, 1, 39])
     """
 
@@ -161,7 +162,8 @@ class TemporalUnet(nn.Module):
         self.downs = nn.ModuleList()
         prev = c_in
         for w in widths:
-            self.downs.append(nn.ModuleList([ResidualBlock(prev, w, dim, k, groups), ResidualBlock(w, w, dim, k, groups),
+            self.downs.append(nn.ModuleList([ResidualBlock(prev, w, dim, k, groups),
+                                             ResidualBlock(w, w, dim, k, groups),
                                              Downsample(w) if self.window > 1 else nn.Identity()]))
             prev = w
         self.mid1 = ResidualBlock(prev, prev, dim, k, groups)
@@ -169,7 +171,8 @@ class TemporalUnet(nn.Module):
         self.ups = nn.ModuleList()
         for w in reversed(widths):
             self.ups.append(nn.ModuleList([Upsample(prev) if self.window > 1 else nn.Identity(),
-                                           ResidualBlock(prev + w, w, dim, k, groups), ResidualBlock(w, w, dim, k, groups)]))
+                                           ResidualBlock(prev + w, w, dim, k, groups),
+                                           ResidualBlock(w, w, dim, k, groups)]))
             prev = w
         self.final = nn.Sequential(ConvBlock(prev, prev, k, groups), _layer(prev, self.obs_dim, k if k == 0 else 1))
 

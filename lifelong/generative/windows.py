@@ -50,7 +50,8 @@ def make_windows(demos: TensorDict, window: int) -> TensorDict:
     if window == 1:
         return TensorDict({OBS: obs.float(), TIMESTEP: timestep, TASK: task}, batch_size=[n])
     if TRAJECTORY not in demos:
-        raise KeyError(f"windows of {window} frames need the 'trajectory' key; demonstrations have {sorted(demos.keys())}")
+        raise KeyError(f"windows of {window} frames need the 'trajectory' key; demonstrations have "
+                       f"{sorted(demos.keys())}")
     traj = demos[TRAJECTORY].long()
     # Sort by (task, trajectory, timestep) so each trajectory is one contiguous run.
     key = (task * (traj.max() + 1) + traj) * (timestep.max() + 1) + timestep

@@ -5,8 +5,8 @@
 under each, a larger view of the frame under the cursor, the pairs as arcs and as a list, and a live preview of the
 expert attention matrix E (:func:`memory.tokens.expert_matrix`). Clicking frame ``p`` and then frame ``q`` adds the
 pair ``(p, q)`` (thesis appendix "Annotating Memory Dependency Pairs"). Every change is saved at once through the
-annotation side file the dataset loader merges (:func:`memory.data.annotations.set_trajectory_pairs`), and the time spent on
-each demonstration is recorded; ``python -m memory.annotate summary DATASET`` prints it as in the thesis'
+annotation side file the dataset loader merges (:func:`memory.data.annotations.set_trajectory_pairs`), and the time
+spent on each demonstration is recorded; ``python -m memory.annotate summary DATASET`` prints it as in the thesis'
 annotation-time table. ``/play`` records new demonstrations from the keyboard, with their collection time.
 
 Pieces: :mod:`memory.annotate.store` (the dataset, safe edits, times), :mod:`memory.annotate.frames` (images, E),

@@ -86,7 +86,8 @@ def host_name(header: str) -> str:
     return header.split(":", 1)[0]
 
 
-def create_app(store: AnnotationStore, *, frame_kind: str | None = None, allowed_hosts: list[str] | None = None) -> FastAPI:
+def create_app(store: AnnotationStore, *, frame_kind: str | None = None,
+               allowed_hosts: list[str] | None = None) -> FastAPI:
     """The web application serving ``store``'s dataset.
 
     Args:

@@ -1,7 +1,7 @@
 """Play mode: a person drives the dataset's task with the keyboard, and the episode becomes a new demonstration.
 
-The environment is the dataset's own (:func:`memory.data.tasks.make_task_env` with the manifest's task and settings), so a
-recorded demonstration has the same observations and actions as the generated ones. The page shows the agent's
+The environment is the dataset's own (:func:`memory.data.tasks.make_task_env` with the manifest's task and settings),
+so a recorded demonstration has the same observations and actions as the generated ones. The page shows the agent's
 observation, drawn as the filmstrip draws it: the person sees what the agent sees. Collection time runs from the
 reset to the last step, and is saved with the demonstration. Only finished, successful episodes are saved, without
 pairs (annotate them afterwards); they get env seeds from :data:`PLAY_SEED_BASE` on, disjoint from the generated
@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from memory.data.tasks import TASKS, make_task_env
 from memory.annotate.store import AnnotationStore, Conflict, NotFound, RequestError
+from memory.data.tasks import TASKS, make_task_env
 
 PLAY_SEED_BASE = 3 * 10**12
 MAX_SESSIONS = 4
@@ -82,7 +82,8 @@ class PlayMode:
         if tuple(obs.shape) != tuple(self.store.ds.obs_shape):
             env.close()
             raise RequestError(
-                f"the environment's observations have shape {list(obs.shape)}, the dataset's {list(self.store.ds.obs_shape)}"
+                f"the environment's observations have shape {list(obs.shape)}, "
+                f"the dataset's {list(self.store.ds.obs_shape)}"
             )
         session = PlaySession(env=env, seed=int(seed), observation=obs, started=time.monotonic())
         sid = secrets.token_hex(8)

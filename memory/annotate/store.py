@@ -1,18 +1,18 @@
 """The annotation tool's hold on one dataset folder: read a demonstration's pairs, change them safely, time the work.
 
-Every change goes through :func:`memory.data.annotations.set_trajectory_pairs` (the side file ``annotations.json`` that the loader
-merges, written atomically under the memory core's lock), so the tool never rewrites the big array files and a crash
-leaves either the old or the new side file. On top of that this store keeps its own exclusive lock
+Every change goes through :func:`memory.data.annotations.set_trajectory_pairs` (the side file ``annotations.json`` that
+the loader merges, written atomically under the memory core's lock), so the tool never rewrites the big array files and
+a crash leaves either the old or the new side file. On top of that this store keeps its own exclusive lock
 (``annotate.lock``) around each read-check-write, which makes every change a compare-and-set: adding or removing one
-pair applies to the pairs as they are on disk at that moment (two tabs adding pairs both keep theirs), and replacing
-the whole set (``put``) is refused with :class:`Conflict` when the set changed since the client last saw it (its
+pair applies to the pairs as they are on disk at that moment (two tabs adding pairs both keep theirs), and replacing the
+whole set (``put``) is refused with :class:`Conflict` when the set changed since the client last saw it (its
 ``version``, a hash of the pairs). Nothing here takes a path from a client: the folder is fixed when the store opens,
 and every demonstration index, timestep and duration is checked before use.
 
 Time is kept beside the dataset in ``annotation_times.json`` (atomic, under the same lock), per trajectory:
 ``annotation_seconds`` (time a person spent on the demonstration in the tool) and ``collection_seconds`` (time taken
-to record it in play mode). It is a file of its own so :func:`memory.data.annotations.compact_annotations`, which folds and
-removes the side file, keeps the times.
+to record it in play mode). It is a file of its own so :func:`memory.data.annotations.compact_annotations`, which
+folds and removes the side file, keeps the times.
 """
 
 from __future__ import annotations
@@ -151,7 +151,8 @@ class AnnotationStore:
         """
         i = _as_int(i, "demonstration index")
         if not 0 <= i < len(self.ds):
-            raise NotFound(f"demonstration {i} does not exist: the dataset has {len(self.ds)} (0 to {len(self.ds) - 1})")
+            raise NotFound(f"demonstration {i} does not exist: the dataset has {len(self.ds)} "
+                           f"(0 to {len(self.ds) - 1})")
         return i
 
     def length(self, i: int) -> int:

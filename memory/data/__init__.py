@@ -23,11 +23,11 @@ The raw ``.bin`` files map straight into :class:`tensordict.MemoryMappedTensor` 
 Gym dataset (84x84x3 frames) is read lazily, batch by batch. Steps are stored flat with offsets and
 lengths, so trajectories of any length cost no padding on disk.
 
-Editing pairs (the annotation tool) never rewrites the big files: :func:`set_trajectory_pairs` writes the new
-pairs of one trajectory into ``annotations.json``, atomically (write a temporary file, ``fsync``, rename) and under
-an exclusive lock (``filelock``) on ``annotations.lock``, so two writers cannot lose each other's edits and a crash leaves
-either the old or the new file. The loader merges it: a trajectory listed there takes its pairs from the side file
-(``"pairs": null`` marks it unannotated). :func:`compact_annotations` folds the side file into ``pairs.bin``, and
+Editing pairs (the annotation tool) never rewrites the big files: :func:`set_trajectory_pairs` writes the new pairs of
+one trajectory into ``annotations.json``, atomically (write a temporary file, ``fsync``, rename) and under an exclusive
+lock (``filelock``) on ``annotations.lock``, so two writers cannot lose each other's edits and a crash leaves either the
+old or the new file. The loader merges it: a trajectory listed there takes its pairs from the side file (``"pairs":
+null`` marks it unannotated). :func:`compact_annotations` folds the side file into ``pairs.bin``, and
 :func:`append_trajectory` adds a trajectory (a demonstration recorded by hand); both commit by rewriting the manifest.
 
 Modules, one role each: :mod:`~memory.data.format` (names, validation, array files), :mod:`~memory.data.tasks`

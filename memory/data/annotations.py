@@ -88,7 +88,8 @@ def compact_annotations(root: str | Path) -> None:
         manifest = dict(ds.manifest)
         arrays = dict(manifest["arrays"])
         old_files = []
-        for name, values, dtype in (("pairs", ds.pairs.numpy(), np.int64), ("annotated", ds.annotated.numpy(), np.bool_)):
+        columns = (("pairs", ds.pairs.numpy(), np.int64), ("annotated", ds.annotated.numpy(), np.bool_))
+        for name, values, dtype in columns:
             fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{name}.", suffix=".tmp")
             os.close(fd)
             f = ArrayFile(Path(tmp), dtype, tuple(values.shape[1:]))

@@ -138,7 +138,8 @@ class ArrayFile:
     def append(self, rows: np.ndarray) -> None:
         rows = np.ascontiguousarray(rows, dtype=self.dtype)
         if rows.shape[1:] != self.row_shape:
-            raise DatasetError(f"{self.path.name}: rows of shape {list(rows.shape[1:])}, expected {list(self.row_shape)}")
+            raise DatasetError(f"{self.path.name}: rows of shape {list(rows.shape[1:])}, "
+                               f"expected {list(self.row_shape)}")
         data = rows.tobytes()
         self.file.write(data)
         self.sha.update(data)

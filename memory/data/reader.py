@@ -105,7 +105,8 @@ class DemoDataset:
         """Trajectory ``i`` as a TensorDict of batch size ``[T]`` (keys observation, action)."""
         start, length = int(self.offsets[i]), int(self.lengths[i])
         return TensorDict(
-            {OBS: self.observations[start : start + length].clone(), ACTION: self.actions[start : start + length].clone()},
+            {OBS: self.observations[start : start + length].clone(),
+             ACTION: self.actions[start : start + length].clone()},
             batch_size=[length],
         )
 
@@ -151,7 +152,7 @@ class DemoDataset:
             batch_size=[b],
         )
 
-    def with_pairs(self, pairs: torch.Tensor, annotated: torch.Tensor, **manifest_updates: Any) -> "DemoDataset":
+    def with_pairs(self, pairs: torch.Tensor, annotated: torch.Tensor, **manifest_updates: Any) -> DemoDataset:
         """A copy sharing the steps, with another pairs table and annotated flags (validated)."""
         pairs = torch.as_tensor(pairs, dtype=torch.long).reshape(-1, 3)
         if len(pairs):
@@ -160,7 +161,8 @@ class DemoDataset:
         check_table(pairs.numpy(), self.lengths.numpy())
         manifest = {**self.manifest, **manifest_updates, "num_pairs": len(pairs)}
         return dataclasses.replace(
-            self, manifest=manifest, pairs=pairs, annotated=torch.as_tensor(annotated, dtype=torch.bool).clone(), root=None
+            self, manifest=manifest, pairs=pairs, annotated=torch.as_tensor(annotated, dtype=torch.bool).clone(),
+            root=None,
         )
 
     def split(self, val_fraction: float, *, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -278,9 +280,11 @@ def load_dataset(root: str | Path, *, verify: bool = True) -> DemoDataset:
     m, n = int(manifest["num_trajectories"]), int(manifest["num_steps"])
     obs_shape = [int(s) for s in manifest["obs_shape"]]
     if list(t["observations"].shape) != [n, *obs_shape]:
-        raise DatasetError(f"{root}: observations of shape {list(t['observations'].shape)}, manifest says {[n, *obs_shape]}")
+        raise DatasetError(f"{root}: observations of shape {list(t['observations'].shape)}, "
+                           f"manifest says {[n, *obs_shape]}")
     if str(t["observations"].dtype).removeprefix("torch.") != np.dtype(manifest["obs_dtype"]).name:
-        raise DatasetError(f"{root}: observations of dtype {t['observations'].dtype}, manifest says {manifest['obs_dtype']}")
+        raise DatasetError(f"{root}: observations of dtype {t['observations'].dtype}, "
+                           f"manifest says {manifest['obs_dtype']}")
     for name in ("offsets", "lengths", "seeds", "success", "annotated"):
         if list(t[name].shape) != [m]:
             raise DatasetError(f"{root}: {name} of shape {list(t[name].shape)}, expected [{m}]")
@@ -302,7 +306,8 @@ def load_dataset(root: str | Path, *, verify: bool = True) -> DemoDataset:
     if bad.any():
         step = int(np.argmax(bad))
         i = int(np.searchsorted(offsets, step, side="right") - 1)
-        raise DatasetError(f"trajectory {i}, step {step - int(offsets[i])}: action {int(actions[step])} not in [0, {a})")
+        raise DatasetError(f"trajectory {i}, step {step - int(offsets[i])}: action {int(actions[step])} "
+                           f"not in [0, {a})")
     pairs = t["pairs"].numpy()
     check_table(pairs, lengths)
     pairs, annotated = _merge_annotations(root, np.asarray(pairs), t["annotated"].numpy(), lengths)
