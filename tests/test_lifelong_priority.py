@@ -4,7 +4,6 @@ budget and follow the signal), bad options named, and a three-task t-DGR smoke r
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import pytest
 import torch

@@ -243,7 +243,8 @@ class ReplayStrategy(Strategy):
         counts = by_drift.allocate(n, weights)
         names = StreamDispatcher.find(trainer).stream.task_names
         row = {"bucket": k + 1, "drift": {names[t]: drift[t] for t in drift},
-               "weights": {names[t]: weights[t] for t in weights}, "trajectories": {names[t]: counts[t] for t in counts}}
+               "weights": {names[t]: weights[t] for t in weights},
+               "trajectories": {names[t]: counts[t] for t in counts}}
         self.priority_log = [r for r in self.priority_log if r["bucket"] != k + 1] + [row]
         run = self._run_dir(trainer)
         if trainer.is_global_zero and run is not None:
