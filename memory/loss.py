@@ -11,9 +11,7 @@ entries add nothing to the sum and nothing to the gradient, they only scale the 
 scale (``sum / sum_b (2 T_b)^2``), so ``lam = 10`` weighs the memory loss exactly as the thesis did.
 ``normalise="causal"`` averages over the valid causal entries only, pooled over the batch: the mean BCE per entry the
 loss actually constrains, about twice "square" for long sequences (so the same ``lam`` weighs it about twice as much).
-Measured on Hallway ``small`` (seed 1, ``causal``): the tuned head's held-out BCE fell within the first epoch and then
-barely moved (0.0647 at step 89, 0.0645 at step 3,600) while the policy sat at chance until step ~1,650: what takes
-thousands of steps is the rest of the network learning to use the recalled observation, not the head. With
+(A Hallway measurement of the tuned head's loss: ``docs/results/notes.md#preset-calibration-notes``.) With
 several heads the per-head losses are averaged, as in the reference code, so ``lam`` means the same for one head or
 many.
 

@@ -16,12 +16,7 @@ Design decisions (documented here because the data pipeline, the loss and the pl
   experts annotated. The default (:class:`memory.loss.AttentionTunerConfig`, ``configs/memory/base.yaml``, every
   preset) is **off**: with them a decision row has two ones, the BCE optimum is 0.5 on ``o_p`` and 0.5 on ``o_q``, and
   the recalled observation gets only half of the tuned head's output, next to a copy of ``o_q`` the residual stream
-  already carries. Measured on Hallway (``small`` preset, seed 1, dropout 0): the start-room object's share of the
-  tuned head's value at ``o_1`` (spread of its per-object means / its norm) stayed flat at about 1.3% up to step
-  1,100 with self-pairs, and grew without them from 2.6% (step 720) to 4% (1,100), 9% (1,440) and 34% (1,700),
-  where the policy began to leave the chance plateau (a loss spike at lr 1e-3 then threw that run back; see
-  ``train.gradient_clip_val``). With self-pairs and dropout 0.1 the policy stayed at chance for 3,400 steps. Rows
-  without a
+  already carries. The Hallway measurement: ``docs/results/notes.md#preset-calibration-notes``. Rows without a
   pair then have an all-zero target, which a softmax row cannot reach: the BCE's minimum on such a row is uniform
   attention, a bounded pull that carries no content, so those rows stay in the loss (``rows="obs"`` drops the
   action rows). The functions here take the flag explicitly.

@@ -1,5 +1,5 @@
 # The thesis' sizes: the model, dataset sizes, epochs and 1,000 evaluation trials of base.yaml and tasks/*.yaml,
-# unchanged. About 5 days for Hallway on this machine's CPU: meant for a GPU (--accelerator gpu).
+# unchanged. Meant for a GPU (--accelerator gpu); about 5 days for Hallway on 2 CPU cores.
 eval:
   trials: 1000
 per_task:
