@@ -295,7 +295,7 @@ def make_loggers(run: RunFolder, names: Sequence[str] | None = None, *, project:
             logger = MLFlowLogger(experiment_name=os.environ.get("MLFLOW_EXPERIMENT_NAME", project),
                                   run_name=run.path.name, tracking_uri=uri,
                                   run_id=stored.read_text().strip() if stored.is_file() else None)
-            _run_key(run, "mlflow-run-id", lambda: logger.run_id)
+            _run_key(run, "mlflow-run-id", lambda logger=logger: logger.run_id)
             loggers.append(logger)
     return loggers
 
