@@ -26,18 +26,9 @@ import time
 from collections.abc import Callable
 
 import torch
+from memory_precision_speed import best_time  # the sibling script's timer (benchmarks/ is on sys.path when run)
 
 from memory.embedders import NatureCNN
-
-
-def best_time(fn: Callable[[], None], repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return min(times)
 
 
 def step_fn(model: NatureCNN, frames: torch.Tensor, *, autocast: bool) -> Callable[[], None]:
