@@ -458,3 +458,38 @@ def test_toy_command_is_reproducible_and_orders_the_methods(tmp_path):
     assert all(len(v["per_timestep_distance"]) == a["path_length"] for v in m.values())
     assert m["t-DGR"]["mean_distance"] < m["DGR"]["mean_distance"]  # the timestep keeps t-DGR's points in order
     assert (runs[0] / "toy.png").stat().st_size > 0
+
+
+def test_exp_mish_is_torchs_mish_in_value_and_gradient():
+    from lifelong.generative.unet import Mish
+
+    x = torch.cat([torch.linspace(-60, 60, 20_001), torch.tensor([0.0, -1e-30, 1e-30, 88.0, -104.0])])
+    x.requires_grad_(True)
+    ours, ref = Mish("exp")(x), torch.nn.functional.mish(x)
+    assert torch.isfinite(ours).all()
+    assert (ours - ref).abs().max() <= 2e-6
+    g_ours, = torch.autograd.grad(ours.sum(), x)
+    g_ref, = torch.autograd.grad(ref.sum(), x)
+    assert (g_ours - g_ref).abs().max() <= 4e-6
+    assert torch.autograd.gradcheck(Mish("exp"), (torch.randn(64, dtype=torch.float64, requires_grad=True) * 6,))
+    half = (torch.randn(256) * 20).to(torch.bfloat16)
+    assert Mish("exp")(half).dtype == torch.bfloat16
+    assert (Mish("exp")(half).float() - torch.nn.functional.mish(half.float())).abs().max() <= 0.13  # bf16 ulp at 20
+    with pytest.raises(ValueError, match="accepted: auto, exp, torch"):
+        Mish("fast")
+
+
+def test_unet_mish_choice_changes_only_rounding():
+    from lifelong.generative.unet import TemporalUnet
+
+    nets = {}
+    for impl in ("torch", "exp"):
+        torch.manual_seed(0)
+        nets[impl] = TemporalUnet(obs_dim=39, window=1, num_tasks=3, dim=64, mults=(1, 2, 2, 2), mish=impl)
+    g = torch.Generator().manual_seed(1)
+    x = torch.randn(32, 1, 39, generator=g)
+    steps, j, k = torch.randint(0, 1000, (32,), generator=g), torch.randint(0, 200, (32,)), torch.randint(0, 3, (32,))
+    outs = {impl: net(x, steps, j, k) for impl, net in nets.items()}
+    assert (outs["torch"] - outs["exp"]).abs().max() <= 1e-5
+    with pytest.raises(ConfigError, match="unet_mish"):
+        GeneratorConfig(unet_mish="fast")

@@ -20,6 +20,7 @@ BACKBONES = ("diffusion", "gan")
 LOSSES = ("l2", "l1")
 SAMPLERS = ("ancestral", "ddim")
 NORMALISERS = ("standard", "task", "none")
+MISH_IMPLS = ("auto", "exp", "torch")
 
 
 @dataclass
@@ -53,6 +54,9 @@ class GeneratorConfig:
         std_floor: the smallest std used by the normaliser (raw units).
         unet_dim, unet_mults, unet_kernel, unet_groups: U-net base width, channel multipliers per level (4 levels
             in the thesis), temporal kernel size and GroupNorm groups.
+        unet_mish: how the U-net computes Mish (the same function to float32 rounding): ``"auto"`` (``"exp"`` on
+            the CPU, ``"torch"`` elsewhere), ``"exp"`` (one exponential; 1.2x a small-preset generator step on the
+            CPU, ``benchmarks/generator_levers.py``) or ``"torch"`` (``F.mish``).
         gan_noise_dim: latent size of the GAN generator.
         gan_hidden: the 6 hidden widths of the GAN generator (7 linear layers, thesis appendix A.2).
         gan_critic_hidden: the 2 hidden widths of the critic (3 linear layers).
@@ -98,6 +102,7 @@ class GeneratorConfig:
     unet_mults: tuple[int, ...] = (1, 2, 4, 8)
     unet_kernel: int = 5
     unet_groups: int = 8
+    unet_mish: Literal["auto", "exp", "torch"] = "auto"
     gan_noise_dim: int = 64
     gan_hidden: tuple[int, ...] = (256, 512, 1024, 1024, 1024, 1024)
     gan_critic_hidden: tuple[int, ...] = (512, 256)
@@ -118,6 +123,7 @@ class GeneratorConfig:
         choice("loss", LOSSES)
         choice("sampler", SAMPLERS)
         choice("normalise", NORMALISERS)
+        choice("unet_mish", MISH_IMPLS)
         if self.normalise == "task" and not self.task_conditioned:
             raise ConfigError("generator option normalise='task' needs task_conditioned: true (sampling a task "
                               "denormalises with that task's statistics)")

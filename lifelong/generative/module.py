@@ -98,7 +98,7 @@ class Generator(pl.LightningModule):
         if cfg.backbone == "diffusion":
             self.denoiser = TemporalUnet(obs_dim=self.obs_dim, window=cfg.window, num_tasks=self.num_tasks,
                                          dim=cfg.unet_dim, mults=cfg.unet_mults, kernel=cfg.unet_kernel,
-                                         groups=cfg.unet_groups, **common)
+                                         groups=cfg.unet_groups, mish=cfg.unet_mish, **common)
             self.ema = copy.deepcopy(self.denoiser).requires_grad_(False)
             self.diffusion = GaussianDiffusion(cfg.diffusion_steps, loss=cfg.loss)
         else:

@@ -19,16 +19,22 @@ most of the signal (with 2 channels per group every output is +-1; a first versi
 the window-1 layout normalises over all channels at once (one group, i.e. LayerNorm). Longer windows down-sample with
 stride-2 convolutions while the length exceeds 1 and up-sample (nearest, then a convolution) back to each skip's exact
 length, so any window length works without padding.
+
+Mish (``x * tanh(softplus(x))``) is computed by :class:`Mish` from one exponential on the CPU, where PyTorch's own
+kernel (three transcendental functions) was a third of a generator step; the two agree to float32 rounding.
 """
 
 from __future__ import annotations
 
 import math
 import warnings
+from typing import Any
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from lifelong.generative.config import MISH_IMPLS
 
 
 class SinusoidalEmbedding(nn.Module):
@@ -47,6 +53,52 @@ class SinusoidalEmbedding(nn.Module):
         return torch.cat([arg.sin(), arg.cos()], dim=-1)
 
 
+class _ExpMish(torch.autograd.Function):
+    """Mish from one exponential: with ``e = exp(x)``, ``tanh(softplus(x)) = n / (n + 2)`` for ``n = e (e + 2)``.
+
+    ``x`` is clamped at 20 inside the exponential only (there ``n / (n + 2)`` is 1 in float32, as ``tanh`` is), so
+    nothing overflows; 16-bit inputs are computed in float32, others in their own dtype. The derivative
+    ``tanh(sp) + x sech^2(sp) sigmoid(x)`` is computed in the forward pass from the same ``e`` and kept, so the
+    backward pass is one product.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor) -> torch.Tensor:
+        x32 = x.float() if x.element_size() < 4 else x
+        e = torch.exp(x32.clamp(max=20.0))
+        n = (e + 2.0).mul_(e)
+        t = n / n.add(2.0)
+        if ctx.needs_input_grad[0]:
+            sigmoid = e.div_(e + 1.0)
+            ctx.save_for_backward((1.0 - t * t).mul_(sigmoid).mul_(x32).add_(t))
+        return t.mul_(x32).to(x.dtype)
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (derivative,) = ctx.saved_tensors
+        return (grad.to(derivative.dtype) * derivative).to(grad.dtype)
+
+
+class Mish(nn.Module):
+    """``x * tanh(softplus(x))``; ``impl``: ``"exp"`` (:class:`_ExpMish`), ``"torch"`` (``F.mish``) or ``"auto"``
+    (``exp`` on CPU tensors, where it measured faster, ``torch`` elsewhere: a GPU runs ``F.mish`` as one fused
+    kernel). ``benchmarks/generator_levers.py`` times both."""
+
+    def __init__(self, impl: str = "auto") -> None:
+        super().__init__()
+        if impl not in MISH_IMPLS:
+            raise ValueError(f"mish implementation {impl!r}; accepted: {', '.join(MISH_IMPLS)}")
+        self.impl = impl
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.impl == "torch" or (self.impl == "auto" and x.device.type != "cpu"):
+            return F.mish(x)
+        return _ExpMish.apply(x)
+
+    def extra_repr(self) -> str:
+        return f"impl={self.impl!r}"
+
+
 def _layer(c_in: int, c_out: int, kernel: int) -> nn.Module:
     # kernel 0 marks the window-1 layout [B, C]: a linear layer (the centre tap of any kernel).
     return nn.Linear(c_in, c_out) if kernel == 0 else nn.Conv1d(c_in, c_out, kernel, padding=kernel // 2)
@@ -60,20 +112,20 @@ def _channels(e: torch.Tensor, like: torch.Tensor) -> torch.Tensor:
 class ConvBlock(nn.Sequential):
     """Conv1d -> GroupNorm -> Mish (window 1: Linear -> LayerNorm -> Mish)."""
 
-    def __init__(self, c_in: int, c_out: int, kernel: int, groups: int) -> None:
+    def __init__(self, c_in: int, c_out: int, kernel: int, groups: int, mish: str = "auto") -> None:
         norm = nn.LayerNorm(c_out) if kernel == 0 else nn.GroupNorm(groups, c_out)
-        super().__init__(_layer(c_in, c_out, kernel), norm, nn.Mish())
+        super().__init__(_layer(c_in, c_out, kernel), norm, Mish(mish))
 
 
 class ResidualBlock(nn.Module):
     """Two conv blocks; the diffusion-step embedding is added after the first, the condition after the second."""
 
-    def __init__(self, c_in: int, c_out: int, emb_dim: int, kernel: int, groups: int) -> None:
+    def __init__(self, c_in: int, c_out: int, emb_dim: int, kernel: int, groups: int, mish: str = "auto") -> None:
         super().__init__()
-        self.block1 = ConvBlock(c_in, c_out, kernel, groups)
-        self.block2 = ConvBlock(c_out, c_out, kernel, groups)
-        self.diff_proj = nn.Sequential(nn.Mish(), nn.Linear(emb_dim, c_out))
-        self.cond_proj = nn.Sequential(nn.Mish(), nn.Linear(emb_dim, c_out))  # the 3rd linear layer of j's path
+        self.block1 = ConvBlock(c_in, c_out, kernel, groups, mish)
+        self.block2 = ConvBlock(c_out, c_out, kernel, groups, mish)
+        self.diff_proj = nn.Sequential(Mish(mish), nn.Linear(emb_dim, c_out))
+        self.cond_proj = nn.Sequential(Mish(mish), nn.Linear(emb_dim, c_out))  # the 3rd linear layer of j's path
         self.skip = _layer(c_in, c_out, kernel if kernel == 0 else 1) if c_in != c_out else nn.Identity()
 
     def forward(self, x: torch.Tensor, diff: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
@@ -117,6 +169,7 @@ class TemporalUnet(nn.Module):
         groups: GroupNorm groups.
         timestep_conditioned: use j (t-DGR); False ignores it (DGR).
         task_conditioned: use the task one-hot.
+        mish: the Mish implementation (:class:`Mish`): ``"auto"``, ``"exp"`` or ``"torch"``.
 
     Examples:
         >>> net = TemporalUnet(obs_dim=39, window=1, num_tasks=10, dim=16)
@@ -137,6 +190,7 @@ class TemporalUnet(nn.Module):
         groups: int = 8,
         timestep_conditioned: bool = True,
         task_conditioned: bool = True,
+        mish: str = "auto",
     ) -> None:
         super().__init__()
         self.obs_dim, self.window, self.num_tasks = int(obs_dim), int(window), int(num_tasks)
@@ -152,9 +206,9 @@ class TemporalUnet(nn.Module):
                           f"unet_dim >= {math.ceil(self.obs_dim / mults[0])}", UserWarning, stacklevel=2)
         self.timestep_conditioned, self.task_conditioned = bool(timestep_conditioned), bool(task_conditioned)
         k = 0 if self.window == 1 else int(kernel)  # 0: the window-1 linear layout
-        self.diff_mlp = nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(),
+        self.diff_mlp = nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), Mish(mish),
                                       nn.Linear(dim * 4, dim))
-        self.time_mlp = (nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), nn.Mish(),
+        self.time_mlp = (nn.Sequential(SinusoidalEmbedding(dim), nn.Linear(dim, dim * 4), Mish(mish),
                                        nn.Linear(dim * 4, dim)) if self.timestep_conditioned else None)
         self.task_emb = nn.Linear(self.num_tasks, dim, bias=False) if self.task_conditioned else None
         c_in = self.obs_dim + (self.num_tasks if self.task_conditioned else 0)
@@ -162,19 +216,20 @@ class TemporalUnet(nn.Module):
         self.downs = nn.ModuleList()
         prev = c_in
         for w in widths:
-            self.downs.append(nn.ModuleList([ResidualBlock(prev, w, dim, k, groups),
-                                             ResidualBlock(w, w, dim, k, groups),
+            self.downs.append(nn.ModuleList([ResidualBlock(prev, w, dim, k, groups, mish),
+                                             ResidualBlock(w, w, dim, k, groups, mish),
                                              Downsample(w) if self.window > 1 else nn.Identity()]))
             prev = w
-        self.mid1 = ResidualBlock(prev, prev, dim, k, groups)
-        self.mid2 = ResidualBlock(prev, prev, dim, k, groups)
+        self.mid1 = ResidualBlock(prev, prev, dim, k, groups, mish)
+        self.mid2 = ResidualBlock(prev, prev, dim, k, groups, mish)
         self.ups = nn.ModuleList()
         for w in reversed(widths):
             self.ups.append(nn.ModuleList([Upsample(prev) if self.window > 1 else nn.Identity(),
-                                           ResidualBlock(prev + w, w, dim, k, groups),
-                                           ResidualBlock(w, w, dim, k, groups)]))
+                                           ResidualBlock(prev + w, w, dim, k, groups, mish),
+                                           ResidualBlock(w, w, dim, k, groups, mish)]))
             prev = w
-        self.final = nn.Sequential(ConvBlock(prev, prev, k, groups), _layer(prev, self.obs_dim, k if k == 0 else 1))
+        self.final = nn.Sequential(ConvBlock(prev, prev, k, groups, mish),
+                                   _layer(prev, self.obs_dim, k if k == 0 else 1))
 
     def forward(
         self,
