@@ -53,13 +53,14 @@ def chapter_command(chapter: str, args: argparse.Namespace) -> list[str]:
 def prepare_data(chapter: str, args: argparse.Namespace) -> None:
     """Collect the demonstrations once, so that neither the reference nor an attempt spends its time on them."""
     if chapter == "lifelong":
-        from lifelong.fit import _config_from_args, demonstrations, parse_args
+        from lifelong.fit import options_config, parse_args
+        from lifelong.run import demonstrations
 
-        cfg = _config_from_args(parse_args(chapter_command(chapter, args)[2:]), args.run_seed)
+        cfg = options_config(parse_args(chapter_command(chapter, args)[2:]), seed=args.run_seed, replay_ratio=None)
         demonstrations(cfg, list(cfg.tasks), progress=False)
     else:
-        from memory.fit import build_config
-        from memory.fit import prepare_data as memory_data
+        from memory.config import build_config
+        from memory.run import prepare_data as memory_data
 
         cfg = build_config(task="hallway", method="attention-tuner", preset="smoke", seed=args.run_seed,
                            overrides=["data.workers=0"])

@@ -10,6 +10,8 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
+from configs.kernel import derive_seed
+
 
 class NonFiniteLossError(RuntimeError):
     """The training loss became NaN or infinite."""
@@ -30,7 +32,7 @@ class EpochSeed(pl.Callback):
 
     def epoch_seed(self, epoch: int) -> int:
         """The seed used for ``epoch``."""
-        return (self.seed * 1_000_003 + epoch * 7919) % (2**31 - 1)
+        return derive_seed(self.seed, "epoch", epoch)
 
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         s = self.epoch_seed(trainer.current_epoch)

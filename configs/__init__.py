@@ -6,7 +6,8 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
   size preset, command line) and turns the result into a typed dataclass, naming any bad key.
 * :mod:`configs.run` creates or reopens a run folder (resolved config, checkpoints, logs, metrics) and builds the
   Lightning loggers.
-* :mod:`configs.errors` holds :class:`UsageError`, which the front doors turn into exit code 2.
+* :mod:`configs.kernel` is what both chapters' runs stand on: process set-up, the Trainer factory, the one seed
+  derivation and the exit-code policy (:class:`UsageError` of :mod:`configs.errors` is exit code 2).
 * :mod:`configs.integrity` checks run-folder files that may have been damaged from outside (:class:`DamagedFileError`),
   and :mod:`configs.resume` picks the point ``--resume`` continues from (``--from-previous``: an earlier one).
 """

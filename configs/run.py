@@ -12,6 +12,7 @@ Layout::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -332,6 +333,22 @@ class _DropLines(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
         message = str(record.getMessage())
         return not any(f in message for f in self.fragments)
+
+
+@contextlib.contextmanager
+def quiet_nested_trainer():
+    """Silence a nested Trainer's start-up notices (GPU/TPU available, tips), e.g. a generator's inside a run, which
+    once per bucket would drown the run's own output; warnings and errors still print."""
+    names = ("lightning.pytorch", "lightning.fabric", "lightning", "lightning.pytorch.utilities.rank_zero")
+    loggers = [logging.getLogger(n) for n in names]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.WARNING)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels):
+            lg.setLevel(level)
 
 
 def quiet_library_notices() -> None:

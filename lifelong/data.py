@@ -25,19 +25,11 @@ import torch
 from tensordict import TensorDict
 from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
+from configs.kernel import derive_seed
 from configs.keys import ACTION, OBS, TASK, TRAJECTORY
 from lifelong.stream import Stream, StreamBucket
 
 BATCH_KEYS: tuple[str, ...] = (OBS, ACTION, TASK)
-
-
-def derive_seed(*parts: int | str) -> int:
-    """A deterministic 31-bit seed from integers and strings (stable across processes, unlike ``hash``)."""
-    h = 1469598103934665603
-    for p in parts:
-        for byte in str(p).encode() + b"\x1f":
-            h = ((h ^ byte) * 1099511628211) % (1 << 64)
-    return h % (2**31 - 1)
 
 
 def make_buffer(td: TensorDict) -> TensorDictReplayBuffer:

@@ -151,8 +151,7 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
     """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
-    from lifelong.fit import build_strategies, build_stream
-    from lifelong.reference import load_reference
+    from lifelong.run import build_strategies, build_stream, load_reference
 
     if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:
         return metrics  # already there, or a blurry stream (not defined)

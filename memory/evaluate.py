@@ -82,7 +82,7 @@ def load_policy(folder: RunFolder, metrics: dict[str, Any]):
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        from memory.fit import cache_budget, resume_config
+        from memory.config import cache_budget, resume_config
         from memory.rollout import eval_seeds, evaluate
 
         folder = RunFolder.open(args.run_dir)

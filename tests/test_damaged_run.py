@@ -179,7 +179,7 @@ def test_lifelong_refuses_a_damaged_file_then_falls_back_with_from_previous(life
     run = copy_run(killed, tmp_path / "run")
     cut(run / damaged)
     line = refused(cli("lifelong", "--resume", str(run)), damaged, "--from-previous", earlier)
-    assert line.startswith("error: ") and "start over" in line
+    assert line.startswith("lifelong.fit: error: ") and "start over" in line
     out = cli("lifelong", "--resume", str(run), "--from-previous")
     assert out.returncode == 0, out.stderr[-3000:]
     assert f"moved {damaged}" in out.stderr and (run / "set-aside" / damaged).exists()

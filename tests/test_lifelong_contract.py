@@ -16,7 +16,7 @@ from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from envs.metaworld import BucketPart, get_benchmark
 from lifelong.config import LifelongConfig, load_config
 from lifelong.data import BatchSource, EpochBatches
-from lifelong.fit import build_strategies, fit_stream
+from lifelong.run import build_strategies, fit_stream
 from lifelong.strategy import Strategy, check_composition
 from lifelong.stream import Stream, StreamBucket
 
@@ -229,7 +229,7 @@ def test_forward_transfer_uses_the_cached_single_task_reference(tmp_path):
     import numpy as np
 
     from callbacks.evaluation import EvaluationCallback
-    from lifelong.reference import load_reference, reference_path
+    from lifelong.run import load_reference, reference_path
 
     cfg = small_config()
     cfg.eval.reference_dir = str(tmp_path)
@@ -352,7 +352,7 @@ def test_large_strategy_state_round_trips_beside_the_checkpoint(tmp_path):
 
 
 def test_reference_cache_follows_longhorizon_cache_unless_a_dir_is_set(tmp_path, monkeypatch):
-    from lifelong.reference import reference_root
+    from lifelong.run import reference_root
 
     cfg = small_config()
     monkeypatch.setenv("LONGHORIZON_CACHE", str(tmp_path / "cache"))

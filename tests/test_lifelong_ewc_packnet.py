@@ -22,8 +22,9 @@ from configs import RunFolder, UsageError
 from configs.keys import ACTION, OBS, TASK
 from envs.metaworld import BucketPart, get_benchmark
 from lifelong.config import load_config
-from lifelong.fit import build_strategies, fit_stream, main
+from lifelong.fit import main
 from lifelong.learner import Learner
+from lifelong.run import build_strategies, fit_stream
 from lifelong.strategy import Strategy, check_composition
 from lifelong.stream import Stream, StreamBucket
 
@@ -356,9 +357,10 @@ def test_conflicting_compositions_are_refused_and_compatible_ones_pass(capsys, t
 
 
 def test_ewc_lambda_flag_is_honoured():
-    from lifelong.fit import _config_from_args, parse_args
+    from lifelong.fit import options_config, parse_args
 
-    cfg = _config_from_args(parse_args(["--strategy", "ewc", "--ewc-lambda", "0.5", "--preset", "smoke"]), None)
+    args = parse_args(["--strategy", "ewc", "--ewc-lambda", "0.5", "--preset", "smoke"])
+    cfg = options_config(args, seed=None, replay_ratio=None)
     assert build_strategies(cfg.strategies, cfg.strategy_options)[0].lam == 0.5
     cfg = load_config(preset="paper", strategies=["ewc", "packnet"])
     assert cfg.strategy_options["ewc"]["lam"] == 100.0 and cfg.strategy_options["packnet"]["retrain_epochs"] == 125

@@ -96,7 +96,7 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
 def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and accepted in err
+    assert err.startswith("lifelong.fit: error: ") and accepted in err
 
 
 def test_resume_refuses_a_set_that_changes_what_the_run_computes(demo_cache, tmp_path, capsys):
@@ -132,10 +132,10 @@ def test_ddp_two_processes_complete_a_smoke_stream(demo_cache, tmp_path):
 
 
 def test_multi_seed_resume_takes_seeds_in_numeric_order(tmp_path):
-    from lifelong.fit import _natural_key
+    from lifelong.run import natural_key
 
     names = ["seed-10", "seed-2", "seed-1", "seed-3"]
-    assert [p.name for p in sorted((tmp_path / n for n in names), key=_natural_key)] == [
+    assert [p.name for p in sorted((tmp_path / n for n in names), key=natural_key)] == [
         "seed-1", "seed-2", "seed-3", "seed-10"]
 
 
@@ -143,9 +143,9 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     from configs import RunFolder, from_dict
     from lifelong.config import LifelongConfig
     from lifelong.metrics import mean_ci90
-    from lifelong.reference import reference_path
     from lifelong.report import main as report_main
     from lifelong.report import report
+    from lifelong.run import reference_path
 
     parent, other = tmp_path / "seeds", tmp_path / "other"
     assert main(common(demo_cache, tmp_path, "--seed", "1,2", "--run-dir", str(parent))) == 0

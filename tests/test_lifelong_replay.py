@@ -32,6 +32,7 @@ from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from envs.metaworld import Benchmark, BucketPart, collect_demonstrations
 from envs.metaworld.benchmarks import Bucket
 from lifelong import fit
+from lifelong import run as lifelong_run
 from lifelong.config import load_config
 from lifelong.data import load_tensordict
 from lifelong.learner import Learner
@@ -265,7 +266,7 @@ def test_gan_backbone_runs_end_to_end(cache, tmp_path):
 
 @pytest.mark.parametrize("strategy", ["tdgr", "dgr", "cril"])
 def test_blurry_smoke_run_replays_the_true_tasks_seen(strategy, cache, tmp_path, monkeypatch):
-    monkeypatch.setattr(fit, "benchmark_of", lambda cfg: blurry_benchmark())
+    monkeypatch.setattr(lifelong_run, "benchmark_of", lambda cfg: blurry_benchmark())
     run = tmp_path / "bb"
     assert fit.main(args(cache, tmp_path, strategy, "--benchmark", "bb10", "--run-dir", str(run), tasks=None)) == 0
     m = json.loads((run / "metrics.json").read_text())

@@ -103,7 +103,7 @@ def test_bad_budgets_name_the_value_and_what_is_accepted(model):
 
 def test_config_keys_and_rollouts_with_a_budget():
     from configs.errors import ConfigError
-    from memory.fit import build_config, cache_budget
+    from memory.config import build_config, cache_budget
     from memory.module import build_policy
     from memory.rollout import eval_seeds, evaluate
 

@@ -17,7 +17,8 @@ import torch
 import yaml
 
 from configs import UsageError, to_dict
-from memory.fit import build_config, main
+from memory.config import build_config
+from memory.fit import main
 
 REPO = Path(__file__).resolve().parents[1]
 # Smoke runs: datasets made in-process (a spawn pool costs more than 96 tiny episodes), 4 epochs for the resume test.
@@ -186,19 +187,19 @@ def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
 def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, tmp_path):
     run = tmp_path / "best"
     out = _fit(["--task", "hallway", "--method", "vanilla", "--preset", "smoke", "--run-dir", str(run),
-                "--set", "train.epochs=5", "--set", "train.lr=3e-2", "--set", "train.select=val-loss",
+                "--set", "train.epochs=8", "--set", "train.lr=1e-1", "--set", "train.select=val-loss",
                 "--set", "eval.trials=0", *FAST], env)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = [r for f in run.glob("logs/*/metrics.csv") for r in csv.DictReader(f.open()) if r.get("val/loss_il")]
     losses = {int(r["step"]): float(r["val/loss_il"]) for r in rows}
-    assert len(losses) == 5
+    assert len(losses) == 8
     best_step = min(losses, key=losses.get)
     m = _metrics(run)
     assert m["selected"]["by"] == "val-loss" and m["selected"]["step"] == best_step + 1  # logged at step - 1
     assert m["val_loss_il"] == pytest.approx(losses[best_step], rel=1e-4)  # the final numbers use those weights
     best = torch.load(run / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
     assert best["global_step"] == best_step + 1
-    # lr 3e-2 makes the held-out loss rise again in the last epoch here, so the selected weights are not the last
+    # lr 1e-1 makes the held-out loss rise again before the last epoch, so the selected weights are not the last
     assert best_step + 1 < m["global_steps"] and m["val_loss_il"] != pytest.approx(losses[max(losses)], rel=1e-6)
 
 
@@ -208,7 +209,7 @@ def test_resume_refuses_other_settings(tmp_path, capsys):
 
 
 def test_resume_accepts_hardware_overrides_only():
-    from memory.fit import resume_config
+    from memory.config import resume_config
 
     saved = to_dict(build_config(task="hallway", method="vanilla", preset="smoke"))
     cfg = resume_config(saved, ["train.threads=1", "eval.workers=3"], accelerator="cpu")

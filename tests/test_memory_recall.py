@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from configs.keys import RECALL_TOKENS
+from memory.config import build_config
 from memory.data.reader import load_dataset
 from memory.data.tasks import TASKS
 from memory.data.writer import DatasetWriter
-from memory.fit import build_config
 from memory.loss import AttentionTunerConfig
 from memory.module import MemoryImitation
 from memory.tokens import batch_expert_matrix, expert_matrix
@@ -144,8 +144,8 @@ def test_searing_spotlights_small_tunes_one_head_and_the_split_stays_available()
 
 
 def test_the_recall_mapping_is_a_config_key_and_what_is_drawn_follows_it():
+    from configs.errors import ConfigError
     from memory.annotate.frames import expert_preview
-    from memory.fit import ConfigError
     from memory.plots import expert_of
 
     assert build_config(task="searing-spotlights", method="attention-tuner", preset="smoke").tuner.recall is None

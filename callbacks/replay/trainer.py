@@ -7,8 +7,6 @@ side models' losses go to the run's own loggers.
 
 from __future__ import annotations
 
-import contextlib
-import logging
 from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -46,20 +44,6 @@ def barrier(trainer: pl.Trainer) -> None:
 
 def accelerator(learner: Learner) -> str:
     return "gpu" if learner.device.type == "cuda" else "cpu"
-
-
-@contextlib.contextmanager
-def quiet_lightning():
-    """Silence the nested generator Trainer's start-up notices (GPU/TPU available, tips) in the run's output."""
-    loggers = [logging.getLogger(n) for n in ("lightning.pytorch", "lightning.fabric", "lightning")]
-    levels = [lg.level for lg in loggers]
-    for lg in loggers:
-        lg.setLevel(logging.WARNING)
-    try:
-        yield
-    finally:
-        for lg, level in zip(loggers, levels):
-            lg.setLevel(level)
 
 
 def show_progress(trainer: pl.Trainer) -> bool:

@@ -1,6 +1,6 @@
 # The thesis' settings (chapter 3 and its appendix: architecture, training hyperparameters, evaluation).
 # Layers composed after this one: tasks/<task>.yaml, methods/<method>.yaml, presets/<preset>.yaml (and its
-# per_task.<task> section), then the command line. Every key is documented in memory/fit.py (MemoryConfig).
+# per_task.<task> section), then the command line. Every key is documented in memory/config.py (MemoryConfig).
 seed: 1
 data:
   seed: 0                 # the dataset seed; every method and run seed trains on the same demonstrations

@@ -54,9 +54,10 @@ class GeneratorConfig:
         std_floor: the smallest std used by the normaliser (raw units).
         unet_dim, unet_mults, unet_kernel, unet_groups: U-net base width, channel multipliers per level (4 levels
             in the thesis), temporal kernel size and GroupNorm groups.
-        unet_mish: how the U-net computes Mish (the same function to float32 rounding): ``"auto"`` (``"exp"`` on
-            the CPU, ``"torch"`` elsewhere), ``"exp"`` (one exponential; 1.2x a small-preset generator step on the
-            CPU, ``benchmarks/generator_levers.py``) or ``"torch"`` (``F.mish``).
+        unet_mish: how the U-net computes Mish (the same function to float32 rounding): ``"auto"`` (``"exp"`` for
+            CPU tensors of 16,384 elements or more, ``"torch"`` otherwise), ``"exp"`` (one exponential, the
+            derivative kept from the forward pass; 1.3x a ``small`` generator training step and 1.45x its sampler
+            on the CPU, ``benchmarks/generator_levers.py``) or ``"torch"`` (``F.mish``).
         gan_noise_dim: latent size of the GAN generator.
         gan_hidden: the 6 hidden widths of the GAN generator (7 linear layers, thesis appendix A.2).
         gan_critic_hidden: the 2 hidden widths of the critic (3 linear layers).

@@ -261,11 +261,14 @@ class Generator(pl.LightningModule):
         return x.reshape(x.shape[0], self.cfg.window, self.obs_dim)
 
     # -- loss ------------------------------------------------------------------------------------------------
-    def loss(self, batch: TensorDict) -> torch.Tensor:
+    def loss(self, batch: TensorDict, *, check: bool = True) -> torch.Tensor:
         """Diffusion: the epsilon-prediction loss (``cfg.loss``) of the trained (non-EMA) denoiser on ``batch``.
         GAN: the critic's WGAN-GP loss ``D(G(z)) - D(x) + gp_weight * GP``. Noise comes from the batch's
-        ``"noise"``/``"diffusion_step"`` (``"z"``/``"alpha"``) where present, else from the global RNG."""
-        batch = self.check_batch(batch)
+        ``"noise"``/``"diffusion_step"`` (``"z"``/``"alpha"``) where present, else from the global RNG.
+        ``check=False`` skips :meth:`check_batch` (its range checks read values on the host: on a GPU they wait for
+        the device), for batches drawn from data that were checked as a whole, as :func:`train_generator`'s are."""
+        if check:
+            batch = self.check_batch(batch)
         x0 = self._x0(batch)
         t, k = self._cond(batch)
         if self.cfg.backbone == "diffusion":
@@ -288,7 +291,7 @@ class Generator(pl.LightningModule):
     # -- training (driven by train_generator) -----------------------------------------------------------------
     def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor | None:
         if self.cfg.backbone == "diffusion":
-            loss = self.loss(batch)
+            loss = self.loss(batch, check=False)  # train_generator checked its data as a whole
             self._log_train({"loss": loss})
             return loss
         return self._gan_step(batch)
@@ -296,7 +299,6 @@ class Generator(pl.LightningModule):
     def _gan_step(self, batch: TensorDict) -> None:
         cfg = self.cfg
         opt_g, opt_c = self.optimizers()
-        batch = self.check_batch(batch)
         x0 = self._x0(batch).flatten(1)
         t, k = self._cond(batch)
         nc = cfg.n_critic

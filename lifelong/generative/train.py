@@ -15,7 +15,6 @@ Made to be called from inside a callback of another running Trainer (the learner
 
 from __future__ import annotations
 
-import logging
 import os
 import warnings
 from pathlib import Path
@@ -29,6 +28,7 @@ from lightning.pytorch.utilities.seed import isolate_rng
 from tensordict import TensorDict
 
 from configs.keys import OBS, TASK, TIMESTEP
+from configs.run import quiet_nested_trainer
 from lifelong.data import buffer_rows, derive_seed, make_buffer
 from lifelong.generative.module import Generator
 from lifelong.generative.windows import task_column
@@ -201,13 +201,9 @@ def train_generator(
                                  num_samples=data.shape[0], optimizer_states=opt_states)
     rank = getattr(rank_zero_only, "rank", 0)
     generator.train_logger, generator.log_prefix = logger, log_prefix
-    quiet = [logging.getLogger(name) for name in ("lightning.pytorch.utilities.rank_zero", "lightning.pytorch")]
-    levels = [q.level for q in quiet]
-    for q in quiet:  # the inner Trainer's device banner and tips, once per bucket, would drown the run's log
-        q.setLevel(logging.WARNING)
     try:
-        with isolate_rng(include_cuda=torch.cuda.is_available()), torch.inference_mode(False), torch.enable_grad(), \
-                warnings.catch_warnings():
+        with quiet_nested_trainer(), isolate_rng(include_cuda=torch.cuda.is_available()), \
+                torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*(does not have many workers|number of training batches"
                                     "|is an invalid value|GPU available|TPU available|HPU available"
                                     "|LightningModule.log|already configured|Checkpoint directory).*")
@@ -233,8 +229,6 @@ def train_generator(
             trainer.fit(generator, train_dataloaders=batches)
     finally:
         rank_zero_only.rank = rank
-        for q, level in zip(quiet, levels):
-            q.setLevel(level)
         generator.train_logger = None
     if saver.done < steps:
         raise RuntimeError(f"generator training stopped at step {saver.done} of {steps}")

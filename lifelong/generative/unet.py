@@ -81,8 +81,11 @@ class _ExpMish(torch.autograd.Function):
 
 class Mish(nn.Module):
     """``x * tanh(softplus(x))``; ``impl``: ``"exp"`` (:class:`_ExpMish`), ``"torch"`` (``F.mish``) or ``"auto"``
-    (``exp`` on CPU tensors, where it measured faster, ``torch`` elsewhere: a GPU runs ``F.mish`` as one fused
-    kernel). ``benchmarks/generator_levers.py`` times both."""
+    (``exp`` on CPU tensors of at least :attr:`AUTO_MIN_ELEMENTS` elements, where it measured faster, ``torch``
+    elsewhere: a GPU runs ``F.mish`` as one fused kernel, and on small tensors the few element-wise kernels of
+    ``exp`` cost more than they save). ``benchmarks/generator_levers.py`` times both."""
+
+    AUTO_MIN_ELEMENTS = 16_384
 
     def __init__(self, impl: str = "auto") -> None:
         super().__init__()
@@ -91,7 +94,8 @@ class Mish(nn.Module):
         self.impl = impl
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if self.impl == "torch" or (self.impl == "auto" and x.device.type != "cpu"):
+        if self.impl == "torch" or (self.impl == "auto" and (x.device.type != "cpu"
+                                                             or x.numel() < self.AUTO_MIN_ELEMENTS)):
             return F.mish(x)
         return _ExpMish.apply(x)
 

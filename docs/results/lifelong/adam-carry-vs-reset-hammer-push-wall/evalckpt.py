@@ -5,7 +5,7 @@ from configs import RunFolder
 from configs.compose import compose
 from lifelong.config import LifelongConfig
 from lifelong.data import derive_seed
-from lifelong.fit import make_learner
+from lifelong.run import make_learner
 from envs.metaworld import EvalPool, get_benchmark
 
 torch.set_num_threads(1)

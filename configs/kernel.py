@@ -1,0 +1,154 @@
+"""The run kernel both chapters' front doors stand on: process set-up, the Trainer, seeds and exit codes.
+
+``python -m lifelong.fit``, ``python -m lifelong.reference`` and ``python -m memory.fit`` are argparse shells over
+library functions; what they have in common lives here, once:
+
+* :func:`derive_seed`: every seed a run derives from its own (epochs, batches, replay chunks, generator steps),
+  FNV-1a over the parts, the same in every process;
+* :func:`prepare_process`: flush denormals, the thread count, and the library notices quietened;
+* :func:`make_trainer`: a Lightning Trainer writing into a run folder, with what every run needs (the atomic
+  checkpoint IO, ``last.ckpt`` every epoch, :class:`callbacks.guards.EpochSeed`, :class:`callbacks.guards.NaNGuard`,
+  the config saved in every checkpoint, loggers chosen by config);
+* :func:`run_command`: one exit-code policy: 0 done; 2 a usage or config error or a damaged run folder, refused
+  before or while running with one line that says what to do; 1 a run that stopped on a non-finite loss;
+  130 interrupted (Ctrl-C; the run resumes from its last checkpoint).
+
+The resume key set is the same for both chapters (:func:`resume_keys`, checked by
+:func:`configs.errors.check_resume_overrides`): what may change across a ``--resume`` is where and how fast a run
+runs, never what it computes.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+from configs.errors import UsageError
+from configs.integrity import DamagedFileError
+from configs.run import RunFolder, make_loggers, quiet_library_notices
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+def resume_keys(section: str) -> frozenset[str]:
+    """The keys a resumed run may change with ``--set``, for a chapter whose hardware keys live in ``section``
+    (lifelong: ``trainer``, memory: ``train``): the accelerator, threads, progress bar and worker counts.
+
+    Examples:
+        >>> sorted(resume_keys("trainer"))[:2]
+        ['data.workers', 'eval.workers']
+    """
+    return frozenset({f"{section}.accelerator", f"{section}.threads", f"{section}.progress_bar", "eval.workers",
+                      "data.workers"})
+
+
+def derive_seed(*parts: int | str) -> int:
+    """A deterministic 31-bit seed from integers and strings (stable across processes, unlike ``hash``).
+
+    Examples:
+        >>> derive_seed(1, "epoch", 0) == derive_seed(1, "epoch", 0) != derive_seed(1, "epoch", 1)
+        True
+    """
+    h = 1469598103934665603
+    for p in parts:
+        for byte in str(p).encode() + b"\x1f":
+            h = ((h ^ byte) * 1099511628211) % (1 << 64)
+    return h % (2**31 - 1)
+
+
+def prepare_process(threads: int | None) -> None:
+    """What every run does first: flush denormal floats, set torch's threads (None: every core), quieten notices.
+
+    Adam's second moments of weights that stop getting gradient (dead ReLUs, unused one-hot columns) decay into
+    denormal floats, which made each CPU optimizer step 10-15x slower after a few thousand steps; flushing them to
+    zero changes nothing that matters.
+    """
+    import os
+
+    import torch
+
+    torch.set_flush_denormal(True)
+    torch.set_num_threads(int(threads or os.cpu_count() or 1))
+    quiet_library_notices()
+
+
+def make_trainer(
+    run: RunFolder,
+    *,
+    seed: int,
+    config: Mapping[str, Any],
+    loggers: Sequence[str] | None = None,
+    callbacks: Sequence[Any] = (),
+    checkpoints: Sequence[Any] = (),
+    describe: Callable[[Any], str] | None = None,
+    progress: bool = True,
+    **trainer_kwargs: Any,
+):
+    """A Lightning Trainer writing into ``run``, with the callbacks and plugin every run has.
+
+    Args:
+        run: the run folder (checkpoints under ``run.checkpoints``, loggers under ``run.logs``).
+        seed: the run seed (:class:`callbacks.guards.EpochSeed` reseeds every epoch from it).
+        config: the resolved config, saved into every checkpoint (``--resume`` restores it from there when
+            ``config.yaml`` is damaged).
+        loggers: names from :data:`configs.run.LOGGERS` (None: CSV, and TensorBoard where installed).
+        callbacks: the run's own callbacks, after the seed and the NaN guard, in order.
+        checkpoints: extra checkpoint callbacks (e.g. the best one), before ``last.ckpt``'s.
+        describe: where the run is, for the NaN guard's message.
+        progress: show Lightning's progress bar.
+        **trainer_kwargs: passed to :class:`lightning.pytorch.Trainer` (``max_epochs``, ``accelerator``, ...).
+    """
+    import lightning.pytorch as pl
+
+    from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, last_checkpoint_callback
+    from callbacks.guards import EpochSeed, NaNGuard
+
+    trainer_kwargs.setdefault("num_sanity_val_steps", 0)
+    trainer_kwargs.setdefault("enable_model_summary", False)
+    return pl.Trainer(
+        logger=make_loggers(run, loggers),
+        callbacks=[EpochSeed(seed), NaNGuard(describe=describe), *callbacks, SavedConfig(dict(config)),
+                   *checkpoints, last_checkpoint_callback(run.checkpoints)],
+        plugins=[AtomicCheckpointIO()],
+        enable_progress_bar=progress,
+        default_root_dir=str(run.path),
+        **trainer_kwargs,
+    )
+
+
+def saved_or(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
+    """The config to save into checkpoints: the run folder's ``config.yaml`` as written, else ``config``."""
+    return run.load_config() if run.config_path.is_file() else dict(config)
+
+
+def run_command(prog: str, body: Callable[[], int | None],
+                explain: Callable[[DamagedFileError], str] | None = None) -> int:
+    """Run a front door's ``body`` under the exit-code policy of the module docstring (library notices quietened
+    first).
+
+    Args:
+        prog: the command's name, the prefix of its error lines (``lifelong.fit``).
+        body: does the work; returns an exit code or None (0).
+        explain: turns a damaged-file error into the line to print (what ``--resume`` would do about it).
+    """
+    from callbacks.guards import NonFiniteLossError
+
+    quiet_library_notices()
+    try:
+        code = body()
+    except DamagedFileError as err:
+        print(f"{prog}: error: {explain(err) if explain is not None else err}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_USAGE
+    except NonFiniteLossError as err:
+        print(f"{prog}: error: {err}", file=sys.stderr)
+        return EXIT_FAILED
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted; continue with --resume RUN_DIR", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if code is None else int(code)
+
+

@@ -1,0 +1,264 @@
+"""The memory chapter's run config: typed sections, the presets composed in order, and the resume policy.
+
+Presets are composed in order: ``configs/memory/base.yaml`` (the thesis' settings), ``tasks/<task>.yaml``,
+``methods/<method>.yaml``, ``presets/<preset>.yaml`` (its ``per_task.<task>`` section last), then the command line's
+flags and ``--set key=value`` overrides (:func:`build_config`). A resumed run takes its saved config, with
+hardware-only overrides (:func:`resume_config`, :data:`RESUME_KEYS`).
+
+Examples:
+    >>> cfg = build_config(task="hallway", method="attention-tuner", preset="smoke")
+    >>> cfg.tuner.lam, cfg.preset
+    (10.0, 'smoke')
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from configs import CONFIG_ROOT, check_choice, check_resume_overrides, compose, load_yaml
+from configs.errors import ConfigError
+from configs.kernel import resume_keys
+from configs.run import check_loggers
+
+MEMORY_CONFIGS = CONFIG_ROOT / "memory"
+PRESETS = ("smoke", "small", "paper")
+DEFAULT_PRESET = "small"
+
+# train.select: the weights a run is evaluated with.
+SELECT = ("last", "val-loss")
+SELECT_MONITOR = "val/loss_il"
+
+
+
+@dataclass
+class DataConfig:
+    """Demonstrations: how many, from which env settings, and the annotation ablations."""
+
+    n: int = 5000
+    seed: int = 0  # dataset seed: runs of every method and seed share one dataset
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    val_fraction: float = 0.05
+    annotated_fraction: float = 1.0
+    annotation_noise: float = 0.0
+    noise_q: bool = False  # also perturb q (the thesis' second imprecise-annotation table)
+    workers: int | None = None
+    cache_dir: str | None = None
+
+
+@dataclass
+class ModelConfig:
+    """The causal Transformer (thesis appendix)."""
+
+    d_model: int = 512
+    n_layers: int = 4
+    n_heads: int = 2
+    d_ff: int = 2048
+    dropout: float = 0.1
+    max_steps: int | None = None  # positional table; default: the env's step limit
+
+
+@dataclass
+class TunerConfig:
+    """The AttentionTuner memory loss (memory.loss.AttentionTunerConfig); lam 0 is the vanilla Transformer."""
+
+    lam: float = 10.0
+    layers: list[int] = field(default_factory=lambda: [0])
+    heads: Literal["one", "all", "split"] = "one"
+    head: int = 0
+    self_pairs: bool = False  # see memory/tokens.py (self-pairs)
+    normalise: Literal["causal", "square"] = "square"  # the thesis scale (memory/loss.py)
+    rows: Literal["all", "obs"] = "all"
+    split_mode: Literal["interleave", "contiguous"] = "interleave"
+    recall: Literal["observations", "tokens"] | None = None  # None: the task's own (memory/tokens.py, recall)
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation (thesis: Adam 1e-4, betas (0.9, 0.999), eps 1e-8, batch 64; epochs per task and method)."""
+
+    epochs: int | None = None
+    epochs_by_method: dict[str, int] = field(default_factory=dict)
+    batch_size: int = 64
+    lr: float = 1e-4
+    betas: list[float] = field(default_factory=lambda: [0.9, 0.999])
+    eps: float = 1e-8
+    weight_decay: float = 0.0
+    lr_schedule: str = "constant"  # constant (the thesis) | cosine: annealed to 0 over the run's steps, per step
+    select: str = "last"  # which weights are evaluated: last (the thesis) | val-loss: the epoch with the lowest
+                          # held-out imitation loss (val/loss_il), kept as checkpoints/best.ckpt
+    accelerator: str = "auto"
+    precision: str = "32-true"
+    threads: int | None = None  # torch threads in the main process; default every core
+    val_every_n_epochs: int = 1
+    log_every_n_steps: int = 10
+    gradient_clip_val: float | None = None  # clip the gradient norm (None: off, as in the thesis)
+    progress_bar: bool | None = None  # default: when stderr is a terminal
+    loggers: list[str] | None = None  # csv, tensorboard, wandb, mlflow; None: csv, and tensorboard when installed
+
+
+@dataclass
+class EvalConfig:
+    """Success rate by rollouts (thesis: 1000 trials)."""
+
+    trials: int = 1000
+    workers: int | None = None  # default every core
+    wave: int = 64
+    every_n_epochs: int = 0  # also a quick in-process success estimate during training (0: off)
+    trials_during_training: int = 100
+    # A bounded key-value cache for the rollouts (memory/cache.py); cache_tokens None keeps every token (the thesis).
+    cache_tokens: int | None = None
+    cache_policy: str = "attention"  # attention | recency
+    cache_window: int | None = None  # recent tokens always kept (default cache_tokens // 2)
+    cache_heads: str = "tuned"  # tuned: the tuned head, (tuner.layers[0], tuner.head) | all: every head's mean
+    cache_score: str = "max"  # max | sum of the attention a token has received
+
+
+@dataclass
+class MemoryConfig:
+    task: str = "hallway"
+    method: str = "attention-tuner"
+    preset: str = DEFAULT_PRESET
+    seed: int = 1
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    tuner: TunerConfig = field(default_factory=TunerConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    plots: bool = True
+
+    def epochs(self) -> int:
+        if self.train.epochs is not None:
+            return self.train.epochs
+        if self.method in self.train.epochs_by_method:
+            return self.train.epochs_by_method[self.method]
+        raise ConfigError(f"config key 'train.epochs' is not set and 'train.epochs_by_method' has no {self.method!r}")
+
+    def validate(self) -> None:
+        from memory.module import LR_SCHEDULES
+
+        checks = [
+            ("data.n", self.data.n >= 2, "must be >= 2"),
+            ("data.val_fraction", 0.0 <= self.data.val_fraction < 1.0, "must be in [0, 1)"),
+            ("data.annotated_fraction", 0.0 <= self.data.annotated_fraction <= 1.0, "must be in [0, 1]"),
+            ("data.annotation_noise", self.data.annotation_noise >= 0.0, "must be >= 0"),
+            ("train.batch_size", self.train.batch_size >= 1, "must be >= 1"),
+            ("train.lr", self.train.lr > 0, "must be > 0"),
+            ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
+            ("train.lr_schedule", self.train.lr_schedule in LR_SCHEDULES, f"must be one of {', '.join(LR_SCHEDULES)}"),
+            ("train.select", self.train.select in SELECT, f"must be one of {', '.join(SELECT)}"),
+            ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
+            ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
+            ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
+        ]
+        for key, ok, why in checks:
+            if not ok:
+                raise ConfigError(f"config key {key!r} {why}, got {_get(self, key)!r}")
+        for layer in self.tuner.layers:
+            if not 0 <= layer < self.model.n_layers:
+                raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is "
+                                  f"{self.model.n_layers}")
+        if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
+            raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is "
+                              f"{self.model.n_heads}")
+        try:
+            check_loggers(self.train.loggers)
+        except ConfigError as err:
+            raise ConfigError(f"config key 'train.loggers': {err}") from None
+        try:  # the policy keys are checked with or without a budget
+            cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
+        except ValueError as err:
+            raise ConfigError(f"config key 'eval.cache_*': {err}") from None
+        if self.train.select == "val-loss" and not self.data.val_fraction > 0:
+            raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
+                              "'data.val_fraction' is 0")
+        self.epochs()
+
+
+def cache_budget(cfg: MemoryConfig, tokens: int | None | str = "config", policy: str | None = None):
+    """The rollouts' :class:`memory.cache.CacheBudget` from ``eval.cache_*`` (None: every token is kept).
+
+    ``tokens`` and ``policy`` replace the config's (``memory.evaluate`` sweeps them over one trained run).
+    """
+    from memory.cache import CacheBudget
+
+    e = cfg.eval
+    tokens = e.cache_tokens if tokens == "config" else tokens
+    if tokens is None:
+        return None
+    if e.cache_heads not in ("tuned", "all"):
+        raise ValueError(f"cache heads must be 'tuned' or 'all', got {e.cache_heads!r}")
+    heads = "all" if e.cache_heads == "all" else ((cfg.tuner.layers[0] if cfg.tuner.layers else 0, cfg.tuner.head),)
+    return CacheBudget(tokens=tokens, policy=policy or e.cache_policy, window=e.cache_window, heads=heads,
+                       score=e.cache_score)
+
+
+def _get(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def _names(folder: str) -> list[str]:
+    return sorted(p.stem for p in (MEMORY_CONFIGS / folder).glob("*.yaml"))
+
+
+def accepted_tasks() -> list[str]:
+    from memory.data.tasks import TASKS
+
+    return [t for t in _names("tasks") if t in TASKS]
+
+
+# Keys a resumed run may change: where and how fast it runs, never what it computes.
+RESUME_KEYS = resume_keys("train")
+
+
+def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), *,
+                  accelerator: str | None = None) -> MemoryConfig:
+    """The saved config of a run folder, with hardware-only overrides (:data:`RESUME_KEYS`) applied.
+
+    Raises:
+        UsageError: an override of any other key (naming it and the accepted ones).
+        ConfigError: a malformed saved config or override value, naming the key.
+    """
+    check_resume_overrides(overrides, RESUME_KEYS)
+    extra = {"train": {"accelerator": accelerator}} if accelerator is not None else {}
+    cfg = compose(MemoryConfig, [saved, extra], overrides=list(overrides))
+    cfg.validate()
+    return cfg
+
+
+def build_config(
+    *,
+    task: str,
+    method: str,
+    preset: str,
+    seed: int = 1,
+    overrides: list[str] | tuple[str, ...] = (),
+    extra: dict[str, Any] | None = None,
+) -> MemoryConfig:
+    """Compose the presets of a run (see the module docstring) into a validated :class:`MemoryConfig`.
+
+    Raises:
+        UsageError: an unknown task, method or preset (listing the accepted ones).
+        ConfigError: a malformed config, naming the key.
+    """
+    check_choice(task, accepted_tasks(), what="task")
+    check_choice(method, _names("methods"), what="method")
+    check_choice(preset, _names("presets"), what="preset")
+    preset_layer = load_yaml(MEMORY_CONFIGS / "presets" / f"{preset}.yaml")
+    per_task = preset_layer.pop("per_task", {}) or {}
+    if not isinstance(per_task, dict):
+        raise ConfigError(f"config key 'per_task' of preset {preset!r} must be a mapping")
+    layers: list[Any] = [
+        MEMORY_CONFIGS / "base.yaml",
+        MEMORY_CONFIGS / "tasks" / f"{task}.yaml",
+        MEMORY_CONFIGS / "methods" / f"{method}.yaml",
+        preset_layer,
+        per_task.get(task, {}) or {},
+        {"task": task, "method": method, "preset": preset, "seed": seed},
+        extra or {},
+    ]
+    cfg = compose(MemoryConfig, layers, overrides=list(overrides))
+    cfg.validate()
+    return cfg

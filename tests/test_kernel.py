@@ -1,0 +1,92 @@
+"""The run kernel both chapters share: one seed derivation, one exit-code policy, one resume key set, thin front
+doors with no import circle."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from callbacks.guards import EpochSeed, NonFiniteLossError
+from configs.errors import ConfigError, UsageError
+from configs.integrity import DamagedFileError
+from configs.kernel import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, derive_seed, resume_keys, run_command
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_derive_seed_is_stable_across_processes_and_separates_its_parts():
+    here = [derive_seed(1, "epoch", e) for e in range(3)] + [derive_seed(1, "batches", 0), derive_seed(2, "epoch", 0)]
+    code = ("from configs.kernel import derive_seed; "
+            "print([derive_seed(1, 'epoch', e) for e in range(3)] + [derive_seed(1, 'batches', 0), "
+            "derive_seed(2, 'epoch', 0)])")
+    there = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True,
+                           env={"PYTHONHASHSEED": "123", "PATH": ""}).stdout
+    assert str(here) == there.strip()
+    assert len(set(here)) == len(here) and all(0 <= s < 2**31 - 1 for s in here)
+    assert derive_seed(1, 23) != derive_seed(12, 3)  # parts are delimited, not concatenated
+    assert EpochSeed(7).epoch_seed(4) == derive_seed(7, "epoch", 4)
+
+
+@pytest.mark.parametrize("error, code", [
+    (UsageError("unknown task 'x'; accepted: a, b"), EXIT_USAGE),
+    (ConfigError("config key 'train.lr' must be > 0"), EXIT_USAGE),
+    (DamagedFileError("run/config.yaml", "it is cut short"), EXIT_USAGE),
+    (NonFiniteLossError("loss is nan at step 3"), EXIT_FAILED),
+    (KeyboardInterrupt(), EXIT_INTERRUPTED),
+])
+def test_run_command_maps_each_failure_to_one_exit_code_and_one_line(error, code, capsys):
+    def body():
+        raise error
+
+    assert run_command("some.fit", body) == code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("some.fit: ")
+    assert run_command("some.fit", lambda: None) == EXIT_OK
+
+
+def test_run_command_lets_a_damaged_file_be_explained():
+    seen = []
+
+    def body():
+        raise DamagedFileError("run/checkpoints/last.ckpt", "it does not read")
+
+    assert run_command("x", body, explain=lambda err: seen.append(err) or "use --from-previous") == EXIT_USAGE
+    assert seen and seen[0].path.name == "last.ckpt"
+
+
+def test_both_chapters_accept_the_same_hardware_keys_on_resume():
+    from lifelong.run import RESUME_KEYS as LIFELONG
+    from memory.config import RESUME_KEYS as MEMORY
+
+    def strip(keys, section):
+        return {k.replace(f"{section}.", "HW.") for k in keys}
+
+    assert strip(LIFELONG, "trainer") == strip(MEMORY, "train") == strip(resume_keys("x"), "x")
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            out.add(node.module)
+        elif isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+    return out
+
+
+def test_front_doors_are_shells_over_libraries_with_no_circle():
+    library = {"lifelong.run": ROOT / "lifelong/run.py", "memory.run": ROOT / "memory/run.py",
+               "memory.config": ROOT / "memory/config.py", "configs.kernel": ROOT / "configs/kernel.py"}
+    doors = {"lifelong.fit": ROOT / "lifelong/fit.py", "lifelong.reference": ROOT / "lifelong/reference.py",
+             "memory.fit": ROOT / "memory/fit.py"}
+    for name, path in library.items():  # no library module imports a front door
+        assert not _imports(path) & set(doors), name
+    assert "lifelong.fit" not in _imports(doors["lifelong.reference"])
+    assert "lifelong.reference" not in _imports(doors["lifelong.fit"])
+    for path in doors.values():  # thin: argument parsing and hand-over only
+        assert len(path.read_text().splitlines()) < 260, path
