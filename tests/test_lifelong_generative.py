@@ -493,3 +493,39 @@ def test_unet_mish_choice_changes_only_rounding():
     assert (outs["torch"] - outs["exp"]).abs().max() <= 1e-5
     with pytest.raises(ConfigError, match="unet_mish"):
         GeneratorConfig(unet_mish="fast")
+
+
+def test_compile_falls_back_to_eager_training_with_a_warning(tmp_path, monkeypatch):
+    def broken(module, **kwargs):
+        def call(*args):
+            raise RuntimeError("no C compiler found")
+        return call
+
+    monkeypatch.setattr(torch, "compile", broken)
+    torch.manual_seed(0)
+    data = toy_data(256)
+    g = make_gen(compile=True)
+    with pytest.warns(RuntimeWarning, match="no C compiler found"):
+        train_generator(g, data, steps=3, ckpt_dir=tmp_path / "a", seed=0, progress=False)
+    torch.manual_seed(0)
+    eager = make_gen()
+    train_generator(eager, data, steps=3, ckpt_dir=tmp_path / "b", seed=0, progress=False)
+    for (name, a), b in zip(g.state_dict().items(), eager.state_dict().values()):
+        assert torch.equal(a, b), name  # the fallback is the eager computation
+    assert not any("compiled" in k for k in g.state_dict())
+    with pytest.raises(ConfigError, match="compile"):
+        GeneratorConfig(compile="yes")
+
+
+@pytest.mark.slow
+def test_compiled_training_matches_eager_training(tmp_path):
+    torch.manual_seed(0)
+    data = toy_data(512)
+    runs = {}
+    for compiled in (False, True):
+        torch.manual_seed(0)
+        g = make_gen(compile=compiled)
+        train_generator(g, data, steps=20, ckpt_dir=tmp_path / str(compiled), seed=0, progress=False)
+        runs[compiled] = g.state_dict()
+    for name, a in runs[False].items():
+        assert torch.allclose(a.float(), runs[True][name].float(), atol=1e-4, rtol=1e-3), name

@@ -58,6 +58,10 @@ class GeneratorConfig:
             CPU tensors of 16,384 elements or more, ``"torch"`` otherwise), ``"exp"`` (one exponential, the
             derivative kept from the forward pass; 1.3x a ``small`` generator training step and 1.45x its sampler
             on the CPU, ``benchmarks/generator_levers.py``) or ``"torch"`` (``F.mish``).
+        compile: train the diffusion U-net through ``torch.compile`` (sampling stays eager). On the CPU 1.37x a
+            ``small`` training step over eager ``unet_mish: exp`` (1.63x over ``F.mish``), after about 80 s of
+            compiling once per process (``benchmarks/generator_levers.py --compile``); it needs a C compiler and
+            falls back to eager training, with a warning, where the kernels cannot be built.
         gan_noise_dim: latent size of the GAN generator.
         gan_hidden: the 6 hidden widths of the GAN generator (7 linear layers, thesis appendix A.2).
         gan_critic_hidden: the 2 hidden widths of the critic (3 linear layers).
@@ -104,6 +108,7 @@ class GeneratorConfig:
     unet_kernel: int = 5
     unet_groups: int = 8
     unet_mish: Literal["auto", "exp", "torch"] = "auto"
+    compile: bool = False
     gan_noise_dim: int = 64
     gan_hidden: tuple[int, ...] = (256, 512, 1024, 1024, 1024, 1024)
     gan_critic_hidden: tuple[int, ...] = (512, 256)
@@ -125,6 +130,9 @@ class GeneratorConfig:
         choice("sampler", SAMPLERS)
         choice("normalise", NORMALISERS)
         choice("unet_mish", MISH_IMPLS)
+        for key in ("compile", "clip_denoised", "timestep_conditioned", "task_conditioned"):
+            if not isinstance(getattr(self, key), bool):
+                raise ConfigError(f"generator option {key}={getattr(self, key)!r} must be true or false")
         if self.normalise == "task" and not self.task_conditioned:
             raise ConfigError("generator option normalise='task' needs task_conditioned: true (sampling a task "
                               "denormalises with that task's statistics)")

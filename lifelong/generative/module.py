@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import os
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -274,7 +275,7 @@ class Generator(pl.LightningModule):
         if self.cfg.backbone == "diffusion":
             noise = batch.get("noise", None)
             step = batch.get("diffusion_step", None)
-            return self.diffusion.loss(lambda x, s: self.denoiser(x, s, t, k), x0,
+            return self.diffusion.loss(lambda x, s: self._train_denoiser(x, s, t, k), x0,
                                        t=None if step is None else step.long(), noise=noise)
         real = x0.flatten(1)
         z = batch.get("z", None)
@@ -283,6 +284,28 @@ class Generator(pl.LightningModule):
         alpha = torch.rand(real.shape[0], 1, device=real.device) if alpha is None else alpha
         fake = self.gen(z, t, k)
         return self._critic_loss(real, fake.detach(), alpha, t, k)
+
+    def _train_denoiser(self, x: torch.Tensor, s: torch.Tensor, t: torch.Tensor | None,
+                        k: torch.Tensor | None) -> torch.Tensor:
+        """The trained denoiser's forward pass of a loss: through ``torch.compile`` with ``cfg.compile``.
+
+        The compiled module is kept outside the module tree (no second copy of the weights in a state dict). Where it
+        cannot be built (no C compiler, an unsupported platform) the first call warns and the U-net runs eagerly,
+        which computes the same function.
+        """
+        compiled = self.__dict__.get("_compiled_denoiser")
+        if compiled is None and self.cfg.compile and torch.is_grad_enabled():
+            compiled = self.__dict__["_compiled_denoiser"] = torch.compile(self.denoiser, dynamic=False)
+            try:
+                return compiled(x, s, t, k)
+            except Exception as err:  # noqa: BLE001 - any failure to build the kernels: run eagerly instead
+                compiled = self.__dict__["_compiled_denoiser"] = False
+                warnings.warn(f"generator option compile=true: torch.compile could not build the U-net "
+                              f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}); "
+                              "training it eagerly", RuntimeWarning, stacklevel=2)
+        if compiled is not None and compiled is not False and torch.is_grad_enabled():
+            return compiled(x, s, t, k)
+        return self.denoiser(x, s, t, k)
 
     def _critic_loss(self, real, fake, alpha, t, k) -> torch.Tensor:
         gp = gradient_penalty(self.critic, real, fake, alpha, t, k)

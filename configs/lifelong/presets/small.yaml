@@ -39,6 +39,7 @@ strategy_overrides:
           quality_samples: 1024
           gan_hidden: [128, 256, 256, 256, 256, 128]
           gan_critic_hidden: [256, 128]
+          compile: true  # 1.37x a training step on the CPU after ~80 s of compiling (lifelong/generative/config.py)
   dgr:
     strategy_options:
       dgr:
