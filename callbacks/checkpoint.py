@@ -20,7 +20,7 @@ from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from configs.resume import CONFIG_KEY
-from configs.run import LAST, PREVIOUS, link_atomic
+from configs.run import LAST, PREVIOUS, atomic_file, link_atomic
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
@@ -33,15 +33,13 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        with open(tmp, "wb") as f:
+
+        def keep_previous() -> None:
+            if path.name == LAST and path.is_file():
+                link_atomic(path, path.with_name(PREVIOUS))
+
+        with atomic_file(path, before_replace=keep_previous) as f:
             torch.save(checkpoint, f)
-            f.flush()
-            os.fsync(f.fileno())
-        if path.name == LAST and path.is_file():
-            link_atomic(path, path.with_name(PREVIOUS))
-        os.replace(tmp, path)
 
 
 class SavedConfig(pl.Callback):

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import csv
-import os
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+
+from configs.run import atomic_file
 
 
 def _row_label(row: int) -> str:
@@ -16,14 +17,11 @@ def _row_label(row: int) -> str:
 
 def write_success_csv(path: str | Path, matrix: np.ndarray, task_names: Sequence[str]) -> None:
     """One row per evaluation point (row 0 before training), one column per task; empty cells not yet evaluated."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_file(path, "w") as f:
         w = csv.writer(f)
         w.writerow(["row", "after", *task_names])
         for r, values in enumerate(np.asarray(matrix)):
             w.writerow([r, _row_label(r), *("" if np.isnan(v) else f"{v:.4f}" for v in values)])
-    os.replace(tmp, path)
 
 
 def plot_success_heatmap(path: str | Path, matrix: np.ndarray, task_names: Sequence[str], *, title: str = "") -> None:
@@ -57,8 +55,8 @@ def save_figure_atomic(fig, path: str | Path, *, dpi: int = 120) -> None:
     """Write ``fig`` as a PNG through a temporary file and a rename (a kill never leaves half an image); close it."""
     import matplotlib.pyplot as plt
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=dpi)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        with atomic_file(path) as f:
+            fig.savefig(f, dpi=dpi, format="png")
+    finally:
+        plt.close(fig)

@@ -30,16 +30,38 @@ from configs.errors import ConfigError, UsageError
 from configs.integrity import CONFIG_HEADER, DamagedFileError, config_problem, seal_config_text, unsealed_config_problem
 
 
-def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write JSON so that a reader never sees a half-written file (write to a temporary file, then rename)."""
+@contextlib.contextmanager
+def atomic_file(path: str | Path, mode: str = "wb", *, before_replace: Callable[[], None] | None = None):
+    """Open a new file that appears at ``path`` whole or not at all: the project's one atomic writer.
+
+    It writes a temporary file beside ``path``; on a clean exit it is flushed, fsynced and renamed onto ``path``
+    (``before_replace`` runs just before the rename); on an error it is deleted and ``path`` is left as it was.
+
+    Examples:
+        >>> with atomic_file("out/metrics.json", "w") as f:  # doctest: +SKIP
+        ...     json.dump({"success": 0.8}, f)
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
+    try:
+        with os.fdopen(fd, mode, **({} if "b" in mode else {"newline": ""})) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        if before_replace is not None:
+            before_replace()
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_json_atomic(path: str | Path, data: Any) -> None:
+    """Write JSON so that a reader never sees a half-written file (:func:`atomic_file`)."""
+    with atomic_file(path, "w") as f:
         json.dump(data, f, indent=2, sort_keys=True, default=float)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 LAST, PREVIOUS = "last.ckpt", "last.prev.ckpt"
@@ -139,10 +161,8 @@ class RunFolder:
 
     def save_config(self, config: dict[str, Any]) -> None:
         """Write the resolved config (atomically), sealed with the SHA-256 of its text on the last line."""
-        fd, tmp = tempfile.mkstemp(dir=self.path, prefix=".config.", suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
+        with atomic_file(self.config_path, "w") as f:
             f.write(seal_config_text(yaml.safe_dump(config, sort_keys=False)))
-        os.replace(tmp, self.config_path)
 
     def load_config(self) -> dict[str, Any]:
         """Read the resolved config back.
@@ -238,10 +258,8 @@ def _run_key(run: RunFolder, name: str, make: Callable[[], str]) -> str:
     if path.is_file():
         return path.read_text().strip()
     value = make()
-    run.logs.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(value + "\n")
-    tmp.replace(path)
+    with atomic_file(path, "w") as f:
+        f.write(value + "\n")
     return value
 
 

@@ -28,9 +28,10 @@ def read_json(path: Path) -> Any:
 
 
 def save_atomic(obj: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    tmp.replace(path)
+    from configs.run import atomic_file
+
+    with atomic_file(path) as f:
+        torch.save(obj, f)
 
 
 def prune(root: Path, generator_bucket: int) -> None:

@@ -16,7 +16,6 @@ Training batches built by :func:`~lifelong.generative.train.train_generator` als
 from __future__ import annotations
 
 import copy
-import os
 import warnings
 from collections.abc import Mapping
 from pathlib import Path
@@ -524,11 +523,11 @@ class Generator(pl.LightningModule):
     # -- checkpoints ------------------------------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
         """Write weights and identity to ``path`` atomically (readable by :meth:`load`)."""
+        from configs.run import atomic_file
+
         path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        torch.save({"state_dict": self.state_dict(), "hyper_parameters": dict(self.hparams)}, tmp)
-        os.replace(tmp, path)
+        with atomic_file(path) as f:
+            torch.save({"state_dict": self.state_dict(), "hyper_parameters": dict(self.hparams)}, f)
         return path
 
     @classmethod

@@ -30,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
+from configs.run import write_json_atomic
 from memory.data.annotations import append_trajectory, file_lock, set_trajectory_pairs
-from memory.data.format import MANIFEST, DatasetError, check_pairs, write_json_atomic
+from memory.data.format import MANIFEST, DatasetError, check_pairs
 from memory.data.reader import load_dataset, read_annotations
 
 TIMES = "annotation_times.json"

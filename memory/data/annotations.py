@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 from filelock import FileLock
 
+from configs.run import write_json_atomic
 from memory.data.format import (
     ANNOTATIONS,
     ANNOTATIONS_LOCK,
@@ -25,7 +26,6 @@ from memory.data.format import (
     fsync_dir,
     manifest_checksum,
     sorted_unique,
-    write_json_atomic,
 )
 from memory.data.reader import load_dataset, map_array, read_annotations
 

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from configs.run import write_json_atomic
 from memory.data.format import (
     FORMAT,
     MANIFEST,
@@ -22,7 +23,6 @@ from memory.data.format import (
     fsync_dir,
     manifest_checksum,
     sorted_unique,
-    write_json_atomic,
 )
 
 
