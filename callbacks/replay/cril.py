@@ -14,7 +14,7 @@ import torch
 from tensordict import TensorDict
 
 from callbacks.replay.artifacts import save_atomic
-from callbacks.replay.dynamics import clipped_transitions, train_dynamics
+from callbacks.replay.dynamics import clipped_transitions
 from callbacks.replay.tdgr import ReplayStrategy
 from callbacks.replay.trainer import RunLoggers
 from configs import ConfigError
@@ -128,7 +128,9 @@ class CRILStrategy(ReplayStrategy):
         c = self.dynamics_cfg
         steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
         done_before = 0 if first else int(c["warmup_steps"]) + int(c["steps_per_task"]) * k  # for the log's x axis
-        train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
+        from lifelong.generative.dynamics import train_side_model
+
+        train_side_model(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
                        ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
                        seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every,
                        logger=RunLoggers.of(trainer),

@@ -6,8 +6,9 @@ the previous learner and this model. Interface used by the ``cril`` strategy:
 * ``DynamicsModel(obs_dim, act_dim, hidden, *, layers=3, num_tasks=0)``;
 * ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task_id"`` when
   ``num_tasks > 0``): MSE of the normalised delta;
-* ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: a seeded training loop (batches from
-  ``(seed, step)``, global RNG untouched), normaliser refitted on each call's data;
+* ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: :func:`train_side_model`, the seeded, resumable
+  training loop CRIL's strategy also runs (batches from ``(seed, step)``, global RNG untouched), normaliser
+  refitted on each call's data;
 * ``.rollout(start_states, policy, steps, task=None)``: ``policy(obs [n, obs_dim]) -> actions [n, act_dim]``;
   returns a TensorDict ``[n, steps]`` with ``"observation"`` (the first is the start state), ``"action"``,
   ``"timestep"``.
@@ -18,6 +19,8 @@ the previous learner and this model. Interface used by the ``cril`` strategy:
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -81,7 +84,7 @@ class DynamicsModel(nn.Module):
     def fit_normaliser(self, batch: TensorDict, *, force: bool = False) -> None:
         """State mean/std (floored at 1e-2) and delta std (floored at 1e-4); a no-op once fitted unless ``force``.
 
-        CRIL's ``train_dynamics`` refits it at every bucket, on the bucket's real and replayed transitions.
+        :func:`train_side_model` refits it at every bucket of CRIL, on the bucket's real and replayed transitions.
         """
         if bool(self.norm_fitted) and not force:
             return
@@ -111,25 +114,11 @@ class DynamicsModel(nn.Module):
 
     def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3,
             seed: int = 0) -> list[float]:
-        """Train ``steps`` Adam steps on ``data`` (batches drawn from ``(seed, step)``, the normaliser refitted on
-        ``data``); returns the losses."""
-        from lifelong.learner import make_adam
-
-        dev = self.obs_mean.device
-        self.fit_normaliser(data.to(dev), force=True)
-        opt = make_adam(self.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
-        losses = []
-        self.train()
-        for i in range(int(steps)):
-            g = torch.Generator().manual_seed(derive_seed(seed, "dynamics-step", i))
-            b = data[torch.randint(0, data.shape[0], (batch_size,), generator=g)].to(dev)
-            loss = self.loss(b)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            self.steps_trained += 1
-            losses.append(float(loss.detach()))
-        self.eval()
+        """Train ``steps`` Adam steps on ``data`` (:func:`train_side_model`: batches drawn from ``(seed, step)``,
+        the normaliser refitted on ``data``); returns the losses."""
+        losses: list[float] = []
+        train_side_model(self, data, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+                         device=self.obs_mean.device, on_step=lambda step, loss: losses.append(float(loss)))
         return losses
 
     @torch.no_grad()
@@ -159,3 +148,62 @@ class DynamicsModel(nn.Module):
         return TensorDict({OBS: torch.stack(obs, 1), ACTION: torch.stack(acts, 1),
                            TIMESTEP: torch.arange(int(steps), device=dev).expand(n, int(steps))},
                           batch_size=[n, int(steps)])
+
+
+def train_side_model(model: nn.Module, data: TensorDict, *, steps: int, batch_size: int, lr: float, seed: int,
+                     ckpt: Path | None = None, device: torch.device | str = "cpu", save_every: int = 500,
+                     logger: Any = None, log_prefix: str = "dynamics", log_every: int = 50, log_offset: int = 0,
+                     on_step: Callable[[int, torch.Tensor], None] | None = None) -> nn.Module:
+    """The training loop of a side model that is not a LightningModule (CRIL's dynamics model): Adam steps on
+    ``model.loss(batch)``, resumable bit for bit.
+
+    Step ``i`` draws its batch (with replacement) from a generator seeded by ``(seed, i)``, never from the global
+    RNG, so a resumed training draws the batches the uninterrupted one would have. With ``ckpt`` the weights,
+    optimiser and step are saved there every ``save_every`` steps and at the end (atomically), and a call that
+    finds it continues from it; without it the loop starts afresh. A model with ``fit_normaliser`` has it refitted
+    on ``data`` when the loop starts at step 0 (a resumed loop keeps the statistics its checkpoint holds). With a
+    ``logger`` (anything with Lightning's ``log_metrics``) ``<log_prefix>/loss`` is logged every ``log_every``
+    steps at step ``log_offset + i``; ``on_step(i, loss)`` is called after every step.
+
+    Returns:
+        ``model``, in eval mode.
+    """
+    from configs.integrity import read_torch
+    from configs.run import atomic_file
+    from lifelong.learner import make_adam
+
+    n = data.shape[0]
+    if n == 0:
+        raise ValueError("the side model has no data to train on")
+    model.to(device)
+    opt = make_adam(model.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
+    step = 0
+    if ckpt is not None and Path(ckpt).is_file():
+        state = read_torch(ckpt)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        step = int(state["step"])
+    data = data.to(device)
+    if hasattr(model, "fit_normaliser") and step == 0:
+        model.fit_normaliser(data, force=True)
+    model.train()
+    rows = min(int(batch_size), n)
+    while step < steps:
+        g = torch.Generator().manual_seed(derive_seed(seed, "dynamics-step", step))
+        loss = model.loss(data[torch.randint(0, n, (rows,), generator=g).to(device)])
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        if hasattr(model, "steps_trained"):
+            model.steps_trained += 1
+        if on_step is not None:
+            on_step(step, loss.detach())
+        if logger is not None and step % max(1, int(log_every)) == 0:
+            logger.log_metrics({f"{log_prefix}/loss": float(loss.detach()), f"{log_prefix}/step": float(step)},
+                               step=int(log_offset) + step)
+        if ckpt is not None and (step % save_every == 0 or step == steps):
+            with atomic_file(ckpt) as f:
+                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step}, f)
+    model.eval()
+    return model
