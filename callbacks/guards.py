@@ -10,7 +10,7 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
-from configs.kernel import derive_seed
+from configs.kernel import epoch_seed
 
 
 class NonFiniteLossError(RuntimeError):
@@ -32,7 +32,7 @@ class EpochSeed(pl.Callback):
 
     def epoch_seed(self, epoch: int) -> int:
         """The seed used for ``epoch``."""
-        return derive_seed(self.seed, "epoch", epoch)
+        return epoch_seed(self.seed, epoch)
 
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         s = self.epoch_seed(trainer.current_epoch)

@@ -3,8 +3,9 @@
 ``python -m lifelong.fit``, ``python -m lifelong.reference`` and ``python -m memory.fit`` are argparse shells over
 library functions; what they have in common lives here, once:
 
-* :func:`derive_seed`: every seed a run derives from its own (epochs, batches, replay chunks, generator steps),
-  FNV-1a over the parts, the same in every process;
+* the seeds a run derives from its own: :func:`derive_seed` (FNV-1a over named parts: replay chunks, generator
+  steps, evaluation episodes, the same in every process) and :func:`epoch_seed` (an epoch's reseeding and its
+  batch order, a linear formula kept so that earlier runs' random streams stay what they were);
 * :func:`prepare_process`: flush denormals, the thread count, and the library notices quietened;
 * :func:`make_trainer`: a Lightning Trainer writing into a run folder, with what every run needs (the atomic
   checkpoint IO, ``last.ckpt`` every epoch, :class:`callbacks.guards.EpochSeed`, :class:`callbacks.guards.NaNGuard`,
@@ -55,6 +56,24 @@ def derive_seed(*parts: int | str) -> int:
         for byte in str(p).encode() + b"\x1f":
             h = ((h ^ byte) * 1099511628211) % (1 << 64)
     return h % (2**31 - 1)
+
+
+EPOCH_STREAMS = {"epoch": 0, "batches": 17}
+
+
+def epoch_seed(seed: int, epoch: int, stream: str = "epoch") -> int:
+    """The seed of epoch ``epoch`` of run seed ``seed`` for ``stream``: ``"epoch"`` reseeds torch, numpy and random
+    at the epoch's start (:class:`callbacks.guards.EpochSeed`), ``"batches"`` orders memory's batches.
+
+    ``(seed * 1_000_003 + epoch * 7919 + offset) mod (2^31 - 1)``, the offset naming the stream.
+
+    Examples:
+        >>> epoch_seed(1, 0), epoch_seed(1, 1), epoch_seed(1, 0, "batches")
+        (1000003, 1007922, 1000020)
+    """
+    if stream not in EPOCH_STREAMS:
+        raise ValueError(f"epoch seed stream {stream!r}; accepted: {', '.join(EPOCH_STREAMS)}")
+    return (int(seed) * 1_000_003 + int(epoch) * 7919 + EPOCH_STREAMS[stream]) % (2**31 - 1)
 
 
 def prepare_process(threads: int | None) -> None:

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import RunFolder, to_dict
-from configs.kernel import derive_seed, make_trainer, prepare_process, saved_or
+from configs.kernel import epoch_seed, make_trainer, prepare_process, saved_or
 from memory.config import SELECT_MONITOR, MemoryConfig, cache_budget
 
 
@@ -58,7 +58,7 @@ class SeededBatchSampler:
 
         epoch = self.started = self.next_epoch
         self.next_epoch += 1
-        gen = torch.Generator().manual_seed(derive_seed(self.seed, "batches", epoch))
+        gen = torch.Generator().manual_seed(epoch_seed(self.seed, epoch, "batches"))
         order = self.indices[torch.randperm(len(self.indices), generator=gen)]
         for i in range(0, len(order), self.batch_size):
             yield order[i : i + self.batch_size].tolist()

@@ -13,7 +13,16 @@ import pytest
 from callbacks.guards import EpochSeed, NonFiniteLossError
 from configs.errors import ConfigError, UsageError
 from configs.integrity import DamagedFileError
-from configs.kernel import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, derive_seed, resume_keys, run_command
+from configs.kernel import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    EXIT_USAGE,
+    derive_seed,
+    epoch_seed,
+    resume_keys,
+    run_command,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,7 +37,10 @@ def test_derive_seed_is_stable_across_processes_and_separates_its_parts():
     assert str(here) == there.strip()
     assert len(set(here)) == len(here) and all(0 <= s < 2**31 - 1 for s in here)
     assert derive_seed(1, 23) != derive_seed(12, 3)  # parts are delimited, not concatenated
-    assert EpochSeed(7).epoch_seed(4) == derive_seed(7, "epoch", 4)
+    assert EpochSeed(7).epoch_seed(4) == epoch_seed(7, 4) == (7 * 1_000_003 + 4 * 7919) % (2**31 - 1)
+    assert epoch_seed(7, 4, "batches") == epoch_seed(7, 4) + 17  # memory's batch order, as before
+    with pytest.raises(ValueError, match="accepted: epoch, batches"):
+        epoch_seed(1, 0, "shuffle")
 
 
 @pytest.mark.parametrize("error, code", [

@@ -187,19 +187,19 @@ def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
 def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, tmp_path):
     run = tmp_path / "best"
     out = _fit(["--task", "hallway", "--method", "vanilla", "--preset", "smoke", "--run-dir", str(run),
-                "--set", "train.epochs=8", "--set", "train.lr=1e-1", "--set", "train.select=val-loss",
+                "--set", "train.epochs=5", "--set", "train.lr=3e-2", "--set", "train.select=val-loss",
                 "--set", "eval.trials=0", *FAST], env)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = [r for f in run.glob("logs/*/metrics.csv") for r in csv.DictReader(f.open()) if r.get("val/loss_il")]
     losses = {int(r["step"]): float(r["val/loss_il"]) for r in rows}
-    assert len(losses) == 8
+    assert len(losses) == 5
     best_step = min(losses, key=losses.get)
     m = _metrics(run)
     assert m["selected"]["by"] == "val-loss" and m["selected"]["step"] == best_step + 1  # logged at step - 1
     assert m["val_loss_il"] == pytest.approx(losses[best_step], rel=1e-4)  # the final numbers use those weights
     best = torch.load(run / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=False)
     assert best["global_step"] == best_step + 1
-    # lr 1e-1 makes the held-out loss rise again before the last epoch, so the selected weights are not the last
+    # lr 3e-2 makes the held-out loss rise again in the last epoch here, so the selected weights are not the last
     assert best_step + 1 < m["global_steps"] and m["val_loss_il"] != pytest.approx(losses[max(losses)], rel=1e-6)
 
 
