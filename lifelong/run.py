@@ -98,22 +98,16 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
 def config_strategies(cfg: LifelongConfig) -> list[Strategy]:
     """:func:`build_strategies` for a whole config, checked against its data (called before a run folder is made).
 
+    Each strategy checks the run itself (:meth:`lifelong.strategy.Strategy.check_run`: t-DGR, DGR and CRIL refuse
+    demonstrations longer than their generator's ``max_timestep`` and an unusable ``generator_checkpoint``).
+
     Raises:
-        ConfigError: a generator built for fewer steps than the demonstrations have (``max_timestep`` below
-            ``data.max_steps``), besides everything :func:`build_strategies` refuses.
-        UsageError: a ``generator_checkpoint`` that is missing, unreadable, or made for another run shape.
+        UsageError: what a strategy refuses, besides everything :func:`build_strategies` refuses.
     """
     strategies = build_strategies(cfg.strategies, cfg.strategy_options)
-    stream = None
+    stream = build_stream(cfg, strategies)
     for s in strategies:
-        if getattr(s, "generator_checkpoint", None):  # the file and every identity key but obs_dim (needs data)
-            stream = stream or build_stream(cfg, strategies)
-            s.check_generator_checkpoint(s.identity_for(stream))
-        limit = getattr(s, "max_timestep", None)
-        if limit is not None and cfg.data.max_steps > limit:
-            raise ConfigError(f"data.max_steps={cfg.data.max_steps} exceeds strategy_options.{s.name}.max_timestep="
-                              f"{limit}, the longest trajectory its generator is built for; raise it with --set "
-                              f"strategy_options.{s.name}.max_timestep={cfg.data.max_steps}")
+        s.check_run(stream, max_steps=cfg.data.max_steps)
     return strategies
 
 

@@ -115,6 +115,11 @@ class Strategy(StreamCallback):
         """Reshape the stream before training (pure: called again on resume). Default: unchanged."""
         return stream
 
+    def check_run(self, stream: Stream, *, max_steps: int) -> None:
+        """Refuse, before any run folder is made, a run this strategy cannot do: ``stream`` is the adapted stream,
+        ``max_steps`` the demonstrations' step limit. Raise :class:`configs.errors.UsageError` (or its
+        ``ConfigError``) naming the option and what is accepted. Default: every run is accepted."""
+
     def loss_terms(self, learner: Learner, batch: TensorDict) -> dict[str, torch.Tensor]:
         """Named scalar loss terms added to the behavioural-cloning loss. Default: none."""
         return {}

@@ -405,6 +405,15 @@ class ReplayStrategy(Strategy):
                 "max_timestep": self.max_timestep}
 
     # -- set-up: refuse an incompatible starting generator before any training --------------------------------
+    def check_run(self, stream: Stream, *, max_steps: int) -> None:
+        """Refuse demonstrations longer than the generator is built for, and a ``generator_checkpoint`` that does
+        not fit this run (every identity key but the observation size, which needs the data)."""
+        if max_steps > self.max_timestep:
+            raise ConfigError(f"data.max_steps={max_steps} exceeds strategy_options.{self.name}.max_timestep="
+                              f"{self.max_timestep}, the longest trajectory its generator is built for; raise it "
+                              f"with --set strategy_options.{self.name}.max_timestep={max_steps}")
+        self.check_generator_checkpoint(self.identity_for(stream))
+
     def check_generator_checkpoint(self, expected: Mapping[str, Any]) -> None:
         """Refuse a ``generator_checkpoint`` that is missing, is not a generator checkpoint, or whose identity
         differs from ``expected`` (:meth:`expected_identity`, or the part of it known before the data is loaded).
