@@ -5,7 +5,8 @@ policy is a one-layer, 16-wide Transformer with random weights, so that what is 
 (processes, pipes, the wave's lock step) rather than the model. Paths, alternated ``--rounds`` times (best of each):
 
 - raw: one env of the task in this process, uniform random actions, reset at every episode end;
-- workers: ``evaluate(..., workers=W)``: W worker processes, each stepping its wave of envs (one process each);
+- workers: ``evaluate(..., workers=W)``: W worker processes, each stepping its wave of envs (one process each),
+  and the same with one worker, so that the scaling with the cores is read with the policy's cost on both sides;
 - in-process, warm: ``evaluate(..., workers=0)`` with the envs kept from the call before, as the training-time
   estimate (``callbacks.memory_eval.RolloutSuccess``) runs it;
 - and once, in-process cold: the same with envs started for the call.
@@ -91,11 +92,13 @@ def main() -> None:
     kept: list = []
     if keeps_envs:
         pooled(0, kept)  # starts the envs it keeps
-    best = {"raw": 0.0, "workers": 0.0, "warm": 0.0}
+    best = {"raw": 0.0, "workers": 0.0, "one worker": 0.0, "warm": 0.0}
     try:
         for _ in range(args.rounds):
             best["raw"] = max(best["raw"], raw_steps_per_second(args.task, env_kwargs, args.raw_steps))
             best["workers"] = max(best["workers"], pooled(args.workers))
+            if args.workers > 1:
+                best["one worker"] = max(best["one worker"], pooled(1))
             if keeps_envs:
                 best["warm"] = max(best["warm"], pooled(0, kept))
     finally:
@@ -105,6 +108,10 @@ def main() -> None:
     print(f"  raw env alone               {best['raw']:8.0f} steps/s")
     print(f"  evaluate, {args.workers} workers          {best['workers']:8.0f} steps/s   "
           f"ratio to {args.workers} raw envs {best['workers'] / (args.workers * best['raw']):.2f}")
+    if args.workers > 1:
+        print(f"  evaluate, 1 worker              {best['one worker']:8.0f} steps/s   ratio of {args.workers} "
+              f"workers to {args.workers} x 1 worker {best['workers'] / (args.workers * best['one worker']):.2f} "
+              "(the scaling with the cores, the policy's cost included)")
     if keeps_envs:
         print(f"  evaluate in-process, warm   {best['warm']:8.0f} steps/s   ratio to 1 raw env "
               f"{best['warm'] / best['raw']:.2f}")
