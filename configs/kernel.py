@@ -77,18 +77,18 @@ def epoch_seed(seed: int, epoch: int, stream: str = "epoch") -> int:
 
 
 def prepare_process(threads: int | None) -> None:
-    """What every run does first: flush denormal floats, set torch's threads (None: every core), quieten notices.
+    """What every run does first: flush denormal floats, set torch's threads (None: torch's default, one per
+    physical core), quieten notices.
 
     Adam's second moments of weights that stop getting gradient (dead ReLUs, unused one-hot columns) decay into
     denormal floats, which made each CPU optimizer step 10-15x slower after a few thousand steps; flushing them to
     zero changes nothing that matters.
     """
-    import os
-
     import torch
 
     torch.set_flush_denormal(True)
-    torch.set_num_threads(int(threads or os.cpu_count() or 1))
+    if threads:
+        torch.set_num_threads(int(threads))
     quiet_library_notices()
 
 

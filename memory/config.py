@@ -89,7 +89,7 @@ class TrainConfig:
                           # held-out imitation loss (val/loss_il), kept as checkpoints/best.ckpt
     accelerator: str = "auto"
     precision: str = "32-true"
-    threads: int | None = None  # torch threads in the main process; default every core
+    threads: int | None = None  # torch threads in the main process; default torch's (one per physical core)
     val_every_n_epochs: int = 1
     log_every_n_steps: int = 10
     gradient_clip_val: float | None = None  # clip the gradient norm (None: off, as in the thesis)
