@@ -105,8 +105,12 @@ def test_bad_input_is_named_with_what_is_accepted(capsys):
 
 
 def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_path):
+    records = tmp_path / "records"  # Finetune's committed records only, whatever else gets recorded later
+    for s in (1, 2, 3):
+        shutil.copytree(REPO / "docs" / "results" / "lifelong" / f"finetune-cw10-small-{s}",
+                        records / "lifelong" / f"finetune-cw10-small-{s}")
     assert main(["run", "cw10", "--preset", "small", "--only", "strategy=finetune,packnet", "--run-root",
-                 str(tmp_path), "--dry-run"]) == 0
+                 str(tmp_path), "--records", str(records), "--dry-run"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [ln for ln in out if ln.startswith("# finetune-cw10-small-")] == [
         f"# finetune-cw10-small-{s}: done, skipped" for s in (1, 2, 3)]
@@ -118,7 +122,7 @@ def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_pa
     stopped.mkdir(parents=True)
     (stopped / "config.yaml").write_text("seed: 3\n")
     assert main(["run", "cw10", "--preset", "small", "--only", "strategy=packnet", "--only", "seed=3", "--run-root",
-                 str(tmp_path), "--dry-run", "--from-previous"]) == 0
+                 str(tmp_path), "--records", str(records), "--dry-run", "--from-previous"]) == 0
     assert capsys.readouterr().out.strip() == (f"python -m lifelong.fit --resume {stopped} --from-previous "
                                                "--accelerator cpu --set trainer.threads=1")
 
