@@ -308,10 +308,10 @@ def test_batches_hold_fraction_r_of_replay(cache, tmp_path):
     cfg.tasks, cfg.benchmark = ["hammer-v3", "push-wall-v3"], "custom"
     run = RunFolder.create(tmp_path / "mix", prefix="")
     run.save_config(to_dict(cfg))
-    strategies = fit.build_strategies(cfg.strategies, cfg.strategy_options)
-    stream = fit.build_stream(cfg, strategies)
+    strategies = lifelong_run.build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = lifelong_run.build_stream(cfg, strategies)
     mix = BatchMix(strategies[0])
-    fit.fit_stream(cfg, run=run, stream=stream, strategies=strategies, callbacks=[mix])
+    lifelong_run.fit_stream(cfg, run=run, stream=stream, strategies=strategies, callbacks=[mix])
     assert mix.counts[0][0] == 0 and mix.counts[1][0] == 0  # bucket 1: nothing to replay yet
     for epoch in (2, 3):  # bucket 2: a quarter real, three quarters replay in every epoch
         got, total = mix.counts[epoch]
