@@ -109,8 +109,8 @@ def make_trainer(
     Args:
         run: the run folder (checkpoints under ``run.checkpoints``, loggers under ``run.logs``).
         seed: the run seed (:class:`callbacks.guards.EpochSeed` reseeds every epoch from it).
-        config: the resolved config, saved into every checkpoint (``--resume`` restores it from there when
-            ``config.yaml`` is damaged).
+        config: the resolved config; every checkpoint carries the run folder's ``config.yaml`` as written (this
+            where there is none yet), so ``--resume`` can restore it from there when ``config.yaml`` is damaged.
         loggers: names from :data:`configs.run.LOGGERS` (None: CSV, and TensorBoard where installed).
         callbacks: the run's own callbacks, after the seed and the NaN guard, in order.
         checkpoints: extra checkpoint callbacks (e.g. the best one), before ``last.ckpt``'s.
@@ -127,7 +127,7 @@ def make_trainer(
     trainer_kwargs.setdefault("enable_model_summary", False)
     return pl.Trainer(
         logger=make_loggers(run, loggers),
-        callbacks=[EpochSeed(seed), NaNGuard(describe=describe), *callbacks, SavedConfig(dict(config)),
+        callbacks=[EpochSeed(seed), NaNGuard(describe=describe), *callbacks, SavedConfig(_saved_config(run, config)),
                    *checkpoints, last_checkpoint_callback(run.checkpoints)],
         plugins=[AtomicCheckpointIO()],
         enable_progress_bar=progress,
@@ -136,8 +136,8 @@ def make_trainer(
     )
 
 
-def saved_or(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
-    """The config to save into checkpoints: the run folder's ``config.yaml`` as written, else ``config``."""
+def _saved_config(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
+    """The config checkpoints carry: the run folder's ``config.yaml`` as written, else ``config``."""
     return run.load_config() if run.config_path.is_file() else dict(config)
 
 

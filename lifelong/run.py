@@ -39,7 +39,7 @@ from configs import (
     to_dict,
     write_json_atomic,
 )
-from configs.kernel import derive_seed, make_trainer, prepare_process, resume_keys, saved_or
+from configs.kernel import derive_seed, make_trainer, prepare_process, resume_keys
 from configs.keys import OBS
 from envs import cache_root
 from lifelong.config import LifelongConfig, load_config
@@ -95,8 +95,9 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
     return out
 
 
-def config_strategies(cfg: LifelongConfig) -> list[Strategy]:
-    """:func:`build_strategies` for a whole config, checked against its data (called before a run folder is made).
+def config_strategies(cfg: LifelongConfig) -> tuple[list[Strategy], Stream]:
+    """:func:`build_strategies` for a whole config, checked against its data (called before a run folder is made),
+    and the stream they adapted (:func:`build_stream`).
 
     Each strategy checks the run itself (:meth:`lifelong.strategy.Strategy.check_run`: t-DGR, DGR and CRIL refuse
     demonstrations longer than their generator's ``max_timestep`` and an unusable ``generator_checkpoint``).
@@ -108,7 +109,7 @@ def config_strategies(cfg: LifelongConfig) -> list[Strategy]:
     stream = build_stream(cfg, strategies)
     for s in strategies:
         s.check_run(stream, max_steps=cfg.data.max_steps)
-    return strategies
+    return strategies, stream
 
 
 def benchmark_of(cfg: LifelongConfig):
@@ -203,7 +204,7 @@ def fit_stream(
     trainer = make_trainer(
         run,
         seed=cfg.seed,
-        config=saved_or(run, to_dict(cfg)),
+        config=to_dict(cfg),
         loggers=cfg.trainer.loggers,
         describe=dispatcher.describe,
         callbacks=[dispatcher, *([ResetOptimizer()] if cfg.train.reset_optimizer else []), *strategies, *callbacks],
@@ -230,8 +231,7 @@ def run_one(cfg: LifelongConfig, run: RunFolder, *, ckpt_path: str | Path | None
     """Train and evaluate one seed into ``run``; returns its metrics (also in ``run/metrics.json``)."""
     from callbacks.evaluation import EvaluationCallback
 
-    strategies = config_strategies(cfg)
-    stream = build_stream(cfg, strategies)
+    strategies, stream = config_strategies(cfg)
     reference, note = load_reference(cfg, stream.task_names)
     evaluation = EvaluationCallback(
         stream=stream, episodes=cfg.eval.episodes, max_steps=cfg.eval.max_steps, seed=cfg.seed,

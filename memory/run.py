@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import RunFolder, to_dict
-from configs.kernel import epoch_seed, make_trainer, prepare_process, saved_or
+from configs.kernel import epoch_seed, make_trainer, prepare_process
 from memory.config import SELECT_MONITOR, MemoryConfig, cache_budget
 
 
@@ -184,7 +184,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     trainer = make_trainer(
         run_dir,
         seed=cfg.seed,
-        config=saved_or(run_dir, to_dict(cfg)),
+        config=to_dict(cfg),
         loggers=cfg.train.loggers,
         callbacks=callbacks,
         checkpoints=[best_checkpoint_callback(run_dir.checkpoints, SELECT_MONITOR)] if cfg.train.select == "val-loss"

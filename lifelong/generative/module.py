@@ -292,19 +292,22 @@ class Generator(pl.LightningModule):
         cannot be built (no C compiler, an unsupported platform) the first call warns and the U-net runs eagerly,
         which computes the same function.
         """
-        compiled = self.__dict__.get("_compiled_denoiser")
-        if compiled is None and self.cfg.compile and torch.is_grad_enabled():
-            compiled = self.__dict__["_compiled_denoiser"] = torch.compile(self.denoiser, dynamic=False)
-            try:
-                return compiled(x, s, t, k)
-            except Exception as err:  # noqa: BLE001 - any failure to build the kernels: run eagerly instead
-                compiled = self.__dict__["_compiled_denoiser"] = False
-                warnings.warn(f"generator option compile=true: torch.compile could not build the U-net "
-                              f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}); "
-                              "training it eagerly", RuntimeWarning, stacklevel=2)
-        if compiled is not None and compiled is not False and torch.is_grad_enabled():
-            return compiled(x, s, t, k)
-        return self.denoiser(x, s, t, k)
+        if not (self.cfg.compile and torch.is_grad_enabled()):
+            return self.denoiser(x, s, t, k)
+        net = self.__dict__.get("_training_denoiser")  # the compiled U-net, or the U-net itself after a failure
+        if net is not None:
+            return net(x, s, t, k)
+        net = torch.compile(self.denoiser, dynamic=False)
+        try:
+            out = net(x, s, t, k)
+        except Exception as err:  # noqa: BLE001 - any failure to build the kernels: run eagerly instead
+            warnings.warn(f"generator option compile=true: torch.compile could not build the U-net "
+                          f"({type(err).__name__}: {str(err).splitlines()[0][:200] if str(err) else ''}); "
+                          "training it eagerly", RuntimeWarning, stacklevel=2)
+            net = self.denoiser
+            out = net(x, s, t, k)
+        self.__dict__["_training_denoiser"] = net
+        return out
 
     def _critic_loss(self, real, fake, alpha, t, k) -> torch.Tensor:
         gp = gradient_penalty(self.critic, real, fake, alpha, t, k)
