@@ -70,7 +70,6 @@ from callbacks.replay.trainer import (
 from configs import ConfigError, UsageError, check_choice
 from configs.integrity import checked
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
-from configs.run import quiet_nested_trainer
 from lifelong.data import BatchSource, derive_seed, load_tensordict
 from lifelong.strategy import Strategy, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
@@ -496,11 +495,10 @@ class ReplayStrategy(Strategy):
         if trainer.is_global_zero:
             print(f"[{self.name}] bucket {k + 1}: training the {tag} for {steps} steps on {data.shape[0]} samples",
                   flush=True)
-        with quiet_nested_trainer():
-            gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
-                                  accelerator=accelerator(learner), progress=show_progress(trainer),
-                                  ckpt_every=self.ckpt_every, log_prefix=f"{self.name}/{tag}",
-                                  logger=RunLoggers.of(trainer))
+        gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
+                              accelerator=accelerator(learner), progress=show_progress(trainer),
+                              ckpt_every=self.ckpt_every, log_prefix=f"{self.name}/{tag}",
+                              logger=RunLoggers.of(trainer))
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- housekeeping -------------------------------------------------------------------------------------------
