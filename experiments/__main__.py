@@ -73,6 +73,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     common(q)
     q.add_argument("--cpus-per-run", type=int, default=1, help="CPUs (threads) each run asks Ray for (default 1)")
+    q.add_argument("--parallel", type=int, default=None, metavar="N",
+                   help="at most N runs at a time (default: as many as the CPUs allow, CPUs // --cpus-per-run)")
     q.add_argument("--gpus-per-run", type=float, default=0.0,
                    help="GPUs each run asks Ray for; >0 runs them with --accelerator gpu (default 0: CPU)")
     q.add_argument("--address", default=None,
@@ -184,6 +186,8 @@ def cmd_record(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from experiments.runner import Progress, run_all
 
+    if args.parallel is not None and args.parallel < 1:
+        raise UsageError(f"--parallel {args.parallel}: must be at least 1")
     table, specs = _specs(args)
     records = _records(args)
     if args.dry_run:
@@ -201,7 +205,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     progress = Progress(table.name, len(specs))
     states = run_all(specs, run_root=args.run_root, records=records, cpus_per_run=args.cpus_per_run,
                      gpus_per_run=args.gpus_per_run, address=args.address, progress=progress,
-                     from_previous=args.from_previous)
+                     from_previous=args.from_previous, parallel=args.parallel)
     from experiments.report import write_report
 
     out = _out(args, table)

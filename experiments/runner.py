@@ -212,8 +212,10 @@ def init_ray(address: str | None, *, num_cpus: int | None = None) -> Any:
 
 def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
             gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
-            on_event: Callable[[str], None] | None = None, from_previous: bool = False) -> list[RunState]:
-    """Run every spec not yet done, on Ray; return the final states.
+            on_event: Callable[[str], None] | None = None, from_previous: bool = False,
+            parallel: int | None = None) -> list[RunState]:
+    """Run every spec not yet done, on Ray, at most ``parallel`` at a time (default: as many as the CPUs
+    allow); return the final states.
 
     Raises:
         UsageError: bad resources, or Ray cannot start.
@@ -222,6 +224,8 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         raise UsageError(f"--cpus-per-run {cpus_per_run}: must be at least 1")
     if gpus_per_run < 0:
         raise UsageError(f"--gpus-per-run {gpus_per_run}: must be 0 or more")
+    if parallel is not None and parallel < 1:
+        raise UsageError(f"--parallel {parallel}: must be at least 1")
     states = {s.run_id: state_of(s, run_root, records) for s in specs}
     todo = [s for s in specs if states[s.run_id].state not in ("done", "running")]
     if not todo:
@@ -236,11 +240,14 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         raise UsageError(f"--gpus-per-run {gpus_per_run:g}: the Ray cluster has "
                          f"{ray.cluster_resources().get('GPU', 0):g} GPUs")
     slots = max(1, cluster_cpus // cpus_per_run)
+    if parallel is not None:
+        slots = min(slots, parallel)
     accelerator = "gpu" if gpus_per_run > 0 else "cpu"
     task = ray.remote(execute).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)
     by_id = {s.run_id: s for s in specs}
     attempts: dict[str, int] = {}
     pending: dict[Any, str] = {}
+    queue: list[RunSpec] = list(todo)
 
     def submit(spec: RunSpec) -> None:
         attempts[spec.run_id] = attempts.get(spec.run_id, 0) + 1
@@ -260,9 +267,9 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         if progress:
             progress.update(counts(), estimate_remaining(list(states.values()), slots), event=event)
 
-    for spec in todo:
-        submit(spec)
-    # A run is shown as running once Ray has it (queued runs wait for a free slot).
+    # At most `slots` runs are handed to Ray at once; the rest wait here, in table order.
+    while queue and len(pending) < slots:
+        submit(queue.pop(0))
     report(f"[experiments] {len(todo)} to run ({sum(1 for s in todo if states[s.run_id].state == 'stopped')} "
            f"to resume), {len(specs) - len(todo)} done or running elsewhere; {slots} at a time")
     started = time.time()
@@ -284,12 +291,14 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                 report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
             elif attempts[run_id] < ATTEMPTS:
                 report(f"[experiments] {run_id}: exited with {result['rc']}; retrying (resumes where it stopped)")
-                submit(spec)
+                queue.insert(0, spec)
             else:
                 states[run_id] = state_of(spec, run_root, records)
                 tail = states[run_id].error or ""
                 report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
                        + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
+        while queue and len(pending) < slots:
+            submit(queue.pop(0))
         # refresh the running/left counts of runs Ray has started
         for run_id in pending.values():
             st = state_of(by_id[run_id], run_root, records)

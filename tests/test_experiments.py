@@ -102,6 +102,8 @@ def test_bad_input_is_named_with_what_is_accepted(capsys):
     assert "tiny" in capsys.readouterr().err
     assert main(["run", "cw10", "--seeds", "1,x", "--dry-run"]) == 2
     assert "1,x" in capsys.readouterr().err
+    assert main(["run", "cw10", "--parallel", "0", "--dry-run"]) == 2
+    assert "--parallel 0" in capsys.readouterr().err
 
 
 def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_path):
@@ -217,16 +219,20 @@ def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_print
     table = tmp_path / "bad.yaml"
     table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=-1"]')
                      .replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
-    proc = _harness("run", str(table), "--preset", "smoke", "--seeds", "1", "--records", "none", "--run-root",
-                    str(tmp_path / "runs"), "--out", str(tmp_path / "report"), cache=lifelong_cache)
+    proc = _harness("run", str(table), "--preset", "smoke", "--seeds", "1,2", "--parallel", "1", "--records", "none",
+                    "--run-root", str(tmp_path / "runs"), "--out", str(tmp_path / "report"), cache=lifelong_cache)
     out = _wait(proc, 300)
     assert proc.returncode == 1, out
-    assert "retrying" in out and "failed (exit 2)" in out and "train.lr" in out
+    assert "retrying" in out and "failed (exit 2)" in out and "train.lr" in out and "1 at a time" in out
     assert "| Finetune | failed |" in out
     data = json.loads((tmp_path / "report" / "report.json").read_text())
     assert data["rows"][0]["runs"]["1"]["state"] == "failed"
-    harness = json.loads(next((tmp_path / "runs").glob("lifelong/*/harness.json")).read_text())
-    assert harness["attempt"] == 2 and harness["state"] == "failed" and "train.lr" in harness["error"]
+    harnesses = [json.loads(p.read_text()) for p in sorted((tmp_path / "runs").glob("lifelong/*/harness.json"))]
+    assert len(harnesses) == 2
+    for harness in harnesses:
+        assert harness["attempt"] == 2 and harness["state"] == "failed" and "train.lr" in harness["error"]
+    first, second = sorted(harnesses, key=lambda h: h["started"])
+    assert first["finished"] <= second["started"], "--parallel 1 ran two runs at once"
 
 
 def _free_port() -> int:
