@@ -19,6 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from filelock import FileLock, Timeout
+
 from configs import write_json_atomic
 from experiments.table import RunSpec
 
@@ -26,11 +28,6 @@ STATES = ("done", "running", "failed", "stopped", "not started")
 HARNESS_FILE = "harness.json"
 LOCK_FILE = "harness.lock"
 LOG_FILE = "harness.log"
-
-try:
-    import fcntl
-except ImportError:  # pragma: no cover - not POSIX: no cross-process lock, runs are never shown as running
-    fcntl = None  # type: ignore[assignment]
 
 
 def run_dir(run_root: str | Path, spec: RunSpec) -> Path:
@@ -42,36 +39,29 @@ def record_dir(records: str | Path, spec: RunSpec) -> Path:
 
 
 class RunLock:
-    """An exclusive, non-blocking lock on a run folder (``flock``), held while its file descriptor is open and
-    released by the kernel when the holding process dies, however it dies."""
+    """An exclusive, non-blocking lock on a run folder (``filelock``: ``flock`` on POSIX), held until
+    :meth:`release` and released by the kernel when the holding process dies, however it dies."""
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / LOCK_FILE
-        self.fd: int | None = None
+        self._lock = FileLock(self.path)
 
     def acquire(self) -> bool:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        if fcntl is None:
-            self.fd = fd
-            return True
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            os.close(fd)
+            self._lock.acquire(timeout=0)
+        except Timeout:
             return False
-        self.fd = fd
         return True
 
     def release(self) -> None:
-        if self.fd is not None:
-            os.close(self.fd)
-            self.fd = None
+        if self._lock.is_locked:
+            self._lock.release(force=True)
 
 
 def is_locked(folder: Path) -> bool:
     """Whether some process holds ``folder``'s run lock now."""
-    if fcntl is None or not (Path(folder) / LOCK_FILE).exists():
+    if not (Path(folder) / LOCK_FILE).exists():
         return False
     lock = RunLock(folder)
     if lock.acquire():
