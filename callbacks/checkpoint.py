@@ -29,13 +29,21 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     The previous file gets its second name before the new one is renamed over it, so a kill at any moment leaves a
     complete ``last.ckpt`` in place.
+
+    Args:
+        keep_previous: keep the replaced ``last.ckpt`` as ``last.prev.ckpt`` (off for side models' checkpoints,
+            whose steps are cheap to redo).
     """
+
+    def __init__(self, keep_previous: bool = True) -> None:
+        super().__init__()
+        self.keep_previous = keep_previous
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
 
         def keep_previous() -> None:
-            if path.name == LAST and path.is_file():
+            if self.keep_previous and path.name == LAST and path.is_file():
                 link_atomic(path, path.with_name(PREVIOUS))
 
         with atomic_file(path, before_replace=keep_previous) as f:

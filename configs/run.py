@@ -31,11 +31,14 @@ from configs.integrity import CONFIG_HEADER, DamagedFileError, config_problem, s
 
 
 @contextlib.contextmanager
-def atomic_file(path: str | Path, mode: str = "wb", *, before_replace: Callable[[], None] | None = None):
-    """Open a new file that appears at ``path`` whole or not at all: the project's one atomic writer.
+def atomic_file(path: str | Path, mode: str = "wb", *, before_replace: Callable[[], None] | None = None,
+                final_path: Callable[[], str | Path] | None = None):
+    """Open a new file that appears at ``path`` whole or not at all: the project's one atomic file writer.
 
     It writes a temporary file beside ``path``; on a clean exit it is flushed, fsynced and renamed onto ``path``
     (``before_replace`` runs just before the rename); on an error it is deleted and ``path`` is left as it was.
+    ``final_path``, asked after the body, names the file instead of ``path`` (a content-addressed file whose name
+    holds the hash of what was written; it must be in ``path``'s folder).
 
     Examples:
         >>> with atomic_file("out/metrics.json", "w") as f:  # doctest: +SKIP
@@ -49,6 +52,8 @@ def atomic_file(path: str | Path, mode: str = "wb", *, before_replace: Callable[
             yield f
             f.flush()
             os.fsync(f.fileno())
+        if final_path is not None:
+            path = Path(final_path())
         if before_replace is not None:
             before_replace()
         os.replace(tmp, path)
@@ -56,6 +61,62 @@ def atomic_file(path: str | Path, mode: str = "wb", *, before_replace: Callable[
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def fsync_dir(path: str | Path) -> None:
+    """Make a folder's entries (renames, new files) durable; a no-op where folders cannot be opened."""
+    with contextlib.suppress(OSError):
+        fd = os.open(path, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def replace_dir(src: str | Path, dst: str | Path) -> None:
+    """Move folder ``src`` to ``dst``, replacing an existing ``dst`` (moved aside first, then deleted).
+
+    A reader sees the old folder, no folder for a moment, or the new one, never a mix. Where another writer puts a
+    ``dst`` in place in between, that one is moved aside in turn.
+    """
+    src, dst = Path(src), Path(dst)
+    old: list[Path] = []
+    for _ in range(3):
+        if dst.exists():
+            aside = dst.with_name(f".{dst.name}.old-{os.getpid()}-{time.monotonic_ns()}")
+            with contextlib.suppress(FileNotFoundError):
+                os.rename(dst, aside)
+                old.append(aside)
+        try:
+            os.rename(src, dst)
+            break
+        except OSError:
+            if not dst.exists():
+                raise
+    else:
+        raise OSError(f"could not move {src} to {dst}: other writers keep replacing it")
+    fsync_dir(dst.parent)
+    for aside in old:
+        shutil.rmtree(aside, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def atomic_folder(path: str | Path):
+    """Build a folder that appears at ``path`` whole or not at all: the one atomic folder writer.
+
+    Yields a temporary folder beside ``path``; on a clean exit it replaces ``path`` (:func:`replace_dir`); on an
+    error it is deleted and ``path`` is left as it was. Write the folder's files inside the block.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    os.chmod(tmp, 0o755)  # a folder like any other once in place (mkdtemp makes it private)
+    try:
+        yield tmp
+        fsync_dir(tmp)
+        replace_dir(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:

@@ -11,6 +11,8 @@ import os
 import shutil
 from pathlib import Path
 
+from configs.run import atomic_folder
+
 # What a record leaves out: model weights and replay state (large, and rebuilt by resuming the run), the lock.
 SKIP_DIRS = {"checkpoints", "strategy_state", "__pycache__"}
 SKIP_FILES = {"harness.lock"}
@@ -47,25 +49,20 @@ def copy_record(src: str | Path, dst: str | Path, *, extra: dict[str, str] | Non
     src, dst = Path(src), Path(dst)
     if not (src / "metrics.json").is_file():
         raise FileNotFoundError(f"{src}: no metrics.json (the run has not finished)")
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    for path in sorted(src.rglob("*")):
-        rel = path.relative_to(src)
-        if any(part in SKIP_DIRS for part in rel.parts) or path.name in SKIP_FILES or path.suffix in SKIP_SUFFIXES:
-            continue
-        target = tmp / rel
-        if path.is_dir():
-            target.mkdir(parents=True, exist_ok=True)
-            continue
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix in TEXT_SUFFIXES:
-            target.write_text(scrub_text(path.read_text(errors="replace"), src, extra))
-        else:
-            shutil.copy2(path, target)
-    if dst.exists():
-        shutil.rmtree(dst)
-    tmp.rename(dst)
+    with atomic_folder(dst) as tmp:
+        for path in sorted(src.rglob("*")):
+            rel = path.relative_to(src)
+            if any(part in SKIP_DIRS for part in rel.parts) or path.name in SKIP_FILES or path.suffix in SKIP_SUFFIXES:
+                continue
+            target = tmp / rel
+            if path.is_dir():
+                target.mkdir(parents=True, exist_ok=True)
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if path.suffix in TEXT_SUFFIXES:
+                target.write_text(scrub_text(path.read_text(errors="replace"), src, extra))
+            else:
+                shutil.copy2(path, target)
     return dst
 
 

@@ -13,8 +13,6 @@ exactly the batches of the uninterrupted one; under DDP every rank draws the sam
 from __future__ import annotations
 
 import math
-import os
-import shutil
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,6 +25,7 @@ from torchrl.data import LazyTensorStorage, ReplayBuffer, TensorDictReplayBuffer
 
 from configs.kernel import derive_seed
 from configs.keys import ACTION, OBS, TASK, TRAJECTORY
+from configs.run import atomic_folder
 from lifelong.stream import Stream, StreamBucket
 
 BATCH_KEYS: tuple[str, ...] = (OBS, ACTION, TASK)
@@ -227,13 +226,8 @@ def save_tensordict(td: TensorDict, path: str | Path) -> Path:
     only the path in ``state_dict``, so checkpoints stay small and a killed write never leaves a half folder.
     """
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    td.memmap(str(tmp))
-    if path.exists():
-        shutil.rmtree(path)
-    os.replace(tmp, path)
+    with atomic_folder(path) as tmp:
+        td.memmap(str(tmp))
     return path
 
 

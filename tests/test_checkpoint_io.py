@@ -1,4 +1,4 @@
-"""Checkpoints are written atomically and every epoch reseeds the same way."""
+"""Checkpoints, folders and content-addressed arrays are written atomically; every epoch reseeds the same way."""
 
 import lightning.pytorch as pl
 import torch
@@ -36,3 +36,38 @@ def test_epoch_seed_depends_on_seed_and_epoch_only():
     assert torch.equal(x, torch.rand(3))
     assert EpochSeed(1).epoch_seed(4) != EpochSeed(2).epoch_seed(4) != EpochSeed(1).epoch_seed(5)
     assert isinstance(a, pl.Callback)
+
+
+def test_atomic_folder_replaces_whole_or_leaves_the_old_one(tmp_path):
+    from configs.run import atomic_folder
+
+    dst = tmp_path / "entry"
+    with atomic_folder(dst) as tmp:
+        (tmp / "a.txt").write_text("one")
+    assert (dst / "a.txt").read_text() == "one"
+    try:
+        with atomic_folder(dst) as tmp:
+            (tmp / "a.txt").write_text("two")
+            raise KeyboardInterrupt  # killed while writing the new folder
+    except KeyboardInterrupt:
+        pass
+    assert (dst / "a.txt").read_text() == "one"
+    with atomic_folder(dst) as tmp:
+        (tmp / "b.txt").write_text("three")
+    assert sorted(p.name for p in dst.iterdir()) == ["b.txt"]  # replaced, not merged
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["entry"]  # no temporary folder left behind
+
+
+def test_content_addressed_array_is_named_by_its_hash(tmp_path):
+    import hashlib
+
+    import numpy as np
+
+    from memory.data.format import write_array
+
+    rows = np.arange(6, dtype=np.int64).reshape(3, 2)
+    spec = write_array(tmp_path, "pairs", np.int64, (2,), lambda f: f.append(rows))
+    sha = hashlib.sha256(rows.tobytes()).hexdigest()
+    assert spec == {"file": f"pairs-{sha[:12]}.bin", "dtype": "int64", "shape": [3, 2], "sha256": sha}
+    assert (tmp_path / spec["file"]).read_bytes() == rows.tobytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [spec["file"]]

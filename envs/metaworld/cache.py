@@ -12,9 +12,6 @@ from __future__ import annotations
 import hashlib
 import importlib.metadata
 import json
-import os
-import shutil
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -22,6 +19,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
+from configs.run import atomic_folder
 from envs import cache_root
 
 DEMO_FORMAT_VERSION = 1
@@ -112,19 +110,8 @@ def save(root: Path, key: dict[str, Any], td: TensorDict, stats: dict[str, Any])
         The entry folder.
     """
     path = entry_dir(root, key)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
-    try:
+    with atomic_folder(path) as tmp:  # replaces a corrupt or stale entry under the same name
         td.memmap(tmp)
         manifest = {"key": key, "tensors": _describe(td), "stats": stats}
         (tmp / MANIFEST).write_text(json.dumps(manifest, indent=1, sort_keys=True))
-        if path.exists():  # a corrupt or stale entry under the same name
-            shutil.rmtree(path, ignore_errors=True)
-        try:
-            os.rename(tmp, path)
-        except OSError:
-            if not path.exists():  # not a concurrent writer finishing first
-                raise
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return path

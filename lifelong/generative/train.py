@@ -15,7 +15,6 @@ Made to be called from inside a callback of another running Trainer (the learner
 
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 from typing import Any
@@ -27,6 +26,7 @@ from lightning.pytorch.utilities import rank_zero_only
 from lightning.pytorch.utilities.seed import isolate_rng
 from tensordict import TensorDict
 
+from callbacks.checkpoint import AtomicCheckpointIO
 from configs.keys import OBS, TASK, TIMESTEP
 from configs.run import quiet_nested_trainer
 from lifelong.data import buffer_rows, derive_seed, make_buffer
@@ -100,9 +100,7 @@ class _GeneratorCheckpoint(pl.Callback):
                                   "num_samples": self.num_samples}
 
     def write(self, trainer: pl.Trainer) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        trainer.save_checkpoint(tmp, weights_only=False)
-        os.replace(tmp, self.path)
+        trainer.save_checkpoint(self.path, weights_only=False)  # atomic: the Trainer's AtomicCheckpointIO
 
 
 def _device(accelerator: str, generator: Generator) -> torch.device:
@@ -225,6 +223,7 @@ def train_generator(
                 use_distributed_sampler=False,
                 reload_dataloaders_every_n_epochs=0,
                 precision="32-true",
+                plugins=[AtomicCheckpointIO(keep_previous=False)],
             )
             trainer.fit(generator, train_dataloaders=batches)
     finally:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -15,17 +14,16 @@ from typing import Any
 import numpy as np
 from filelock import FileLock
 
-from configs.run import write_json_atomic
+from configs.run import fsync_dir, write_json_atomic
 from memory.data.format import (
     ANNOTATIONS,
     ANNOTATIONS_LOCK,
     MANIFEST,
-    ArrayFile,
     DatasetError,
     check_pairs,
-    fsync_dir,
     manifest_checksum,
     sorted_unique,
+    write_array,
 )
 from memory.data.reader import load_dataset, map_array, read_annotations
 
@@ -90,16 +88,10 @@ def compact_annotations(root: str | Path) -> None:
         old_files = []
         columns = (("pairs", ds.pairs.numpy(), np.int64), ("annotated", ds.annotated.numpy(), np.bool_))
         for name, values, dtype in columns:
-            fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{name}.", suffix=".tmp")
-            os.close(fd)
-            f = ArrayFile(Path(tmp), dtype, tuple(values.shape[1:]))
-            f.append(values)
-            spec = f.close()
-            final = f"{name}-{spec['sha256'][:12]}.bin"
-            os.replace(tmp, root / final)
-            if arrays[name]["file"] != final:
+            spec = write_array(root, name, dtype, tuple(values.shape[1:]), lambda f, v=values: f.append(v))
+            if arrays[name]["file"] != spec["file"]:
                 old_files.append(arrays[name]["file"])
-            arrays[name] = {**spec, "file": final}
+            arrays[name] = spec
         manifest["arrays"] = arrays
         manifest["num_pairs"] = len(ds.pairs)
         manifest["checksum"] = manifest_checksum(manifest)
@@ -114,24 +106,15 @@ def compact_annotations(root: str | Path) -> None:
 def _extend_array(root: Path, name: str, spec: Mapping[str, Any], rows: np.ndarray) -> dict[str, Any]:
     """Write ``old file + rows`` as a new, fully hashed array file ``<name>-<sha12>.bin``; returns its spec."""
     dtype, shape = np.dtype(spec["dtype"]), [int(s) for s in spec["shape"]]
-    fd, tmp = tempfile.mkstemp(dir=root, prefix=f".{name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        f = ArrayFile(Path(tmp), dtype, tuple(shape[1:]))
+
+    def fill(f) -> None:
         with open(root / spec["file"], "rb") as old:
             while block := old.read(1 << 22):
-                f.file.write(block)
-                f.sha.update(block)
+                f.append_bytes(block, 0)
         f.rows = shape[0]
         f.append(rows)
-        new = f.close()
-        final = f"{name}-{new['sha256'][:12]}.bin"
-        os.replace(tmp, root / final)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-    return {**new, "file": final}
+
+    return write_array(root, name, dtype, tuple(shape[1:]), fill)
 
 
 def append_trajectory(

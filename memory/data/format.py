@@ -6,16 +6,17 @@ See :mod:`memory.data` for the layout of a dataset folder. Every array is a raw 
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from configs.run import atomic_file
 
 FORMAT = "longhorizon.memory.demonstrations"
 VERSION = 1
@@ -102,44 +103,61 @@ def sha256_file(path: Path, chunk: int = 1 << 22) -> str:
     return h.hexdigest()
 
 
-def fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
 class ArrayFile:
-    """An append-only raw array file that hashes what it writes."""
+    """An append-only raw array file that hashes what it writes (``path`` opened here, or ``file`` given open)."""
 
-    def __init__(self, path: Path, dtype: np.dtype, row_shape: tuple[int, ...]) -> None:
-        self.path, self.dtype, self.row_shape = path, np.dtype(dtype), tuple(row_shape)
+    def __init__(self, path: Path, dtype: np.dtype, row_shape: tuple[int, ...], *, file: Any = None) -> None:
+        self.path, self.dtype, self.row_shape = Path(path), np.dtype(dtype), tuple(row_shape)
         self.rows = 0
         self.sha = hashlib.sha256()
-        self.file = open(path, "wb")
+        self.owned = file is None
+        self.file = open(path, "wb") if file is None else file
 
     def append(self, rows: np.ndarray) -> None:
         rows = np.ascontiguousarray(rows, dtype=self.dtype)
         if rows.shape[1:] != self.row_shape:
             raise DatasetError(f"{self.path.name}: rows of shape {list(rows.shape[1:])}, "
                                f"expected {list(self.row_shape)}")
-        data = rows.tobytes()
+        self.append_bytes(rows.tobytes(), len(rows))
+
+    def append_bytes(self, data: bytes, rows: int) -> None:
+        """Append ``rows`` rows already in this file's layout (e.g. copied from another array file)."""
         self.file.write(data)
         self.sha.update(data)
-        self.rows += len(rows)
+        self.rows += rows
 
     def close(self) -> dict[str, Any]:
-        self.file.flush()
-        os.fsync(self.file.fileno())
-        self.file.close()
+        """Finish the file (flushed and fsynced where it was opened here); returns its spec."""
+        if self.owned:
+            self.file.flush()
+            os.fsync(self.file.fileno())
+            self.file.close()
         return {
             "file": self.path.name,
             "dtype": self.dtype.name,
             "shape": [self.rows, *self.row_shape],
             "sha256": self.sha.hexdigest(),
         }
+
+
+def write_array(root: Path, name: str, dtype: Any, row_shape: tuple[int, ...],
+                fill: Callable[[ArrayFile], None]) -> dict[str, Any]:
+    """Write a new content-addressed array file ``root/<name>-<sha12>.bin`` atomically; returns its spec.
+
+    ``fill(f)`` appends the rows (:meth:`ArrayFile.append`, :meth:`ArrayFile.append_bytes`). The file appears under
+    its final name whole or not at all (:func:`configs.run.atomic_file`).
+    """
+    root = Path(root)
+    spec: dict[str, Any] = {}
+
+    def final() -> Path:
+        return root / f"{name}-{spec['sha256'][:12]}.bin"
+
+    with atomic_file(root / f"{name}.bin", "wb", final_path=final) as fh:
+        f = ArrayFile(root / f"{name}.bin", dtype, tuple(row_shape), file=fh)
+        fill(f)
+        spec.update(f.close())
+    return {**spec, "file": final().name}
 
 
 def manifest_checksum(manifest: Mapping[str, Any]) -> str:

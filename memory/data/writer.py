@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 import tempfile
 import time
@@ -12,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from configs.run import write_json_atomic
+from configs.run import fsync_dir, replace_dir, write_json_atomic
 from memory.data.format import (
     FORMAT,
     MANIFEST,
@@ -20,7 +19,6 @@ from memory.data.format import (
     ArrayFile,
     DatasetError,
     check_pairs,
-    fsync_dir,
     manifest_checksum,
     sorted_unique,
 )
@@ -165,15 +163,3 @@ class DatasetWriter:
             self.close()
         else:
             self.abort()
-
-
-def replace_dir(src: Path, dst: Path) -> None:
-    """Move folder ``src`` to ``dst``, replacing an existing ``dst`` (old one moved aside first, then deleted)."""
-    old = None
-    if dst.exists():
-        old = dst.with_name(f".{dst.name}.old-{os.getpid()}-{time.monotonic_ns()}")
-        os.rename(dst, old)
-    os.rename(src, dst)
-    fsync_dir(dst.parent)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
