@@ -414,17 +414,25 @@ class _DropLines(logging.Filter):
         return not any(f in message for f in self.fragments)
 
 
+NESTED_TRAINER_WARNINGS = (".*(does not have many workers|number of training batches|is an invalid value|GPU available"
+                           "|TPU available|HPU available|LightningModule.log|already configured"
+                           "|Checkpoint directory).*")
+
+
 @contextlib.contextmanager
 def quiet_nested_trainer():
     """Silence a nested Trainer's start-up notices (GPU/TPU available, tips), e.g. a generator's inside a run, which
-    once per bucket would drown the run's own output; warnings and errors still print."""
+    once per bucket would drown the run's own output, and the warnings about its data and logging that do not apply
+    to a fixed-step side model (few workers, one epoch, no logger); other warnings and errors still print."""
     names = ("lightning.pytorch", "lightning.fabric", "lightning", "lightning.pytorch.utilities.rank_zero")
     loggers = [logging.getLogger(n) for n in names]
     levels = [lg.level for lg in loggers]
     for lg in loggers:
         lg.setLevel(logging.WARNING)
     try:
-        yield
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=NESTED_TRAINER_WARNINGS)
+            yield
     finally:
         for lg, level in zip(loggers, levels):
             lg.setLevel(level)

@@ -201,10 +201,7 @@ def train_generator(
     generator.train_logger, generator.log_prefix = logger, log_prefix
     try:
         with quiet_nested_trainer(), isolate_rng(include_cuda=torch.cuda.is_available()), \
-                torch.inference_mode(False), torch.enable_grad(), warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message=".*(does not have many workers|number of training batches"
-                                    "|is an invalid value|GPU available|TPU available|HPU available"
-                                    "|LightningModule.log|already configured|Checkpoint directory).*")
+                torch.inference_mode(False), torch.enable_grad():
             trainer = pl.Trainer(
                 accelerator="cuda" if device.type == "cuda" else "cpu",
                 strategy=SingleDeviceStrategy(device=device),
