@@ -11,7 +11,7 @@ and pygame 2.4; it runs unchanged on gymnasium 1.4 and pygame-ce): ``pip install
 
 The three tasks are registered with :mod:`memory.data` as ``mortar-mayhem``, ``mystery-path`` and
 ``searing-spotlights`` (Nature-CNN embedder), so ``python -m memory.fit --task mortar-mayhem`` and
-``memory.data.generate_dataset`` take them. Settings are Memory Gym's reset parameters by their own names, e.g.
+``memory.data.generation.generate_dataset`` take them. Settings are Memory Gym's reset parameters by their own names, e.g.
 ``{"command_count": [5]}``; see :data:`THESIS_SETTINGS`.
 
 Examples:
