@@ -173,10 +173,11 @@ def test_gan_fits_a_2d_distribution(tmp_path):
     assert after["energy_distance"] < 0.6 * before["energy_distance"], (before, after)
 
 
-def _interrupting(monkeypatch, at: int):
+def _interrupting(monkeypatch, at: int, batches: str = "StepBatches"):
     from lifelong.generative import train as train_mod
 
-    orig = train_mod.StepBatches.__iter__
+    cls = getattr(train_mod, batches)
+    orig = cls.__iter__
 
     def it(self):
         for i, b in enumerate(orig(self)):
@@ -184,7 +185,7 @@ def _interrupting(monkeypatch, at: int):
                 raise RuntimeError("simulated kill")
             yield b
 
-    monkeypatch.setattr(train_mod.StepBatches, "__iter__", it)
+    monkeypatch.setattr(cls, "__iter__", it)
 
 
 @pytest.mark.parametrize("backbone", ["diffusion", "gan"])
@@ -215,6 +216,32 @@ def test_resume_gives_identical_weights(tmp_path, monkeypatch, backbone):
     with pytest.raises(ValueError, match="steps=30, seed=5"):
         train_generator(make_gen(backbone=backbone), data, steps=40, ckpt_dir=tmp_path / "run", seed=5,
                         progress=False)
+
+
+def test_dynamics_model_resumes_through_the_same_loop_to_identical_weights(tmp_path, monkeypatch):
+    from lifelong.generative.dynamics import DynamicsModel, train_dynamics
+
+    g = torch.Generator().manual_seed(1)
+    data = TensorDict({"observation": torch.randn(400, 3, generator=g), "action": torch.randn(400, 2, generator=g),
+                       "next_observation": torch.randn(400, 3, generator=g)}, batch_size=[400])
+
+    def model():
+        torch.manual_seed(0)
+        return DynamicsModel(3, 2, 16)
+
+    kw = dict(steps=30, batch_size=64, lr=1e-3, seed=7, ckpt_every=10)
+    ref = train_dynamics(model(), data, ckpt_dir=tmp_path / "ref", **kw)
+    with monkeypatch.context() as m:
+        _interrupting(m, at=25, batches="RowBatches")
+        with pytest.raises(RuntimeError, match="simulated kill"):
+            train_dynamics(model(), data, ckpt_dir=tmp_path / "run", **kw)
+    torch.manual_seed(123)
+    fresh = train_dynamics(model(), data, ckpt_dir=tmp_path / "run", **kw)
+    assert int(fresh.steps_trained) == 30
+    assert all(torch.equal(v, fresh.state_dict()[k]) for k, v in ref.state_dict().items())
+    assert not torch.equal(ref.net[0].weight, model().net[0].weight)  # it did train
+    with pytest.raises(ValueError, match="steps=30, seed=7"):
+        train_dynamics(model(), data, ckpt_dir=tmp_path / "run", **{**kw, "seed": 8})
 
 
 class _Outer(pl.LightningModule):

@@ -127,15 +127,14 @@ class CRILStrategy(ReplayStrategy):
         data = torch.cat(parts, 0)
         c = self.dynamics_cfg
         steps = int(c["steps_per_task"]) + (int(c["warmup_steps"]) if first else 0)
-        done_before = 0 if first else int(c["warmup_steps"]) + int(c["steps_per_task"]) * k  # for the log's x axis
-        from lifelong.generative.dynamics import train_side_model
+        from lifelong.generative.dynamics import train_dynamics
 
-        train_side_model(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
-                       ckpt=self._bucket_dir(trainer, k) / "dynamics-train.pt",
-                       seed=self._seed(trainer, "dynamics", k), device=learner.device, save_every=self.ckpt_every,
-                       logger=RunLoggers.of(trainer),
-                       log_prefix=f"{self.name}/dynamics", log_every=int(self.generator_cfg.log_every),
-                       log_offset=done_before)
+        train_dynamics(model, data, steps=steps, batch_size=int(c["batch_size"]), lr=float(c["lr"]),
+                       ckpt_dir=self._bucket_dir(trainer, k) / "dynamics-train",
+                       seed=self._seed(trainer, "dynamics", k),
+                       accelerator="cuda" if learner.device.type == "cuda" else "cpu", ckpt_every=self.ckpt_every,
+                       logger=RunLoggers.of(trainer), log_prefix=f"{self.name}/dynamics",
+                       log_every=int(self.generator_cfg.log_every))
         out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"
         save_atomic({"model": model.state_dict(), "meta": self.meta(trainer, obs_dim)}, out)
 

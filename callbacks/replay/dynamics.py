@@ -1,7 +1,7 @@
 """CRIL's side model: training the dynamics model ``(s, a) -> s'`` on a bucket's real and replayed transitions.
 
 The model itself is :class:`lifelong.generative.dynamics.DynamicsModel`, trained by
-:func:`lifelong.generative.dynamics.train_side_model`; this module prepares its data.
+:func:`lifelong.generative.dynamics.train_dynamics`; this module prepares its data.
 """
 
 from __future__ import annotations

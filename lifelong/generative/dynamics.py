@@ -6,9 +6,9 @@ the previous learner and this model. Interface used by the ``cril`` strategy:
 * ``DynamicsModel(obs_dim, act_dim, hidden, *, layers=3, num_tasks=0)``;
 * ``.loss(batch)`` with ``"observation"``, ``"action"``, ``"next_observation"`` (and ``"task_id"`` when
   ``num_tasks > 0``): MSE of the normalised delta;
-* ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: :func:`train_side_model`, the seeded, resumable
-  training loop CRIL's strategy also runs (batches from ``(seed, step)``, global RNG untouched), normaliser
-  refitted on each call's data;
+* ``.fit(data, steps=..., batch_size=..., lr=..., seed=...)``: :func:`train_dynamics`, which CRIL's strategy runs
+  with a checkpoint folder: the side models' one loop (:func:`lifelong.generative.train.fit_steps`: batches from
+  ``(seed, step)``, global RNG untouched, resumable bit for bit), normaliser refitted on each call's data;
 * ``.rollout(start_states, policy, steps, task=None)``: ``policy(obs [n, obs_dim]) -> actions [n, act_dim]``;
   returns a TensorDict ``[n, steps]`` with ``"observation"`` (the first is the start state), ``"action"``,
   ``"timestep"``.
@@ -22,13 +22,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import lightning.pytorch as pl
 import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
 from configs.keys import ACTION, NEXT_OBS, OBS, TASK, TIMESTEP, TRAJECTORY
-from lifelong.data import derive_seed
 from lifelong.generative.windows import task_column
 
 
@@ -48,8 +48,8 @@ def transitions(demos: TensorDict) -> TensorDict:
                       batch_size=[idx.numel()])
 
 
-class DynamicsModel(nn.Module):
-    """``s' = s + std_delta * MLP([norm(s), a, task one-hot])``.
+class DynamicsModel(pl.LightningModule):
+    """``s' = s + std_delta * MLP([norm(s), a, task one-hot])``, a LightningModule trained by :func:`train_dynamics`.
 
     Args:
         obs_dim: state size.
@@ -80,11 +80,15 @@ class DynamicsModel(nn.Module):
         self.register_buffer("delta_std", torch.ones(self.obs_dim))
         self.register_buffer("norm_fitted", torch.tensor(False))
         self.register_buffer("steps_trained", torch.tensor(0, dtype=torch.long))
+        self.lr, self.log_every = 1e-3, 50  # set by train_dynamics
+        self.train_logger: Any = None  # set by the training loop
+        self.log_prefix = "dynamics"
+        self.loss_history: list[float] | None = None  # filled by fit()
 
     def fit_normaliser(self, batch: TensorDict, *, force: bool = False) -> None:
         """State mean/std (floored at 1e-2) and delta std (floored at 1e-4); a no-op once fitted unless ``force``.
 
-        :func:`train_side_model` refits it at every bucket of CRIL, on the bucket's real and replayed transitions.
+        :func:`train_dynamics` refits it at every bucket of CRIL, on the bucket's real and replayed transitions.
         """
         if bool(self.norm_fitted) and not force:
             return
@@ -112,14 +116,36 @@ class DynamicsModel(nn.Module):
         pred = self.net(self._inputs(s, a, task_column(batch)))
         return F.mse_loss(pred, (s2 - s) / self.delta_std)
 
+    def training_step(self, batch: TensorDict, batch_idx: int) -> torch.Tensor:
+        loss = self.loss(batch)
+        step = int(self.steps_trained) + 1  # the step being taken (counted after the optimiser step)
+        if self.loss_history is not None:
+            self.loss_history.append(float(loss.detach()))
+        if self.train_logger is not None and step % max(1, int(self.log_every)) == 0:
+            self.train_logger.log_metrics({f"{self.log_prefix}/loss": float(loss.detach()),
+                                           f"{self.log_prefix}/step": float(step)}, step=step)
+        return loss
+
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        super().optimizer_step(*args, **kwargs)
+        self.steps_trained += 1  # before callbacks' on_train_batch_end, where the loop checkpoints
+
+    def configure_optimizers(self):
+        from lifelong.learner import make_adam
+
+        return make_adam(self.net.parameters(), lr=self.lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
+
     def fit(self, data: TensorDict, *, steps: int, batch_size: int = 256, lr: float = 1e-3,
             seed: int = 0) -> list[float]:
-        """Train ``steps`` Adam steps on ``data`` (:func:`train_side_model`: batches drawn from ``(seed, step)``,
-        the normaliser refitted on ``data``); returns the losses."""
-        losses: list[float] = []
-        train_side_model(self, data, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
-                         device=self.obs_mean.device, on_step=lambda step, loss: losses.append(float(loss)))
-        return losses
+        """Train ``steps`` Adam steps on ``data`` (:func:`train_dynamics` without a checkpoint); returns the
+        losses."""
+        self.loss_history = []
+        try:
+            train_dynamics(self, data, steps=steps, batch_size=batch_size, lr=lr, seed=seed,
+                           accelerator=self.obs_mean.device.type)
+            return self.loss_history
+        finally:
+            self.loss_history = None
 
     @torch.no_grad()
     def rollout(
@@ -150,60 +176,30 @@ class DynamicsModel(nn.Module):
                           batch_size=[n, int(steps)])
 
 
-def train_side_model(model: nn.Module, data: TensorDict, *, steps: int, batch_size: int, lr: float, seed: int,
-                     ckpt: Path | None = None, device: torch.device | str = "cpu", save_every: int = 500,
-                     logger: Any = None, log_prefix: str = "dynamics", log_every: int = 50, log_offset: int = 0,
-                     on_step: Callable[[int, torch.Tensor], None] | None = None) -> nn.Module:
-    """The training loop of a side model that is not a LightningModule (CRIL's dynamics model): Adam steps on
-    ``model.loss(batch)``, resumable bit for bit.
+def train_dynamics(model: DynamicsModel, data: TensorDict, *, steps: int, batch_size: int, lr: float, seed: int,
+                   ckpt_dir: str | Path | None = None, accelerator: str = "auto", ckpt_every: int = 500,
+                   logger: Any = None, log_prefix: str = "dynamics", log_every: int = 50) -> DynamicsModel:
+    """Train ``steps`` Adam steps of ``model.loss`` on ``data`` through the side models' one loop
+    (:func:`lifelong.generative.train.fit_steps`).
 
-    Step ``i`` draws its batch (with replacement) from a generator seeded by ``(seed, i)``, never from the global
-    RNG, so a resumed training draws the batches the uninterrupted one would have. With ``ckpt`` the weights,
-    optimiser and step are saved there every ``save_every`` steps and at the end (atomically), and a call that
-    finds it continues from it; without it the loop starts afresh. A model with ``fit_normaliser`` has it refitted
-    on ``data`` when the loop starts at step 0 (a resumed loop keeps the statistics its checkpoint holds). With a
-    ``logger`` (anything with Lightning's ``log_metrics``) ``<log_prefix>/loss`` is logged every ``log_every``
-    steps at step ``log_offset + i``; ``on_step(i, loss)`` is called after every step.
+    Step ``i`` draws ``batch_size`` rows (with replacement) from a generator seeded by ``(seed, i)``. With
+    ``ckpt_dir`` the loop checkpoints there every ``ckpt_every`` steps and a call that finds a checkpoint continues
+    from it. The normaliser is refitted on ``data`` when the loop starts at step 0 (a resumed loop keeps the
+    statistics its checkpoint holds). ``<log_prefix>/loss`` goes to ``logger`` every ``log_every`` steps at the
+    model's total step count.
 
     Returns:
         ``model``, in eval mode.
     """
-    from configs.integrity import read_torch
-    from configs.run import atomic_file
-    from lifelong.learner import make_adam
+    from lifelong.generative.train import RowBatches, fit_steps
 
     n = data.shape[0]
     if n == 0:
-        raise ValueError("the side model has no data to train on")
-    model.to(device)
-    opt = make_adam(model.parameters(), lr=lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=0.0)
-    step = 0
-    if ckpt is not None and Path(ckpt).is_file():
-        state = read_torch(ckpt)
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        step = int(state["step"])
-    data = data.to(device)
-    if hasattr(model, "fit_normaliser") and step == 0:
-        model.fit_normaliser(data, force=True)
-    model.train()
-    rows = min(int(batch_size), n)
-    while step < steps:
-        g = torch.Generator().manual_seed(derive_seed(seed, "dynamics-step", step))
-        loss = model.loss(data[torch.randint(0, n, (rows,), generator=g).to(device)])
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        step += 1
-        if hasattr(model, "steps_trained"):
-            model.steps_trained += 1
-        if on_step is not None:
-            on_step(step, loss.detach())
-        if logger is not None and step % max(1, int(log_every)) == 0:
-            logger.log_metrics({f"{log_prefix}/loss": float(loss.detach()), f"{log_prefix}/step": float(step)},
-                               step=int(log_offset) + step)
-        if ckpt is not None and (step % save_every == 0 or step == steps):
-            with atomic_file(ckpt) as f:
-                torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step}, f)
-    model.eval()
-    return model
+        raise ValueError("the dynamics model has no data to train on")
+    data = data.to("cpu")
+    model.lr, model.log_every = float(lr), int(log_every)
+    return fit_steps(model, lambda start: RowBatches(data, rows=batch_size, seed=seed, start=start, steps=steps,
+                                                     name="dynamics-step"),
+                     steps=steps, ckpt_dir=ckpt_dir, seed=seed, num_samples=n, key="train_dynamics",
+                     accelerator=accelerator, logger=logger, log_prefix=log_prefix, ckpt_every=ckpt_every,
+                     fresh=lambda: model.fit_normaliser(data, force=True))
