@@ -29,6 +29,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from generator_speed import ints, synthetic  # noqa: E402
 
+from configs.keys import OBS, TASK, TIMESTEP  # noqa: E402
 from lifelong.generative import Generator, GeneratorConfig  # noqa: E402
 from lifelong.learner import make_adam  # noqa: E402
 
@@ -36,8 +37,8 @@ from lifelong.learner import make_adam  # noqa: E402
 def build(cfg: GeneratorConfig, data, args, *, compile_: bool = False) -> tuple[Generator, torch.optim.Optimizer]:
     torch.manual_seed(0)
     g = Generator(cfg, obs_dim=39, num_tasks=args.num_tasks, max_timestep=200)
-    g.fit_normaliser(data["observation"])
-    g.update_range(data["observation"])
+    g.fit_normaliser(data[OBS])
+    g.update_range(data[OBS])
     if compile_:
         g.denoiser = torch.compile(g.denoiser)
     opt = make_adam(g.denoiser.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps, weight_decay=0.0)
@@ -80,7 +81,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", message="denoiser width")
     data = synthetic(20_000, 39, args.num_tasks, 200)
-    cond = data[: args.states].select("timestep", "task_id")
+    cond = data[: args.states].select(TIMESTEP, TASK)
     variants = {"torch": ("torch", False), "exp": ("exp", False)}
     if args.compile:
         variants["exp+compile"] = ("exp", True)

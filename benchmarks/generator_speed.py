@@ -24,6 +24,7 @@ import warnings
 import torch
 from tensordict import TensorDict
 
+from configs.keys import OBS, TASK, TIMESTEP
 from lifelong.generative import Generator, GeneratorConfig, train_generator
 from lifelong.learner import make_adam
 
@@ -31,9 +32,9 @@ from lifelong.learner import make_adam
 def synthetic(n: int, obs_dim: int, num_tasks: int, max_timestep: int) -> TensorDict:
     """Meta-World-shaped states (39-d, in [-0.3, 1]) with timesteps and task ids."""
     g = torch.Generator().manual_seed(0)
-    return TensorDict({"observation": torch.rand(n, obs_dim, generator=g) * 1.3 - 0.3,
-                       "timestep": torch.randint(0, max_timestep, (n,), generator=g),
-                       "task_id": torch.randint(0, num_tasks, (n,), generator=g)}, batch_size=[n])
+    return TensorDict({OBS: torch.rand(n, obs_dim, generator=g) * 1.3 - 0.3,
+                       TIMESTEP: torch.randint(0, max_timestep, (n,), generator=g),
+                       TASK: torch.randint(0, num_tasks, (n,), generator=g)}, batch_size=[n])
 
 
 def make(cfg: GeneratorConfig, args) -> Generator:
@@ -61,7 +62,7 @@ def steps_per_second(step, steps: int, warmup: int = 10) -> float:
 def raw_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
     """The same network and diffusion loss in a plain loop (random batches, fused Adam); steps per second."""
     g = make(cfg, args)
-    g.fit_normaliser(data["observation"])
+    g.fit_normaliser(data[OBS])
     opt = make_adam(g.denoiser.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps, weight_decay=0.0)
     n = data.shape[0]
 
@@ -81,7 +82,7 @@ def raw_gan_loop(cfg: GeneratorConfig, data: TensorDict, args) -> float:
     from lifelong.generative.gan import gradient_penalty
 
     g = make(cfg, args)
-    g.fit_normaliser(data["observation"])
+    g.fit_normaliser(data[OBS])
     def adam(params):
         return make_adam(params, lr=cfg.gan_lr, betas=cfg.gan_betas, eps=cfg.eps, weight_decay=0.0)
     opt_g, opt_c = adam(g.gen.parameters()), adam(g.critic.parameters())
@@ -120,9 +121,9 @@ def lightning_path(cfg: GeneratorConfig, data: TensorDict, args) -> float:
 
 def sampling(cfg: GeneratorConfig, data: TensorDict, args) -> float:
     g = make(cfg, args)
-    g.fit_normaliser(data["observation"])
-    g.update_range(data["observation"])
-    cond = data[: args.states].select("timestep", "task_id")
+    g.fit_normaliser(data[OBS])
+    g.update_range(data[OBS])
+    cond = data[: args.states].select(TIMESTEP, TASK)
     g.sample(condition=cond[: min(256, len(cond))], seed=0)
     t0 = time.perf_counter()
     g.sample(condition=cond, seed=0)
