@@ -31,6 +31,10 @@ SELECT_MONITOR = "val/loss_il"
 
 
 
+# Lightning's precision names, and auto (memory.run.resolve_precision)
+PRECISIONS = ("auto", "32-true", "32", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true", "64")
+
+
 @dataclass
 class DataConfig:
     """Demonstrations: how many, from which env settings, and the annotation ablations."""
@@ -88,7 +92,7 @@ class TrainConfig:
     select: str = "last"  # which weights are evaluated: last (the thesis) | val-loss: the epoch with the lowest
                           # held-out imitation loss (val/loss_il), kept as checkpoints/best.ckpt
     accelerator: str = "auto"
-    precision: str = "32-true"
+    precision: str = "32-true"  # a Lightning precision, or auto: bf16-mixed where bfloat16 is native, else 32-true
     threads: int | None = None  # torch threads in the main process; default torch's (one per physical core)
     val_every_n_epochs: int = 1
     log_every_n_steps: int = 10
@@ -147,6 +151,7 @@ class MemoryConfig:
             ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
             ("train.lr_schedule", self.train.lr_schedule in LR_SCHEDULES, f"must be one of {', '.join(LR_SCHEDULES)}"),
             ("train.select", self.train.select in SELECT, f"must be one of {', '.join(SELECT)}"),
+            ("train.precision", str(self.train.precision) in PRECISIONS, f"must be one of {', '.join(PRECISIONS)}"),
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),

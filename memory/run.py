@@ -148,9 +148,11 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     prepare_process(cfg.train.threads)
     started = time.time()
     on_cpu = cfg.train.accelerator == "cpu" or (cfg.train.accelerator == "auto" and not torch.cuda.is_available())
-    if "bf16" in str(cfg.train.precision) and on_cpu and not torch.ops.mkldnn._is_mkldnn_bf16_supported():
+    precision = resolve_precision(cfg.train.precision, on_cpu=on_cpu)
+    if "bf16" in precision and on_cpu and not native_bf16_cpu():
         warnings.warn(f"train.precision={cfg.train.precision!r} on a CPU without native bfloat16 (AVX512-BF16 or "
-                      "AMX): it is emulated and slower than 32-true here; set train.precision=32-true", stacklevel=1)
+                      "AMX): it is emulated and slower than 32-true here; set train.precision=32-true or auto",
+                      stacklevel=1)
     interactive = sys.stderr.isatty() if cfg.train.progress_bar is None else cfg.train.progress_bar
     ds, original, data_info = prepare_data(cfg, progress=interactive)
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
@@ -193,7 +195,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         max_epochs=epochs,
         accelerator=cfg.train.accelerator,
         devices=1,
-        precision=cfg.train.precision,
+        precision=precision,
         check_val_every_n_epoch=cfg.train.val_every_n_epochs,
         log_every_n_steps=cfg.train.log_every_n_steps,
         gradient_clip_val=cfg.train.gradient_clip_val,
@@ -212,7 +214,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     final_val: dict[str, float] = {}
     if val_loader is not None:
         # A Trainer of its own, without loggers: the last epoch's validation row is in metrics.csv already.
-        final = pl.Trainer(accelerator=cfg.train.accelerator, devices=1, precision=cfg.train.precision, logger=False,
+        final = pl.Trainer(accelerator=cfg.train.accelerator, devices=1, precision=precision, logger=False,
                            enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False)
         results = final.validate(module, dataloaders=val_loader, verbose=False)
         final_val = {k: float(v) for k, v in results[0].items()} if results else {}
@@ -240,6 +242,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         "val_loss_memory": final_val.get("val/loss_memory"),
         "epochs": epochs,
         "global_steps": int(trainer.global_step),
+        "precision": precision,
         "selected": selected,
         "settings": {"task": cfg.task, "method": cfg.method, "preset": cfg.preset, "seed": cfg.seed,
                      "lam": cfg.tuner.lam, "annotated_fraction": cfg.data.annotated_fraction,
@@ -253,6 +256,26 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     }
     run_dir.write_metrics(metrics)
     return metrics
+
+
+def native_bf16_cpu() -> bool:
+    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX), where oneDNN runs it faster than float32."""
+    import torch
+
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def resolve_precision(precision: str, *, on_cpu: bool) -> str:
+    """``train.precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where bfloat16 is native (a CUDA device
+    that supports it, a CPU with AVX512-BF16 or AMX) and ``32-true`` elsewhere (emulated bfloat16 is about 10x slower
+    on a CPU, ``benchmarks/cnn_speed.py``); any other value is kept."""
+    if precision != "auto":
+        return precision
+    import torch
+
+    if on_cpu:
+        return "bf16-mixed" if native_bf16_cpu() else "32-true"
+    return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
 
 
 def load_best(module, path: Path) -> dict[str, Any]:

@@ -54,7 +54,7 @@ def test_presets_resolve_to_the_thesis_settings():
     assert (at.model.dropout, at.train.gradient_clip_val) == (0.1, None)
     assert not at.tuner.self_pairs and not small.tuner.self_pairs  # off in every preset (memory/tokens.py)
     mm = [build_config(task="mortar-mayhem", method=m, preset="small") for m in ("attention-tuner", "vanilla")]
-    assert [(c.epochs(), c.train.precision, c.train.select) for c in mm] == [(200, "bf16-mixed", "val-loss")] * 2
+    assert [(c.epochs(), c.train.precision, c.train.select) for c in mm] == [(200, "auto", "val-loss")] * 2
     assert at.train.precision == "32-true"  # the paper preset keeps full precision
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
@@ -80,6 +80,8 @@ def test_presets_resolve_to_the_thesis_settings():
          "config key 'train.select' must be one of last, val-loss, got 'best'"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.select=val-loss", "--set", "data.val_fraction=0"],
          "'data.val_fraction' is 0"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.precision=half"],
+         "config key 'train.precision' must be one of auto, 32-true"),
         (["--method", "vanilla"], "--task and --method are required"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
@@ -168,6 +170,19 @@ def test_cosine_schedule_anneals_the_lr_to_zero_by_the_last_step(env, uninterrup
     constant = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)
     lr = yaml.safe_load((uninterrupted / "config.yaml").read_text())["train"]["lr"]
     assert constant["optimizer_states"][0]["param_groups"][0]["lr"] == lr and not constant["lr_schedulers"]
+
+
+def test_precision_auto_takes_bf16_only_where_it_is_native(monkeypatch):
+    from memory import run as memory_run
+
+    monkeypatch.setattr(memory_run, "native_bf16_cpu", lambda: False)
+    assert memory_run.resolve_precision("auto", on_cpu=True) == "32-true"
+    monkeypatch.setattr(memory_run, "native_bf16_cpu", lambda: True)
+    assert memory_run.resolve_precision("auto", on_cpu=True) == "bf16-mixed"
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    assert memory_run.resolve_precision("auto", on_cpu=False) == "32-true"
+    assert memory_run.resolve_precision("bf16-mixed", on_cpu=True) == "bf16-mixed"  # an explicit choice is kept
+    assert build_config(task="mortar-mayhem", method="vanilla", preset="small").train.precision == "auto"
 
 
 def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
