@@ -1,4 +1,5 @@
-# Under an hour per run on 2 CPU cores, keeping the thesis' effect on Hallway.
+# Under an hour per run on 2 CPU cores (Mystery Path and Searing Spotlights: up to 3), keeping the thesis' effect
+# on Hallway.
 # Calibration: docs/results/notes.md#preset-calibration-notes
 model:
   d_model: 128
@@ -24,17 +25,18 @@ per_task:
   counting:
     data: {n: 4000, env_kwargs: {length: 5, test_room_prob: 0.3, empty_tile_prob: 0.1}}
     train: {epochs: 40}       # 2,400 steps (the thesis' models do not solve Counting either)
-  # Memory Gym: 42x42 frames, Mortar Mayhem with 8 to 10 commands, smaller budgets.
+  # Memory Gym: Mortar Mayhem at 42x42 with 8 to 10 commands; Mystery Path and Searing Spotlights at the thesis'
+  # 84x84 (localisation tasks: docs/results/memory-fidelity.md), up to 3 hours of 2 cores each.
   # Calibration: docs/results/notes.md#preset-calibration-notes
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
     train: {epochs: 200, precision: auto, select: val-loss}  # auto: bf16 where native; val-loss: final weights can sit in a loss spike
     eval: {wave: 16}
   mystery-path:
-    data: {n: 4000, env_kwargs: {frame_size: 42}}
-    train: {epochs: 30}
+    data: {n: 4000, env_kwargs: {frame_size: 84}}
+    train: {epochs: 50}       # 3,100 steps (the thesis: 18,750)
     eval: {wave: 16}
   searing-spotlights:
-    data: {n: 10000, env_kwargs: {frame_size: 42}}
-    train: {epochs: 10}
+    data: {n: 10000, env_kwargs: {frame_size: 84}}
+    train: {epochs: 20}       # 3,000 steps (the thesis: about 75,000)
     eval: {wave: 16}
