@@ -16,6 +16,7 @@ Usage::
 
     python benchmarks/localisation_probe.py                     # 600 steps of 64, both tasks, both sizes
     python benchmarks/localisation_probe.py --steps 200 --tasks mystery-path
+    python benchmarks/localisation_probe.py --tasks searing-spotlights --coin cell --lr 1e-3
 """
 
 from __future__ import annotations
@@ -110,7 +111,8 @@ def main() -> None:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=600, help="training steps per probe (default 600)")
     p.add_argument("--batch", type=int, default=64, help="frames per step (default 64)")
-    p.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default 1e-3)")
+    p.add_argument("--lr", type=float, default=3e-4,
+                   help="Adam learning rate (default 3e-4; at 1e-3 the coin-position regression settles on the mean)")
     p.add_argument("--d-model", type=int, default=128,
                    help="the encoder's output width (default 128, the small preset's)")
     p.add_argument("--frozen", action="store_true", help="train the readout only, on a randomly initialised encoder")
@@ -119,6 +121,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=120, help="Mystery Path expert episodes (default 120)")
     p.add_argument("--frames", type=int, default=3000, help="Searing Spotlights first frames (default 3000)")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default 2)")
+    p.add_argument("--coin", choices=("position", "cell"), default="position",
+                   help="Searing Spotlights readout: the coin's position (regression, default) or its cell of a 6x6 "
+                        "grid of 14-pixel cells (classification)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
@@ -140,10 +145,18 @@ def main() -> None:
         else:
             frames, labels = coin_frames(args.frames, 20_000 + args.seed)
             test = np.arange(len(frames)) >= int(len(frames) * 0.8)
-            chance = float(np.linalg.norm(labels[test] - labels[~test].mean(0), axis=1).mean())
-            print(f"searing-spotlights coin on o_0: {int((~test).sum())} train / {int(test.sum())} test frames, "
-                  f"guessing the mean: {chance:.1f} px")
-            kind = "regress"
+            if args.coin == "cell":
+                cell = np.clip(labels // 14, 0, 5).astype(np.int64)
+                labels = cell[:, 1] * 6 + cell[:, 0]
+                majority = np.bincount(labels[~test]).argmax()
+                print(f"searing-spotlights coin cell on o_0 (6x6): {int((~test).sum())} train / {int(test.sum())} "
+                      f"test frames, majority cell {float((labels[test] == majority).mean()):.1%}")
+                kind = "class"
+            else:
+                chance = float(np.linalg.norm(labels[test] - labels[~test].mean(0), axis=1).mean())
+                print(f"searing-spotlights coin on o_0: {int((~test).sum())} train / {int(test.sum())} test frames, "
+                      f"guessing the mean: {chance:.1f} px")
+                kind = "regress"
         for size in sizes:
             x = np.stack([shrink(f, size) for f in frames])
             score, per_step = fit(x[~test], labels[~test], x[test], labels[test], kind=kind, args=args)
