@@ -10,11 +10,8 @@ import lightning.pytorch as pl
 import numpy as np
 import torch
 
+from configs.errors import NonFiniteLossError  # noqa: F401 - raised here, and imported from here by callers
 from configs.kernel import epoch_seed
-
-
-class NonFiniteLossError(RuntimeError):
-    """The training loss became NaN or infinite."""
 
 
 class EpochSeed(pl.Callback):

@@ -13,6 +13,10 @@ class ConfigError(UsageError):
     """A malformed config: an unknown key, a wrong type, an unreadable file. The message names the key."""
 
 
+class NonFiniteLossError(RuntimeError):
+    """The training loss became NaN or infinite (raised by ``callbacks.guards.NaNGuard``). The front doors exit 1."""
+
+
 def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
     """Return ``value`` if it is one of ``accepted``, else raise :class:`UsageError` listing the accepted names.
 

@@ -21,11 +21,12 @@ runs, never what it computes.
 
 from __future__ import annotations
 
+import os
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from configs.errors import UsageError
+from configs.errors import NonFiniteLossError, UsageError
 from configs.integrity import DamagedFileError
 from configs.run import RunFolder, make_loggers, quiet_library_notices
 
@@ -142,7 +143,8 @@ def _saved_config(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def run_command(prog: str, body: Callable[[], int | None],
-                explain: Callable[[DamagedFileError], str] | None = None) -> int:
+                explain: Callable[[DamagedFileError], str] | None = None,
+                interrupted: str = "interrupted; continue with --resume RUN_DIR") -> int:
     """Run a front door's ``body`` under the exit-code policy of the module docstring (library notices quietened
     first).
 
@@ -150,12 +152,12 @@ def run_command(prog: str, body: Callable[[], int | None],
         prog: the command's name, the prefix of its error lines (``lifelong.fit``).
         body: does the work; returns an exit code or None (0).
         explain: turns a damaged-file error into the line to print (what ``--resume`` would do about it).
+        interrupted: the line printed on Ctrl-C (how to go on).
     """
-    from callbacks.guards import NonFiniteLossError
-
     quiet_library_notices()
     try:
         code = body()
+        sys.stdout.flush()  # a closed pipe shows here, inside the policy, not in the interpreter's exit
     except DamagedFileError as err:
         print(f"{prog}: error: {explain(err) if explain is not None else err}", file=sys.stderr)
         return EXIT_USAGE
@@ -166,8 +168,12 @@ def run_command(prog: str, body: Callable[[], int | None],
         print(f"{prog}: error: {err}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted; continue with --resume RUN_DIR", file=sys.stderr)
+        print(f"\n{prog}: {interrupted}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader of the output went away (`| head`): stop quietly, as other tools do
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_OK
     return EXIT_OK if code is None else int(code)
 
 

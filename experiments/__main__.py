@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import UsageError
+from configs.kernel import run_command
 from experiments.state import STATES, run_dir, state_of
 from experiments.table import PRESETS, Table, load_table, parse_only, table_names
 
@@ -216,19 +217,15 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
+    def body() -> int:
         args = parse_args(argv)
         if args.command == "list":
             return cmd_list()
         if args.preset not in PRESETS:
             raise UsageError(f"--preset {args.preset!r} (accepted: {', '.join(PRESETS)})")
         return {"run": cmd_run, "status": cmd_status, "report": cmd_report, "record": cmd_record}[args.command](args)
-    except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("\n[experiments] stopped; run the same command again to go on", file=sys.stderr)
-        return 130
+
+    return run_command("experiments", body, interrupted="stopped; run the same command again to go on")
 
 
 if __name__ == "__main__":

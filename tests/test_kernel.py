@@ -102,3 +102,15 @@ def test_front_doors_are_shells_over_libraries_with_no_circle():
     assert "lifelong.reference" not in _imports(doors["lifelong.fit"])
     for path in doors.values():  # thin: argument parsing and hand-over only
         assert len(path.read_text().splitlines()) < 260, path
+
+
+def test_a_closed_output_pipe_ends_a_command_quietly():
+    import os
+
+    # `python -m experiments list | head -1`: the reader goes away before the command has written everything
+    r, w = os.pipe()
+    os.close(r)
+    proc = subprocess.run([sys.executable, "-m", "experiments", "list"], stdout=w, stderr=subprocess.PIPE, text=True,
+                          cwd=Path(__file__).resolve().parents[1])
+    os.close(w)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
