@@ -47,11 +47,13 @@ def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float |
     if chapter == "memory":
         if name == "success":
             v = metrics.get("success_rate")
-        elif name == "success_final":
-            v = (metrics.get("final") or {}).get("success_rate", metrics.get("success_rate")
-                                                 if not metrics.get("selected") else None)
-        elif name == "success_selected":
-            v = metrics.get("success_rate") if metrics.get("selected") else None
+        elif name == "success_final":  # the final weights (the thesis' protocol): evaluated beside the selected
+            selected_by = (metrics.get("selected") or {}).get("by", "last")
+            v = metrics.get("success_rate") if selected_by == "last" else (metrics.get("final") or {}).get(
+                "success_rate")
+        elif name == "success_selected":  # weights chosen by held-out loss, where the preset selects them
+            selected_by = (metrics.get("selected") or {}).get("by", "last")
+            v = metrics.get("success_rate") if selected_by != "last" else None
         else:
             v = metrics.get(name)
     else:
@@ -219,7 +221,9 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "failed"
     if "running" in states:
         return "running"
-    return "not run" if metric not in ("forward_transfer",) or states != {"done"} else "n/a"
+    if states == {"done"}:  # finished runs without this value: forward transfer without references, or the
+        return "n/a" if metric == "forward_transfer" else "not measured"  # final weights of runs that kept none
+    return "not run"
 
 
 def _p(p: float | None) -> str:

@@ -32,6 +32,9 @@ THREADS_KEY = {"lifelong": "trainer.threads", "memory": "train.threads"}
 GENERATIVE = ("tdgr", "dgr", "cril")
 
 
+# The thesis' number a metric is compared with: it evaluated the final weights, so "success_final" is its "success".
+THESIS_METRIC = {"success_final": "success"}
+
 @dataclass(frozen=True)
 class Axis:
     """One axis of a table: how its value reaches the command line, and when it does not matter.
@@ -287,6 +290,7 @@ class Table:
         The most specific entry whose every axis value matches wins (an entry without an axis matches any value).
         """
         best, best_n = None, -1
+        metric = THESIS_METRIC.get(metric, metric)
         for entry in self.thesis:
             keys = [k for k in entry if k in self.axis_specs]
             if all(_text(entry[k]) == _text(axes.get(k, self.axis_specs[k].default)) for k in keys):

@@ -206,7 +206,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
                 ckpt_path=str(ckpt) if ckpt is not None else None)
     train_seconds = time.time() - train_started
     selected = {"by": cfg.train.select, "step": int(trainer.global_step)}
+    last_weights = None
     if cfg.train.select == "val-loss":
+        # the thesis' protocol evaluates the final weights: they are evaluated too, beside the selected ones
+        last_weights = {k: v.detach().cpu().clone() for k, v in module.model.state_dict().items()}
         selected.update(load_best(module, run_dir.checkpoints / "best.ckpt"))
     # Final numbers are recomputed from the evaluated weights (the last, or best.ckpt's), so they are the same
     # whether or not the run was resumed.
@@ -223,6 +226,12 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     result = evaluate(spec, model.state_dict(), task=cfg.task, env_kwargs=cfg.data.env_kwargs,
                       seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers, wave=cfg.eval.wave,
                       progress=interactive, model=model, budget=cache_budget(cfg))
+    final = None
+    if last_weights is not None:
+        result_last = evaluate(spec, last_weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs,
+                               seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers,
+                               wave=cfg.eval.wave, progress=interactive, budget=cache_budget(cfg))
+        final = {"success_rate": result_last["success_rate"], "eval": result_last, "step": int(trainer.global_step)}
     eval_seconds = time.time() - eval_started
     plot_path = curves_path = None
     if cfg.plots:
@@ -244,6 +253,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         "global_steps": int(trainer.global_step),
         "precision": precision,
         "selected": selected,
+        "final": final,  # train.select=val-loss: the final weights' evaluation on the same trials
         "settings": {"task": cfg.task, "method": cfg.method, "preset": cfg.preset, "seed": cfg.seed,
                      "lam": cfg.tuner.lam, "annotated_fraction": cfg.data.annotated_fraction,
                      "annotation_noise": cfg.data.annotation_noise, "env_kwargs": cfg.data.env_kwargs,

@@ -275,3 +275,20 @@ def test_a_two_node_ray_cluster_runs_a_table(tmp_path, lifelong_cache):
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_memory_success_is_read_from_the_final_and_the_selected_weights():
+    from experiments.report import metric_value
+
+    last = {"success_rate": 0.7, "selected": {"by": "last", "step": 100}}
+    chosen = {"success_rate": 0.9, "selected": {"by": "val-loss", "step": 40},
+              "final": {"success_rate": 0.6, "step": 100}}
+    older = {"success_rate": 0.9, "selected": {"by": "val-loss", "step": 40}}  # a record without the final weights
+    assert (metric_value("memory", last, "success_final"), metric_value("memory", last, "success_selected")) \
+        == (0.7, None)
+    assert (metric_value("memory", chosen, "success_final"), metric_value("memory", chosen, "success_selected")) \
+        == (0.6, 0.9)
+    assert metric_value("memory", older, "success_final") is None
+    table = load_table("memory-gym")
+    assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_final") == [97.3, 0.7]
+    assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_selected") is None

@@ -203,7 +203,7 @@ def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, 
     run = tmp_path / "best"
     out = _fit(["--task", "hallway", "--method", "vanilla", "--preset", "smoke", "--run-dir", str(run),
                 "--set", "train.epochs=5", "--set", "train.lr=3e-2", "--set", "train.select=val-loss",
-                "--set", "eval.trials=0", *FAST], env)
+                "--set", "eval.trials=4", *FAST], env)
     assert out.returncode == 0, out.stderr[-3000:]
     rows = [r for f in run.glob("logs/*/metrics.csv") for r in csv.DictReader(f.open()) if r.get("val/loss_il")]
     losses = {int(r["step"]): float(r["val/loss_il"]) for r in rows}
@@ -216,6 +216,8 @@ def test_select_val_loss_evaluates_the_epoch_with_the_lowest_held_out_loss(env, 
     assert best["global_step"] == best_step + 1
     # lr 3e-2 makes the held-out loss rise again in the last epoch here, so the selected weights are not the last
     assert best_step + 1 < m["global_steps"] and m["val_loss_il"] != pytest.approx(losses[max(losses)], rel=1e-6)
+    # the final weights (the thesis' protocol) are evaluated too, on the same trials
+    assert m["final"]["step"] == m["global_steps"] and m["final"]["eval"]["trials"] == m["eval"]["trials"] == 4
 
 
 def test_resume_refuses_other_settings(tmp_path, capsys):

@@ -5,7 +5,7 @@ title: "Memory Gym (thesis Table 3.1: success rate, vanilla Transformer against 
 axes:
   task: [mortar-mayhem, mystery-path, searing-spotlights]
   method: [vanilla, attention-tuner]
-metrics: [success]
+metrics: [success_final, success_selected]  # final weights (the thesis' protocol), and those chosen by held-out loss
 reference: {method: vanilla}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 thesis:
