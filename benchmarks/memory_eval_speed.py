@@ -11,7 +11,10 @@ policy is a one-layer, 16-wide Transformer with random weights, so that what is 
   estimate (``callbacks.memory_eval.RolloutSuccess``) runs it;
 - and once, in-process cold: the same with envs started for the call.
 
-It prints env steps per second of each and the ratio of the workers' to W raw envs (1.0: perfect scaling).
+It prints env steps per second of each and the ratio of the workers' to W raw envs (1.0: perfect scaling), and for
+the worker paths how many of the machine's cores were busy during the call (from ``/proc/stat``, so run it on an
+otherwise idle machine): one worker whose env processes already keep more than one core busy cannot be doubled by
+a second worker on two cores.
 
 Usage::
 
@@ -53,6 +56,17 @@ def raw_steps_per_second(task: str, env_kwargs: dict, steps: int) -> float:
         env.close()
 
 
+def busy_seconds() -> float:
+    """CPU seconds all cores of the machine have been busy so far (Linux ``/proc/stat``; 0 elsewhere)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except OSError:
+        return 0.0
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 epilog=__doc__.split("\n\n", 1)[1],
@@ -80,19 +94,27 @@ def main() -> None:
     seeds = eval_seeds(1, args.trials)
     keeps_envs = "envs" in inspect.signature(evaluate).parameters
 
+    cores: dict[int, float] = {}  # workers -> cores busy (the whole machine's) during its best call
+
     def pooled(workers: int, envs: list | None = None) -> float:
         kw = {"envs": envs} if envs is not None else {}
-        start = time.perf_counter()
+        start, busy = time.perf_counter(), busy_seconds()
         r = evaluate(spec, state, task=args.task, env_kwargs=env_kwargs, seeds=seeds, workers=workers,
                      wave=args.wave, model=model, **kw)
-        return r["mean_steps"] * r["trials"] / (time.perf_counter() - start)
+        wall = time.perf_counter() - start
+        rate = r["mean_steps"] * r["trials"] / wall
+        if rate >= best.get(("rate", workers), 0.0):
+            best[("rate", workers)] = rate
+            cores[workers] = (busy_seconds() - busy) / wall
+        return rate
 
     load = os.getloadavg()[0]
+    best: dict = {"raw": 0.0, "workers": 0.0, "one worker": 0.0, "warm": 0.0}
     cold = pooled(0)
     kept: list = []
     if keeps_envs:
         pooled(0, kept)  # starts the envs it keeps
-    best = {"raw": 0.0, "workers": 0.0, "one worker": 0.0, "warm": 0.0}
+    best.update({("rate", 0): 0.0})  # the warm in-process calls are compared among themselves
     try:
         for _ in range(args.rounds):
             best["raw"] = max(best["raw"], raw_steps_per_second(args.task, env_kwargs, args.raw_steps))
@@ -107,11 +129,12 @@ def main() -> None:
           f"load average {load:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
     print(f"  raw env alone               {best['raw']:8.0f} steps/s")
     print(f"  evaluate, {args.workers} workers          {best['workers']:8.0f} steps/s   "
-          f"ratio to {args.workers} raw envs {best['workers'] / (args.workers * best['raw']):.2f}")
+          f"ratio to {args.workers} raw envs {best['workers'] / (args.workers * best['raw']):.2f}   "
+          f"{cores.get(args.workers, 0.0):.2f} cores busy")
     if args.workers > 1:
         print(f"  evaluate, 1 worker              {best['one worker']:8.0f} steps/s   ratio of {args.workers} "
               f"workers to {args.workers} x 1 worker {best['workers'] / (args.workers * best['one worker']):.2f} "
-              "(the scaling with the cores, the policy's cost included)")
+              f"(the scaling with the cores, the policy's cost included)   {cores.get(1, 0.0):.2f} cores busy")
     if keeps_envs:
         print(f"  evaluate in-process, warm   {best['warm']:8.0f} steps/s   ratio to 1 raw env "
               f"{best['warm'] / best['raw']:.2f}")
