@@ -7,7 +7,7 @@ times and the best of each kept:
 - ``float32 NCHW``: the frames made contiguous channels-first before the first convolution;
 - ``float32 channels_last``: the frames and the convolution weights in channels-last order;
 - ``bf16 autocast``, ``bf16 autocast channels_last``: the same under ``torch.autocast(bfloat16)``
-  (``train.precision: bf16-mixed``);
+  (``trainer.precision: bf16-mixed``);
 - ``compiled`` (with ``--compile``): ``torch.compile`` of the ``float32`` variant (its compile time is printed).
 
 It prints microseconds per frame (forward + backward, gradients of the weights as in training) and each variant's

@@ -47,7 +47,7 @@ def chapter_command(chapter: str, args: argparse.Namespace) -> list[str]:
                 "--seed", str(args.run_seed), "--set", "trainer.progress_bar=false"]
     return ["-m", "memory.fit", "--task", "hallway", "--method", "attention-tuner", "--preset", "smoke",
             "--seed", str(args.run_seed), "--set", f"train.epochs={args.memory_epochs}",
-            "--set", "train.progress_bar=false", "--set", "data.workers=0"]
+            "--set", "trainer.progress_bar=false", "--set", "data.workers=0"]
 
 
 def prepare_data(chapter: str, args: argparse.Namespace) -> None:

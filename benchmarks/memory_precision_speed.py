@@ -4,7 +4,7 @@ The model is the Mortar Mayhem ``small`` one (Nature CNN on 42x42 frames, d_mode
 trained on a batch of ``--batch`` episodes of ``--steps`` steps (random frames and actions: the cost does not
 depend on the pixels). Each repeat times a forward and backward pass of the whole model, of the CNN alone (on the
 batch's frames) and of the Transformer layers alone, first in float32, then under ``torch.autocast(bfloat16)``,
-which is what ``train.precision: bf16-mixed`` does. It reports the best of ``--repeats`` for each and the ratio
+which is what ``trainer.precision: bf16-mixed`` does. It reports the best of ``--repeats`` for each and the ratio
 32-bit / bf16 (above 1: bf16 is faster). bf16 pays off only where the CPU has native bfloat16 (AVX512-BF16 or
 AMX); elsewhere it is emulated and slower.
 

@@ -45,7 +45,7 @@ def check_resume_overrides(overrides: Sequence[str], accepted: Iterable[str]) ->
         UsageError: naming the key and the accepted ones.
 
     Examples:
-        >>> check_resume_overrides(["train.threads=1"], ["train.threads"])
+        >>> check_resume_overrides(["trainer.threads=1"], ["trainer.threads"])
     """
     accepted = sorted(accepted)
     for item in overrides:

@@ -14,7 +14,7 @@ library functions; what they have in common lives here, once:
   before or while running with one line that says what to do; 1 a run that stopped on a non-finite loss;
   130 interrupted (Ctrl-C; the run resumes from its last checkpoint).
 
-The resume key set is the same for both chapters (:func:`resume_keys`, checked by
+The resume key set is the same for both chapters (:data:`RESUME_KEYS`, checked by
 :func:`configs.errors.check_resume_overrides`): what may change across a ``--resume`` is where and how fast a run
 runs, never what it computes.
 """
@@ -33,16 +33,10 @@ from configs.run import RunFolder, make_loggers, quiet_library_notices
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
-def resume_keys(section: str) -> frozenset[str]:
-    """The keys a resumed run may change with ``--set``, for a chapter whose hardware keys live in ``section``
-    (lifelong: ``trainer``, memory: ``train``): the accelerator, threads, progress bar and worker counts.
-
-    Examples:
-        >>> sorted(resume_keys("trainer"))[:2]
-        ['data.workers', 'eval.workers']
-    """
-    return frozenset({f"{section}.accelerator", f"{section}.threads", f"{section}.progress_bar", "eval.workers",
-                      "data.workers"})
+# The keys a resumed run may change with --set, the same in both chapters: where and how fast it runs (the
+# accelerator, threads, progress bar and worker counts), never what it computes.
+RESUME_KEYS = frozenset({"trainer.accelerator", "trainer.threads", "trainer.progress_bar", "eval.workers",
+                         "data.workers"})
 
 
 def derive_seed(*parts: int | str) -> int:

@@ -28,7 +28,7 @@ TABLE_ROOT = CONFIG_ROOT / "experiments"
 PRESETS = ("smoke", "small", "paper")
 CHAPTERS = {"lifelong": "lifelong.fit", "memory": "memory.fit"}
 # The config key a run's CPU threads are set by: a hardware key, allowed on --resume.
-THREADS_KEY = {"lifelong": "trainer.threads", "memory": "train.threads"}
+THREADS_KEY = {"lifelong": "trainer.threads", "memory": "trainer.threads"}
 GENERATIVE = ("tdgr", "dgr", "cril")
 
 

@@ -39,7 +39,7 @@ from configs import (
     to_dict,
     write_json_atomic,
 )
-from configs.kernel import derive_seed, make_trainer, prepare_process, resume_keys
+from configs.kernel import RESUME_KEYS, derive_seed, make_trainer, prepare_process
 from configs.keys import OBS
 from envs import cache_root
 from lifelong.config import LifelongConfig, load_config
@@ -346,7 +346,6 @@ def natural_key(path: Path) -> list[Any]:
 
 
 # Keys a resumed run may change with --set: where and how fast it runs, never what it computes.
-RESUME_KEYS = resume_keys("trainer")
 
 
 def describe_resume_point(ckpt: Mapping[str, Any]) -> str:

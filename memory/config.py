@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from configs import CONFIG_ROOT, check_choice, check_resume_overrides, compose, load_yaml
 from configs.errors import ConfigError
-from configs.kernel import resume_keys
+from configs.kernel import RESUME_KEYS
 from configs.run import check_loggers
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
@@ -91,12 +91,18 @@ class TrainConfig:
     lr_schedule: str = "constant"  # constant (the thesis) | cosine: annealed to 0 over the run's steps, per step
     select: str = "last"  # which weights are evaluated: last (the thesis) | val-loss: the epoch with the lowest
                           # held-out imitation loss (val/loss_il), kept as checkpoints/best.ckpt
-    accelerator: str = "auto"
-    precision: str = "32-true"  # a Lightning precision, or auto: bf16-mixed where bfloat16 is native, else 32-true
-    threads: int | None = None  # torch threads in the main process; default torch's (one per physical core)
     val_every_n_epochs: int = 1
     log_every_n_steps: int = 10
     gradient_clip_val: float | None = None  # clip the gradient norm (None: off, as in the thesis)
+
+
+@dataclass
+class TrainerConfig:
+    """Where and how the Trainer runs, named as in the lifelong chapter's ``trainer`` section (one device)."""
+
+    accelerator: str = "auto"
+    precision: str = "32-true"  # a Lightning precision, or auto: bf16-mixed where bfloat16 is native, else 32-true
+    threads: int | None = None  # torch threads in the main process; default torch's (one per physical core)
     progress_bar: bool | None = None  # default: when stderr is a terminal
     loggers: list[str] | None = None  # csv, tensorboard, wandb, mlflow; None: csv, and tensorboard when installed
 
@@ -129,6 +135,7 @@ class MemoryConfig:
     tuner: TunerConfig = field(default_factory=TunerConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
     plots: bool = True
 
     def epochs(self) -> int:
@@ -151,7 +158,8 @@ class MemoryConfig:
             ("train.betas", len(self.train.betas) == 2, "must hold two numbers"),
             ("train.lr_schedule", self.train.lr_schedule in LR_SCHEDULES, f"must be one of {', '.join(LR_SCHEDULES)}"),
             ("train.select", self.train.select in SELECT, f"must be one of {', '.join(SELECT)}"),
-            ("train.precision", str(self.train.precision) in PRECISIONS, f"must be one of {', '.join(PRECISIONS)}"),
+            ("trainer.precision", str(self.trainer.precision) in PRECISIONS,
+             f"must be one of {', '.join(PRECISIONS)}"),
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
@@ -167,9 +175,9 @@ class MemoryConfig:
             raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is "
                               f"{self.model.n_heads}")
         try:
-            check_loggers(self.train.loggers)
+            check_loggers(self.trainer.loggers)
         except ConfigError as err:
-            raise ConfigError(f"config key 'train.loggers': {err}") from None
+            raise ConfigError(f"config key 'trainer.loggers': {err}") from None
         try:  # the policy keys are checked with or without a budget
             cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
         except ValueError as err:
@@ -214,8 +222,30 @@ def accepted_tasks() -> list[str]:
     return [t for t in _names("tasks") if t in TASKS]
 
 
-# Keys a resumed run may change: where and how fast it runs, never what it computes.
-RESUME_KEYS = resume_keys("train")
+# Keys that moved from `train` to `trainer` (the lifelong chapter's name): configs saved before read the same.
+MOVED_TO_TRAINER = ("accelerator", "precision", "threads", "progress_bar", "loggers")
+
+
+def _migrated(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved config with the hardware keys of an older ``train`` section moved to ``trainer``."""
+    train = saved.get("train")
+    if not isinstance(train, dict) or not any(k in train for k in MOVED_TO_TRAINER):
+        return saved
+    train = dict(train)
+    trainer = dict(saved.get("trainer") or {})
+    for key in MOVED_TO_TRAINER:
+        if key in train:
+            trainer.setdefault(key, train.pop(key))
+    return {**saved, "train": train, "trainer": trainer}
+
+
+def _moved_hint(overrides: list[str] | tuple[str, ...]) -> None:
+    """Refuse ``--set train.threads=...`` and the like with where the key is now."""
+    for item in overrides:
+        key = item.partition("=")[0].strip()
+        if key.startswith("train.") and key.split(".", 1)[1] in MOVED_TO_TRAINER:
+            raise ConfigError(f"unknown config key {key!r}: it is 'trainer.{key.split('.', 1)[1]}' (the Trainer's "
+                              "settings are under trainer., as in the lifelong chapter)")
 
 
 def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), *,
@@ -226,9 +256,10 @@ def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] 
         UsageError: an override of any other key (naming it and the accepted ones).
         ConfigError: a malformed saved config or override value, naming the key.
     """
+    _moved_hint(overrides)
     check_resume_overrides(overrides, RESUME_KEYS)
-    extra = {"train": {"accelerator": accelerator}} if accelerator is not None else {}
-    cfg = compose(MemoryConfig, [saved, extra], overrides=list(overrides))
+    extra = {"trainer": {"accelerator": accelerator}} if accelerator is not None else {}
+    cfg = compose(MemoryConfig, [_migrated(saved), extra], overrides=list(overrides))
     cfg.validate()
     return cfg
 
@@ -251,6 +282,7 @@ def build_config(
     check_choice(task, accepted_tasks(), what="task")
     check_choice(method, _names("methods"), what="method")
     check_choice(preset, _names("presets"), what="preset")
+    _moved_hint(overrides)
     preset_layer = load_yaml(MEMORY_CONFIGS / "presets" / f"{preset}.yaml")
     per_task = preset_layer.pop("per_task", {}) or {}
     if not isinstance(per_task, dict):

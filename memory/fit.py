@@ -34,7 +34,7 @@ examples:
   python -m memory.fit --task hallway --method attention-tuner --preset small --annotated-fraction 0.01
   python -m memory.fit --task hallway --method attention-tuner --preset paper --annotation-noise 1.0 --accelerator gpu
   python -m memory.fit --task counting --method attention-tuner --preset small --set train.lr=3e-4 --set data.n=2000
-  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --set train.threads=2
+  python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --set trainer.threads=2
   python -m memory.fit --resume runs/hallway-attention-tuner-small-1-20250101-120000 --from-previous
 
 exit codes: 0 done, 1 the run stopped on a non-finite loss, 2 bad usage (unknown name, malformed config: the
@@ -64,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
                    help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue a killed run from its last checkpoint, with its saved config (only --accelerator "
-                        "and hardware --set keys may change: train.threads, eval.workers, ...)")
+                        "and hardware --set keys may change: trainer.threads, eval.workers, ...)")
     p.add_argument("--from-previous", action="store_true",
                    help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a "
                         "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier checkpoint "
@@ -107,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             if args.annotation_noise is not None:
                 extra.setdefault("data", {})["annotation_noise"] = args.annotation_noise
             if args.accelerator is not None:
-                extra.setdefault("train", {})["accelerator"] = args.accelerator
+                extra.setdefault("trainer", {})["accelerator"] = args.accelerator
             cfg = build_config(task=args.task, method=args.method, preset=args.preset or DEFAULT_PRESET,
                                seed=1 if args.seed is None else args.seed, overrides=args.overrides, extra=extra)
             run_dir = RunFolder.create(args.run_dir, prefix=f"{cfg.task}-{cfg.method}-{cfg.preset}-{cfg.seed}")

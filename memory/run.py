@@ -145,15 +145,15 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     from memory.module import MemoryImitation
     from memory.rollout import eval_seeds, evaluate
 
-    prepare_process(cfg.train.threads)
+    prepare_process(cfg.trainer.threads)
     started = time.time()
-    on_cpu = cfg.train.accelerator == "cpu" or (cfg.train.accelerator == "auto" and not torch.cuda.is_available())
-    precision = resolve_precision(cfg.train.precision, on_cpu=on_cpu)
+    on_cpu = cfg.trainer.accelerator == "cpu" or (cfg.trainer.accelerator == "auto" and not torch.cuda.is_available())
+    precision = resolve_precision(cfg.trainer.precision, on_cpu=on_cpu)
     if "bf16" in precision and on_cpu and not native_bf16_cpu():
-        warnings.warn(f"train.precision={cfg.train.precision!r} on a CPU without native bfloat16 (AVX512-BF16 or "
-                      "AMX): it is emulated and slower than 32-true here; set train.precision=32-true or auto",
+        warnings.warn(f"trainer.precision={cfg.trainer.precision!r} on a CPU without native bfloat16 (AVX512-BF16 "
+                      "or AMX): it is emulated and slower than 32-true here; set trainer.precision=32-true or auto",
                       stacklevel=1)
-    interactive = sys.stderr.isatty() if cfg.train.progress_bar is None else cfg.train.progress_bar
+    interactive = sys.stderr.isatty() if cfg.trainer.progress_bar is None else cfg.trainer.progress_bar
     ds, original, data_info = prepare_data(cfg, progress=interactive)
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
     max_steps = cfg.model.max_steps or max(_env_max_steps(cfg), ds.max_length)
@@ -187,13 +187,13 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
         run_dir,
         seed=cfg.seed,
         config=to_dict(cfg),
-        loggers=cfg.train.loggers,
+        loggers=cfg.trainer.loggers,
         callbacks=callbacks,
         checkpoints=[best_checkpoint_callback(run_dir.checkpoints, SELECT_MONITOR)] if cfg.train.select == "val-loss"
         else [],
         progress=interactive,
         max_epochs=epochs,
-        accelerator=cfg.train.accelerator,
+        accelerator=cfg.trainer.accelerator,
         devices=1,
         precision=precision,
         check_val_every_n_epoch=cfg.train.val_every_n_epochs,
@@ -217,7 +217,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     final_val: dict[str, float] = {}
     if val_loader is not None:
         # A Trainer of its own, without loggers: the last epoch's validation row is in metrics.csv already.
-        final = pl.Trainer(accelerator=cfg.train.accelerator, devices=1, precision=precision, logger=False,
+        final = pl.Trainer(accelerator=cfg.trainer.accelerator, devices=1, precision=precision, logger=False,
                            enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False)
         results = final.validate(module, dataloaders=val_loader, verbose=False)
         final_val = {k: float(v) for k, v in results[0].items()} if results else {}
@@ -276,7 +276,7 @@ def native_bf16_cpu() -> bool:
 
 
 def resolve_precision(precision: str, *, on_cpu: bool) -> str:
-    """``train.precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where bfloat16 is native (a CUDA device
+    """``trainer.precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where bfloat16 is native (a CUDA device
     that supports it, a CPU with AVX512-BF16 or AMX) and ``32-true`` elsewhere (emulated bfloat16 is about 10x slower
     on a CPU, ``benchmarks/cnn_speed.py``); any other value is kept."""
     if precision != "auto":

@@ -20,7 +20,6 @@ from configs.kernel import (
     EXIT_USAGE,
     derive_seed,
     epoch_seed,
-    resume_keys,
     run_command,
 )
 
@@ -74,10 +73,7 @@ def test_both_chapters_accept_the_same_hardware_keys_on_resume():
     from lifelong.run import RESUME_KEYS as LIFELONG
     from memory.config import RESUME_KEYS as MEMORY
 
-    def strip(keys, section):
-        return {k.replace(f"{section}.", "HW.") for k in keys}
-
-    assert strip(LIFELONG, "trainer") == strip(MEMORY, "train") == strip(resume_keys("x"), "x")
+    assert LIFELONG is MEMORY and "trainer.threads" in MEMORY  # one key set, named alike in both chapters
 
 
 def _imports(path: Path) -> set[str]:

@@ -47,7 +47,7 @@ def test_wandb_offline_and_mlflow_file_store_log_a_memory_run_and_keep_their_run
     env.pop("MLFLOW_TRACKING_URI", None)
     out = subprocess.run([sys.executable, "-m", "memory.fit", "--task", "hallway", "--method", "vanilla", "--preset",
                           "smoke", "--run-dir", str(run), "--set", "train.epochs=1", "--set", "data.workers=0",
-                          "--set", "eval.trials=2", "--set", "train.loggers=[csv,wandb,mlflow]"],
+                          "--set", "eval.trials=2", "--set", "trainer.loggers=[csv,wandb,mlflow]"],
                          cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (run / "logs" / "csv" / "metrics.csv").is_file()

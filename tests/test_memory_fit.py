@@ -54,8 +54,8 @@ def test_presets_resolve_to_the_thesis_settings():
     assert (at.model.dropout, at.train.gradient_clip_val) == (0.1, None)
     assert not at.tuner.self_pairs and not small.tuner.self_pairs  # off in every preset (memory/tokens.py)
     mm = [build_config(task="mortar-mayhem", method=m, preset="small") for m in ("attention-tuner", "vanilla")]
-    assert [(c.epochs(), c.train.precision, c.train.select) for c in mm] == [(200, "auto", "val-loss")] * 2
-    assert at.train.precision == "32-true"  # the paper preset keeps full precision
+    assert [(c.epochs(), c.trainer.precision, c.train.select) for c in mm] == [(200, "auto", "val-loss")] * 2
+    assert at.trainer.precision == "32-true"  # the paper preset keeps full precision
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
 
@@ -80,8 +80,10 @@ def test_presets_resolve_to_the_thesis_settings():
          "config key 'train.select' must be one of last, val-loss, got 'best'"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.select=val-loss", "--set", "data.val_fraction=0"],
          "'data.val_fraction' is 0"),
-        (["--task", "hallway", "--method", "vanilla", "--set", "train.precision=half"],
-         "config key 'train.precision' must be one of auto, 32-true"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "trainer.precision=half"],
+         "config key 'trainer.precision' must be one of auto, 32-true"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "train.threads=1"],
+         "unknown config key 'train.threads': it is 'trainer.threads'"),
         (["--method", "vanilla"], "--task and --method are required"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
@@ -182,14 +184,14 @@ def test_precision_auto_takes_bf16_only_where_it_is_native(monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
     assert memory_run.resolve_precision("auto", on_cpu=False) == "32-true"
     assert memory_run.resolve_precision("bf16-mixed", on_cpu=True) == "bf16-mixed"  # an explicit choice is kept
-    assert build_config(task="mortar-mayhem", method="vanilla", preset="small").train.precision == "auto"
+    assert build_config(task="mortar-mayhem", method="vanilla", preset="small").trainer.precision == "auto"
 
 
 def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
     # Lightning refuses to clip a fused optimiser's gradients under mixed precision; the module then uses foreach.
     run = tmp_path / "bf16"
     out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
-                "--set", "train.epochs=2", "--set", "train.precision=bf16-mixed",
+                "--set", "train.epochs=2", "--set", "trainer.precision=bf16-mixed",
                 "--set", "train.gradient_clip_val=1.0",
                 "--set", "eval.trials=0", *FAST], env)
     assert out.returncode == 0, out.stderr[-3000:]
@@ -229,11 +231,17 @@ def test_resume_accepts_hardware_overrides_only():
     from memory.config import resume_config
 
     saved = to_dict(build_config(task="hallway", method="vanilla", preset="smoke"))
-    cfg = resume_config(saved, ["train.threads=1", "eval.workers=3"], accelerator="cpu")
-    assert (cfg.train.threads, cfg.eval.workers, cfg.train.accelerator) == (1, 3, "cpu")
+    cfg = resume_config(saved, ["trainer.threads=1", "eval.workers=3"], accelerator="cpu")
+    assert (cfg.trainer.threads, cfg.eval.workers, cfg.trainer.accelerator) == (1, 3, "cpu")
     assert cfg.train.lr == saved["train"]["lr"] and cfg.model.d_model == saved["model"]["d_model"]
     with pytest.raises(UsageError, match="train.lr"):
         resume_config(saved, ["train.lr=1e-3"])
+    # a run folder saved when the Trainer's keys were under train. resumes the same
+    old = {k: v for k, v in saved.items() if k != "trainer"}
+    old["train"] = {**saved["train"], **saved["trainer"], "threads": 2}
+    assert "trainer" not in old and old["train"]["precision"] == "32-true"
+    cfg = resume_config(old)
+    assert (cfg.trainer.threads, cfg.trainer.precision, cfg.train.lr) == (2, "32-true", saved["train"]["lr"])
 
 
 def test_rollouts_in_workers_match_in_process(tmp_path):

@@ -29,6 +29,7 @@ train:
   betas: [0.9, 0.999]
   eps: 1.0e-8
   weight_decay: 0.0
+trainer:
   accelerator: auto
 eval:
   trials: 1000

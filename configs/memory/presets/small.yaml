@@ -30,7 +30,8 @@ per_task:
   # Calibration: docs/results/notes.md#preset-calibration-notes
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
-    train: {epochs: 200, precision: auto, select: val-loss}  # auto: bf16 where native; val-loss: final weights can sit in a loss spike
+    train: {epochs: 200, select: val-loss}  # val-loss: the final weights can sit in a loss spike
+    trainer: {precision: auto}  # bf16 where it is native
     eval: {wave: 16}
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 84}}
