@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 import warnings
 
 import numpy as np
@@ -51,7 +52,12 @@ def test_a_reset_that_settles_the_hand_once_gives_meta_worlds_episodes(monkeypat
 def test_evaluation_workers_start_with_one_thread_pools():
     before = os.environ.get("OMP_NUM_THREADS")
     with EvalPool(workers=1) as pool:
-        environ = open(f"/proc/{pool._processes[0].pid}/environ", "rb").read().split(b"\0")
+        deadline = time.time() + 30
+        while True:  # a worker still being spawned shows an empty environ for a moment (seen on a loaded machine)
+            environ = open(f"/proc/{pool._processes[0].pid}/environ", "rb").read().split(b"\0")
+            if any(environ) or time.time() > deadline:
+                break
+            time.sleep(0.05)
     assert b"OMP_NUM_THREADS=1" in environ and b"OPENBLAS_NUM_THREADS=1" in environ
     assert os.environ.get("OMP_NUM_THREADS") == before  # the parent's own setting is left as it was
 
