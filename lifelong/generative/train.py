@@ -84,9 +84,6 @@ class StepBatches(SeededSteps):
         self.noise_shape = (cfg.window, generator.obs_dim)
         self.T, self.noise_dim, self.flat = cfg.diffusion_steps, cfg.gan_noise_dim, cfg.window * generator.obs_dim
 
-    def __len__(self) -> int:
-        return self.steps - self.start
-
     def batch_at(self, i: int) -> TensorDict:
         g = torch.Generator().manual_seed(derive_seed(self.seed, "generator-step", i))
         idx = torch.randint(0, self.size, (self.rows,), generator=g)
@@ -99,10 +96,6 @@ class StepBatches(SeededSteps):
             b.set("alpha", torch.rand(self.rows, 1, generator=g))
             b.set("z_gen", torch.randn(self.rows, self.noise_dim, generator=g))
         return b
-
-    def __iter__(self):
-        for i in range(self.start, self.steps):
-            yield self.batch_at(i)
 
 
 class _SideCheckpoint(pl.Callback):
