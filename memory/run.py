@@ -217,20 +217,22 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     final_val: dict[str, float] = {}
     if val_loader is not None:
         # A Trainer of its own, without loggers: the last epoch's validation row is in metrics.csv already.
-        final = pl.Trainer(accelerator=cfg.trainer.accelerator, devices=1, precision=precision, logger=False,
-                           enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False)
-        results = final.validate(module, dataloaders=val_loader, verbose=False)
+        validator = pl.Trainer(accelerator=cfg.trainer.accelerator, devices=1, precision=precision, logger=False,
+                               enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False)
+        results = validator.validate(module, dataloaders=val_loader, verbose=False)
         final_val = {k: float(v) for k, v in results[0].items()} if results else {}
     eval_started = time.time()
     model = module.model.cpu() if cfg.eval.workers != 0 else module.model
-    result = evaluate(spec, model.state_dict(), task=cfg.task, env_kwargs=cfg.data.env_kwargs,
-                      seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers, wave=cfg.eval.wave,
-                      progress=interactive, model=model, budget=cache_budget(cfg))
+    seeds, budget = eval_seeds(cfg.seed, cfg.eval.trials), cache_budget(cfg)
+
+    def rollouts(weights: dict[str, Any], model: Any = None) -> dict[str, Any]:  # the same trials for all weights
+        return evaluate(spec, weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs, seeds=seeds,
+                        workers=cfg.eval.workers, wave=cfg.eval.wave, progress=interactive, model=model, budget=budget)
+
+    result = rollouts(model.state_dict(), model)
     final = None
     if last_weights is not None:
-        result_last = evaluate(spec, last_weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs,
-                               seeds=eval_seeds(cfg.seed, cfg.eval.trials), workers=cfg.eval.workers,
-                               wave=cfg.eval.wave, progress=interactive, budget=cache_budget(cfg))
+        result_last = rollouts(last_weights)
         final = {"success_rate": result_last["success_rate"], "eval": result_last, "step": int(trainer.global_step)}
     eval_seconds = time.time() - eval_started
     plot_path = curves_path = None
