@@ -47,13 +47,13 @@ def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float |
     if chapter == "memory":
         if name == "success":
             v = metrics.get("success_rate")
-        elif name == "success_final":  # the final weights (the thesis' protocol): evaluated beside the selected
-            selected_by = (metrics.get("selected") or {}).get("by", "last")
-            v = metrics.get("success_rate") if selected_by == "last" else (metrics.get("final") or {}).get(
-                "success_rate")
-        elif name == "success_selected":  # weights chosen by held-out loss, where the preset selects them
-            selected_by = (metrics.get("selected") or {}).get("by", "last")
-            v = metrics.get("success_rate") if selected_by != "last" else None
+        elif name in ("success_final", "success_selected"):
+            # final: the thesis' protocol, evaluated beside the selected weights where a preset selects by held-out loss
+            selected = (metrics.get("selected") or {}).get("by", "last") != "last"
+            if name == "success_selected":
+                v = metrics.get("success_rate") if selected else None
+            else:
+                v = (metrics.get("final") or {}).get("success_rate") if selected else metrics.get("success_rate")
         else:
             v = metrics.get(name)
     else:

@@ -27,8 +27,8 @@ from configs import CONFIG_ROOT, UsageError
 TABLE_ROOT = CONFIG_ROOT / "experiments"
 PRESETS = ("smoke", "small", "paper")
 CHAPTERS = {"lifelong": "lifelong.fit", "memory": "memory.fit"}
-# The config key a run's CPU threads are set by: a hardware key, allowed on --resume.
-THREADS_KEY = {"lifelong": "trainer.threads", "memory": "trainer.threads"}
+# The config key a run's CPU threads are set by, the same in both chapters: a hardware key, allowed on --resume.
+THREADS_KEY = "trainer.threads"
 GENERATIVE = ("tdgr", "dgr", "cril")
 
 
@@ -169,7 +169,7 @@ class RunSpec:
                 accelerator: str | None = None, from_previous: bool = False) -> list[str]:
         """The command line that runs (or, with ``resume``, continues) this run in ``run_dir``; ``from_previous``
         resumes from the previous resume point when the last one is damaged."""
-        hardware = ["--set", f"{THREADS_KEY[self.chapter]}={threads}"]
+        hardware = ["--set", f"{THREADS_KEY}={threads}"]
         if accelerator:
             hardware = ["--accelerator", accelerator, *hardware]
         if resume:

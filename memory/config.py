@@ -243,9 +243,10 @@ def _moved_hint(overrides: list[str] | tuple[str, ...]) -> None:
     """Refuse ``--set train.threads=...`` and the like with where the key is now."""
     for item in overrides:
         key = item.partition("=")[0].strip()
-        if key.startswith("train.") and key.split(".", 1)[1] in MOVED_TO_TRAINER:
-            raise ConfigError(f"unknown config key {key!r}: it is 'trainer.{key.split('.', 1)[1]}' (the Trainer's "
-                              "settings are under trainer., as in the lifelong chapter)")
+        section, _, name = key.partition(".")
+        if section == "train" and name in MOVED_TO_TRAINER:
+            raise ConfigError(f"unknown config key {key!r}: it is 'trainer.{name}' (the Trainer's settings are under "
+                              "trainer., as in the lifelong chapter)")
 
 
 def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] = (), *,
