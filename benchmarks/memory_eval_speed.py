@@ -94,30 +94,25 @@ def main() -> None:
     seeds = eval_seeds(1, args.trials)
     keeps_envs = "envs" in inspect.signature(evaluate).parameters
 
-    cores: dict[int, float] = {}  # workers -> cores busy (the whole machine's) during its best call
-
-    def pooled(workers: int, envs: list | None = None) -> float:
+    def pooled(workers: int, envs: list | None = None) -> tuple[float, float]:
+        """Env steps per second of one evaluate call, and the machine's cores busy during it."""
         kw = {"envs": envs} if envs is not None else {}
         start, busy = time.perf_counter(), busy_seconds()
         r = evaluate(spec, state, task=args.task, env_kwargs=env_kwargs, seeds=seeds, workers=workers,
                      wave=args.wave, model=model, **kw)
         wall = time.perf_counter() - start
-        rate = r["mean_steps"] * r["trials"] / wall
-        if rate >= best.get(("rate", workers), 0.0):
-            best[("rate", workers)] = rate
-            cores[workers] = (busy_seconds() - busy) / wall
-        return rate
+        return r["mean_steps"] * r["trials"] / wall, (busy_seconds() - busy) / wall
 
     load = os.getloadavg()[0]
-    best: dict = {"raw": 0.0, "workers": 0.0, "one worker": 0.0, "warm": 0.0}
-    cold = pooled(0)
+    cold, _ = pooled(0)
     kept: list = []
     if keeps_envs:
         pooled(0, kept)  # starts the envs it keeps
-    best.update({("rate", 0): 0.0})  # the warm in-process calls are compared among themselves
+    raw = 0.0
+    best = {"workers": (0.0, 0.0), "one worker": (0.0, 0.0), "warm": (0.0, 0.0)}  # (steps/s, cores) of the best
     try:
         for _ in range(args.rounds):
-            best["raw"] = max(best["raw"], raw_steps_per_second(args.task, env_kwargs, args.raw_steps))
+            raw = max(raw, raw_steps_per_second(args.task, env_kwargs, args.raw_steps))
             best["workers"] = max(best["workers"], pooled(args.workers))
             if args.workers > 1:
                 best["one worker"] = max(best["one worker"], pooled(1))
@@ -125,19 +120,18 @@ def main() -> None:
                 best["warm"] = max(best["warm"], pooled(0, kept))
     finally:
         close_envs(kept)
+    (workers, workers_cores), (one, one_cores), (warm, _) = best["workers"], best["one worker"], best["warm"]
     print(f"{args.task} {shape}, {args.trials} trials in waves of {args.wave}, best of {args.rounds}; "
           f"load average {load:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
-    print(f"  raw env alone               {best['raw']:8.0f} steps/s")
-    print(f"  evaluate, {args.workers} workers          {best['workers']:8.0f} steps/s   "
-          f"ratio to {args.workers} raw envs {best['workers'] / (args.workers * best['raw']):.2f}   "
-          f"{cores.get(args.workers, 0.0):.2f} cores busy")
+    print(f"  raw env alone               {raw:8.0f} steps/s")
+    print(f"  evaluate, {args.workers} workers          {workers:8.0f} steps/s   "
+          f"ratio to {args.workers} raw envs {workers / (args.workers * raw):.2f}   {workers_cores:.2f} cores busy")
     if args.workers > 1:
-        print(f"  evaluate, 1 worker              {best['one worker']:8.0f} steps/s   ratio of {args.workers} "
-              f"workers to {args.workers} x 1 worker {best['workers'] / (args.workers * best['one worker']):.2f} "
-              f"(the scaling with the cores, the policy's cost included)   {cores.get(1, 0.0):.2f} cores busy")
+        print(f"  evaluate, 1 worker              {one:8.0f} steps/s   ratio of {args.workers} "
+              f"workers to {args.workers} x 1 worker {workers / (args.workers * one):.2f} "
+              f"(the scaling with the cores, the policy's cost included)   {one_cores:.2f} cores busy")
     if keeps_envs:
-        print(f"  evaluate in-process, warm   {best['warm']:8.0f} steps/s   ratio to 1 raw env "
-              f"{best['warm'] / best['raw']:.2f}")
+        print(f"  evaluate in-process, warm   {warm:8.0f} steps/s   ratio to 1 raw env {warm / raw:.2f}")
     print(f"  evaluate in-process, cold   {cold:8.0f} steps/s   (envs started for the call)")
 
 
