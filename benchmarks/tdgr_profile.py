@@ -13,7 +13,9 @@ written by the generator's training, is counted once, in the inner phase):
 - checkpoint writes (``AtomicCheckpointIO.save_checkpoint``);
 - the rest (demonstrations, data set-up, Lightning's loop, logging): the run's wall time less the above.
 
-It prints each phase's seconds and share, per bucket and in all, and writes them as JSON with ``--json``.
+It prints each phase's seconds and share, per bucket and in all, and writes them as JSON with ``--json``, with
+each phase's CPU seconds of this process beside the wall seconds (``cpu_phases``): with one thread the CPU time
+depends far less on what else the machine runs, so runs made under different loads compare by it.
 
 Usage::
 
@@ -42,7 +44,8 @@ class PhaseTimer:
 
     def __init__(self) -> None:
         self.seconds: dict[str, dict[int, float]] = defaultdict(lambda: defaultdict(float))
-        self.stack: list[list] = []  # [phase, start, time spent in inner phases]
+        self.cpu_seconds: dict[str, dict[int, float]] = defaultdict(lambda: defaultdict(float))
+        self.stack: list[list] = []  # [phase, start, cpu start, wall and cpu time spent in inner phases]
         self.dispatcher = None
 
     @property
@@ -55,15 +58,17 @@ class PhaseTimer:
 
         @functools.wraps(original)
         def timed(*args, **kwargs):
-            timer.stack.append([phase, time.perf_counter(), 0.0])
+            timer.stack.append([phase, time.perf_counter(), time.process_time(), 0.0, 0.0])
             try:
                 return original(*args, **kwargs)
             finally:
-                ph, start, inner = timer.stack.pop()
-                spent = time.perf_counter() - start
+                ph, start, cpu_start, inner, cpu_inner = timer.stack.pop()
+                spent, cpu_spent = time.perf_counter() - start, time.process_time() - cpu_start
                 timer.seconds[ph][timer.bucket] += spent - inner
+                timer.cpu_seconds[ph][timer.bucket] += cpu_spent - cpu_inner
                 if timer.stack:
-                    timer.stack[-1][2] += spent
+                    timer.stack[-1][3] += spent
+                    timer.stack[-1][4] += cpu_spent
 
         setattr(owner, name, timed)
 
@@ -107,16 +112,19 @@ def main() -> int:
         if "--run-dir" not in run_args:
             run_args += ["--run-dir", str(Path(tmp) / "run")]
         load = os.getloadavg()[0]
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         rc = fit.main(run_args)
-        total = time.perf_counter() - start
+        total, cpu_total = time.perf_counter() - start, time.process_time() - cpu_start
     if rc != 0:
         print(f"tdgr_profile: lifelong.fit exited with {rc}", file=sys.stderr)
         return rc
     phases = {ph: dict(by_bucket) for ph, by_bucket in timer.seconds.items()}
+    cpu_phases = {ph: dict(by_bucket) for ph, by_bucket in timer.cpu_seconds.items()}
     measured = sum(sum(v.values()) for v in phases.values())
+    cpu_measured = sum(sum(v.values()) for v in cpu_phases.values())
     print(f"lifelong.fit {' '.join(fit_args)}")
-    print(f"wall {total:.0f} s; load average {load:.1f} before, {os.getloadavg()[0]:.1f} after, {os.cpu_count()} cores")
+    print(f"wall {total:.0f} s, CPU {cpu_total:.0f} s; load average {load:.1f} before, {os.getloadavg()[0]:.1f} after, "
+          f"{os.cpu_count()} cores")
     buckets = sorted({b for v in phases.values() for b in v})
     print(f"{'phase':34s} {'seconds':>9s} {'share':>7s}  " + " ".join(f"{'b' + str(b + 1):>7s}" for b in buckets))
     for ph, by_bucket in sorted(phases.items(), key=lambda kv: -sum(kv[1].values())):
@@ -124,9 +132,13 @@ def main() -> int:
         print(f"{ph:34s} {s:9.1f} {100 * s / total:6.1f}%  "
               + " ".join(f"{by_bucket.get(b, 0.0):7.1f}" for b in buckets))
     print(f"{'the rest':34s} {total - measured:9.1f} {100 * (total - measured) / total:6.1f}%")
+    print("CPU seconds: " + ", ".join(f"{ph} {sum(v.values()):.0f}" for ph, v in cpu_phases.items())
+          + f", the rest {cpu_total - cpu_measured:.0f}")
     if args.json:
-        Path(args.json).write_text(json.dumps({"command": fit_args, "wall_seconds": total, "load_average": load,
-                                               "phases": phases, "rest_seconds": total - measured}, indent=1))
+        Path(args.json).write_text(json.dumps({
+            "command": fit_args, "wall_seconds": total, "cpu_seconds": cpu_total, "load_average": load,
+            "phases": phases, "rest_seconds": total - measured,
+            "cpu_phases": cpu_phases, "cpu_rest_seconds": cpu_total - cpu_measured}, indent=1))
     return 0
 
 
