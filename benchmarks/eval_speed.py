@@ -66,6 +66,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=8, help="episodes per task")
     parser.add_argument("--workers", type=int, default=os.cpu_count())
     parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--envs-per-task", type=int, default=None,
+                        help="concurrent episodes per task (default EvalPool's: max(2, ceil(32 / tasks)))")
     args = parser.parse_args()
     tasks = get_benchmark("cw10").tasks
     steps = 0
@@ -78,7 +80,7 @@ def main() -> None:
     load = os.getloadavg()[0]
     raws, raws_cpu, pooled, pooled_cpu = [], [], [], []
     start = time.perf_counter()
-    with EvalPool(workers=args.workers) as pool:
+    with EvalPool(workers=args.workers, envs_per_task=args.envs_per_task) as pool:
         kw = dict(tasks=tasks, task_ids=range(len(tasks)), episodes=args.episodes, seed=0)
         pool.evaluate(zero, **kw)  # cold: worker start-up and simulator construction
         cold = time.perf_counter() - start
@@ -94,6 +96,7 @@ def main() -> None:
             pooled_cpu.append(steps / (time.process_time() + sum(_cpu_seconds(p) for p in pids) - cpu0))
     w, raw, raw_cpu = args.workers, max(raws), max(raws_cpu)
     print(f"cpu cores: {os.cpu_count()}, workers: {w}, episodes: {len(tasks)} x {args.episodes}, "
+          f"envs per task: {args.envs_per_task or 'default'}, "
           f"load average: {load:.1f} before, {os.getloadavg()[0]:.1f} after")
     print(f"raw single env:        {raw:8.0f} steps/s, {raw_cpu:6.0f} steps/CPU-s  (rounds: "
           f"{', '.join(f'{r:.0f}' for r in raws)})")

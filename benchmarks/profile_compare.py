@@ -13,7 +13,7 @@ Usage::
     python benchmarks/profile_compare.py ../before . [--json compare.json] [-- LIFELONG.FIT ARGS]
 
 The default ``lifelong.fit`` arguments are ``tdgr_profile.py``'s (t-DGR on hammer, push-wall, faucet-close at
-``small``, seed 1, one thread, evaluation in the process).
+``small``, seed 1, one thread).
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """Where a generative-replay run's time goes: a real ``lifelong.fit`` run with a timer on each phase.
 
 The run is ``python -m lifelong.fit`` in this process, with the arguments given after ``--`` (default: t-DGR on
-hammer, push-wall, faucet-close at ``small``, seed 1, one thread, evaluation in this process). Each phase's
-function is wrapped with a timer that counts exclusive wall time (a phase inside another, such as a checkpoint
-written by the generator's training, is counted once, in the inner phase):
+hammer, push-wall, faucet-close at ``small``, seed 1, one thread, rollouts in the usual worker processes, one per
+core). Each phase's function is wrapped with a timer that counts exclusive wall time (a phase inside another, such
+as a checkpoint written by the generator's training, is counted once, in the inner phase):
 
 - generator training (the strategy's ``_train_generator``: the nested Trainer, its steps and checkpoints);
 - replay generation and labelling (``generate``: sampling, the previous learner's labels, chunk files);
@@ -15,7 +15,8 @@ written by the generator's training, is counted once, in the inner phase):
 
 It prints each phase's seconds and share, per bucket and in all, and writes them as JSON with ``--json``, with
 each phase's CPU seconds of this process beside the wall seconds (``cpu_phases``): with one thread the CPU time
-depends far less on what else the machine runs, so runs made under different loads compare by it.
+depends far less on what else the machine runs, so runs made under different loads compare by it (the rollout
+workers' own CPU time is not in it: evaluation's CPU seconds are this process's share only).
 
 Usage::
 
@@ -36,7 +37,7 @@ from collections import defaultdict
 from pathlib import Path
 
 DEFAULT = ["--strategy", "tdgr", "--tasks", "hammer,push-wall,faucet-close", "--preset", "small", "--seed", "1",
-           "--set", "trainer.threads=1", "--set", "eval.workers=0", "--set", "trainer.progress_bar=false"]
+           "--set", "trainer.threads=1", "--set", "trainer.progress_bar=false"]
 
 
 class PhaseTimer:

@@ -121,6 +121,8 @@ class LifelongConfig:
             ("eval.max_steps", self.eval.max_steps >= 1, "must be >= 1"),
             ("trainer.devices", self.trainer.devices >= 1, "must be >= 1"),
             ("trainer.num_nodes", self.trainer.num_nodes >= 1, "must be >= 1"),
+            ("data.workers", self.data.workers is None or self.data.workers >= 1, "must be null (every core) or >= 1"),
+            ("eval.workers", self.eval.workers is None or self.eval.workers >= 1, "must be null (every core) or >= 1"),
         ]
         for key, ok, why in checks:
             if not ok:
