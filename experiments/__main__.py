@@ -198,10 +198,14 @@ def cmd_run(args: argparse.Namespace) -> int:
             if st.state in ("done", "running"):
                 print(f"# {spec.run_id}: {st.state}, skipped")
                 continue
-            cmd = spec.command(folder, threads=args.cpus_per_run, resume=st.state in ("stopped", "failed")
-                               and (folder / "config.yaml").is_file(),
-                               accelerator="gpu" if args.gpus_per_run > 0 else "cpu", from_previous=args.from_previous)
-            print(shlex.join(cmd))
+            if not (folder / "metrics.json").is_file():
+                cmd = spec.command(folder, threads=args.cpus_per_run, resume=st.state in ("stopped", "failed")
+                                   and (folder / "config.yaml").is_file(),
+                                   accelerator="gpu" if args.gpus_per_run > 0 else "cpu",
+                                   from_previous=args.from_previous)
+                print(shlex.join(cmd))
+            if spec.after:
+                print(shlex.join(spec.after_command(folder, threads=args.cpus_per_run)))
         return 0
     progress = Progress(table.name, len(specs))
     states = run_all(specs, run_root=args.run_root, records=records, cpus_per_run=args.cpus_per_run,

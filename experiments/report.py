@@ -43,9 +43,32 @@ def _lifelong_metrics(state: RunState, references: Path | None) -> dict[str, Any
         return metrics
 
 
+def metric_label(name: str) -> str:
+    """A metric column's heading: ``cache:16/attention`` -> ``K=16 attention``."""
+    if name.startswith("cache:"):
+        budget = name.removeprefix("cache:")
+        return "full cache" if budget == "full" else "K=" + budget.replace("/", " ")
+    return METRIC_NAMES.get(name, name)
+
+
+def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
+    """``cache:full`` or ``cache:K/POLICY`` from the run's ``memory.evaluate`` rows (the last row that matches)."""
+    budget = name.removeprefix("cache:")
+    tokens, _, policy = budget.partition("/")
+    found = None
+    for row in (metrics.get("after") or {}).get("rows", []):
+        if budget == "full" and row.get("policy") == "full":
+            found = row
+        elif budget != "full" and row.get("policy") == policy and str(row.get("tokens")) == tokens:
+            found = row
+    return None if found is None else found.get("success_rate")
+
+
 def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float | None:
     if chapter == "memory":
-        if name == "success":
+        if name.startswith("cache:"):
+            v = _cache_value(metrics, name)
+        elif name == "success":
             v = metrics.get("success_rate")
         elif name in ("success_final", "success_selected"):
             # final: the thesis' protocol, evaluated beside the selected weights where a preset selects by held-out loss
@@ -221,6 +244,8 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "failed"
     if "running" in states:
         return "running"
+    if "trained" in states:
+        return "not evaluated"
     if states == {"done"}:  # finished runs without this value: forward transfer without references, or the
         return "n/a" if metric == "forward_transfer" else "not measured"  # final weights of runs that kept none
     return "not run"
@@ -254,7 +279,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
               f"the reference row ({ref}) with the same other axes; thesis: the published value.", ""]
     head = ["method", *varying]
     for m in table.metrics:
-        head += [METRIC_NAMES.get(m, m), "thesis", "p"]
+        head += [metric_label(m), "thesis", "p"]
     head += ["seeds", "hours"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -268,7 +293,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Per seed (percent; run folder names under `<chapter>/`):", ""]
-    head = ["method", *varying, "seed", *[METRIC_NAMES.get(m, m) for m in table.metrics], "state", "run"]
+    head = ["method", *varying, "seed", *[metric_label(m) for m in table.metrics], "state", "run"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         for seed, info in r["runs"].items():
@@ -317,7 +342,7 @@ def plot(table: Table, preset: str, rows: Sequence[Mapping[str, Any]], path: Pat
             ax_curve.fill_between(c["x"], c["q25"], c["q75"], color=color, alpha=0.2)
     names = [r["label"] + "".join(f"\n{_axis_cell(table, r, n)}" for n in varying) for r in rows]
     ax_bar.set_xticks(range(len(rows)), names, rotation=60, ha="right", fontsize=7)
-    ax_bar.set(ylim=(0, 1.05), ylabel=METRIC_NAMES.get(metric, metric),
+    ax_bar.set(ylim=(0, 1.05), ylabel=metric_label(metric),
                title=f"{table.name} {preset}: mean ± 90% CI (dots: seeds; black bar: thesis)")
     if table.chapter == "lifelong":
         ax_curve.set(xlabel="bucket (0: before training)", ylabel="average success over the tasks",

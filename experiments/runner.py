@@ -27,7 +27,17 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError
-from experiments.state import LOG_FILE, RunLock, RunState, log_tail, read_harness, run_dir, state_of, write_harness
+from experiments.state import (
+    LOG_FILE,
+    RunLock,
+    RunState,
+    after_done,
+    log_tail,
+    read_harness,
+    run_dir,
+    state_of,
+    write_harness,
+)
 from experiments.table import RunSpec
 
 ATTEMPTS = 2  # the first try and one retry
@@ -51,6 +61,21 @@ def child_env(threads: int) -> dict[str, str]:
     return env
 
 
+def _run_logged(cmd: list[str], path: Path, threads: int, attempt: int) -> int:
+    """Run ``cmd`` with its output appended to the run's log, beating the harness' heartbeat; its exit code."""
+    with open(path / LOG_FILE, "ab") as log:
+        log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
+        log.flush()
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=child_env(threads),
+                                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        while True:
+            try:
+                return proc.wait(timeout=HEARTBEAT_SECONDS)
+            except subprocess.TimeoutExpired:
+                write_harness(path, heartbeat=time.time())
+
+
 def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int,
             from_previous: bool = False) -> dict[str, Any]:
     """Run (or resume) one run in ``folder`` to its end; the body of a Ray task, usable without Ray too.
@@ -68,32 +93,39 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
     else:
         return {"run_id": spec.run_id, "rc": None, "seconds": 0.0, "host": socket.gethostname(), "busy": True}
     try:
-        resume = (path / "config.yaml").is_file()
-        cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator,
-                           from_previous=from_previous)
         start = time.time()
         prior = read_harness(path)
-        spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" else 0.0
+        trained = (path / "metrics.json").is_file()
+        # The run's own seconds; an after step's are kept apart (after_seconds), so a shared run's time stays its own.
+        spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" or trained else 0.0
+        resume = trained or (path / "config.yaml").is_file()
+        if trained:  # only the table's after step is left
+            cmd = spec.after_command(path, threads=threads, python=sys.executable)
+        else:
+            cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator,
+                               from_previous=from_previous)
         write_harness(path, state="running", attempt=attempt, host=socket.gethostname(), node=_ray_node(),
                       started=start, command=["python", *cmd[1:]], resumed=resume, error=None)
-        with open(path / LOG_FILE, "ab") as log:
-            log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
-            log.flush()
-            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    env=child_env(threads),
-                                    preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
-            while True:
-                try:
-                    rc = proc.wait(timeout=HEARTBEAT_SECONDS)
-                    break
-                except subprocess.TimeoutExpired:
-                    write_harness(path, heartbeat=time.time())
-        seconds = time.time() - start
+        rc = _run_logged(cmd, path, threads, attempt)
+        fit_seconds = 0.0 if trained else time.time() - start
         finished = rc == 0 and (path / "metrics.json").is_file()
         if rc == 0 and not finished:
             rc = 1  # a front door that exits 0 without metrics did not finish the run
-        write_harness(path, state="done" if finished else "failed", rc=rc, seconds=spent + seconds,
-                      finished=time.time(), error=None if finished else log_tail(path))
+        if finished and spec.after and not trained:
+            cmd = spec.after_command(path, threads=threads, python=sys.executable)
+            write_harness(path, command=["python", *cmd[1:]])
+            rc = _run_logged(cmd, path, threads, attempt)
+        if spec.after and rc == 0:
+            if (path / str(spec.after_writes)).is_file():
+                done = [d for d in read_harness(path).get("after_done") or [] if d != list(spec.after)]
+                write_harness(path, after_done=[*done, list(spec.after)])
+            else:
+                rc = 1  # the after step exited 0 without its result
+        finished = rc == 0 and after_done(path, spec)
+        seconds = time.time() - start
+        extra = {"after_seconds": seconds - fit_seconds} if spec.after else {}
+        write_harness(path, state="done" if finished else "failed", rc=rc, seconds=spent + fit_seconds,
+                      finished=time.time(), error=None if finished else log_tail(path), **extra)
         return {"run_id": spec.run_id, "rc": rc, "seconds": seconds, "host": socket.gethostname()}
     finally:
         lock.release()
@@ -125,7 +157,7 @@ class Progress:
         self._last = ""
 
     def line(self, counts: dict[str, int], remaining: float | None) -> str:
-        left = counts.get("not started", 0) + counts.get("stopped", 0)
+        left = counts.get("not started", 0) + counts.get("stopped", 0) + counts.get("trained", 0)
         eta = f", about {format_seconds(remaining)} left" if remaining is not None else ""
         return (f"[experiments] {self.table}: {counts.get('done', 0)}/{self.total} done, "
                 f"{counts.get('running', 0)} running, {counts.get('failed', 0)} failed, {left} left; "

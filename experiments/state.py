@@ -24,7 +24,8 @@ from filelock import FileLock, Timeout
 from configs import write_json_atomic
 from experiments.table import RunSpec
 
-STATES = ("done", "running", "failed", "stopped", "not started")
+# "trained": the run's front door finished but the table's ``after`` step has not run on it yet.
+STATES = ("done", "running", "failed", "trained", "stopped", "not started")
 HARNESS_FILE = "harness.json"
 LOCK_FILE = "harness.lock"
 LOG_FILE = "harness.log"
@@ -109,10 +110,14 @@ class RunState:
     error: str | None = None
 
     def metrics(self) -> dict[str, Any] | None:
+        """The run's ``metrics.json``, with the table's ``after`` result under ``"after"`` where it has one."""
         if self.metrics_path is None:
             return None
         try:
-            return json.loads(self.metrics_path.read_text())
+            metrics = json.loads(self.metrics_path.read_text())
+            if self.spec.after_writes:
+                metrics["after"] = json.loads((self.metrics_path.parent / self.spec.after_writes).read_text())
+            return metrics
         except (OSError, ValueError):
             return None
 
@@ -134,19 +139,30 @@ def run_seconds(folder: Path, metrics: dict[str, Any] | None = None) -> float | 
     return float(seconds) if isinstance(seconds, (int, float)) else None
 
 
+def after_done(folder: Path, spec: RunSpec) -> bool:
+    """Whether the spec's ``after`` step has finished on ``folder`` (always, for a spec without one)."""
+    if not spec.after:
+        return True
+    done = read_harness(folder).get("after_done") or []
+    return list(spec.after) in done and (Path(folder) / str(spec.after_writes)).is_file()
+
+
 def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) -> RunState:
     folder = run_dir(run_root, spec)
-    if (folder / "metrics.json").is_file():
+    trained = (folder / "metrics.json").is_file()
+    if trained and after_done(folder, spec):
         return RunState(spec, "done", folder, folder / "metrics.json", run_seconds(folder, _json(folder)))
     if records is not None:
         rec = record_dir(records, spec)
-        if (rec / "metrics.json").is_file():
+        if (rec / "metrics.json").is_file() and after_done(rec, spec):
             return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, _json(rec)))
     if is_locked(folder):
         started = read_harness(folder).get("started")
         elapsed = time.time() - started if isinstance(started, (int, float)) else None
         return RunState(spec, "running", folder, None, elapsed)
     info = read_harness(folder)
+    if trained and info.get("state") != "failed":
+        return RunState(spec, "trained", folder, None, None)
     if info.get("state") == "failed":
         return RunState(spec, "failed", folder, None, None, error=info.get("error") or log_tail(folder))
     if (folder / "config.yaml").is_file():

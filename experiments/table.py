@@ -27,6 +27,8 @@ from configs import CONFIG_ROOT, UsageError
 TABLE_ROOT = CONFIG_ROOT / "experiments"
 PRESETS = ("smoke", "small", "paper")
 CHAPTERS = {"lifelong": "lifelong.fit", "memory": "memory.fit"}
+# What a table may run on each finished run (``after:``), by chapter: module -> the file it writes in the run folder.
+AFTER_MODULES = {"memory": {"memory.evaluate": "cache_budget.json"}}
 # The config key a run's CPU threads are set by, the same in both chapters: a hardware key, allowed on --resume.
 THREADS_KEY = "trainer.threads"
 GENERATIVE = ("tdgr", "dgr", "cril")
@@ -152,6 +154,18 @@ class RunSpec:
     arguments: tuple[str, ...]
     run_id: str
     extra_set: tuple[str, ...] = ()
+    after: tuple[str, ...] = ()  # (module, *arguments) run on the finished run folder, or ()
+
+    @property
+    def after_writes(self) -> str | None:
+        """The file the ``after`` step writes in the run folder (its result), or None without one."""
+        return AFTER_MODULES[self.chapter][self.after[0]] if self.after else None
+
+    def after_command(self, run_dir: str | Path, *, threads: int, python: str = "python") -> list[str]:
+        """The command line of the ``after`` step on the finished run in ``run_dir`` (its rollouts on ``threads``
+        cores: worker processes when more than one, else in the process)."""
+        module, *args = self.after
+        return [python, "-m", module, str(run_dir), *args, "--workers", str(threads if threads > 1 else 0)]
 
     @property
     def method(self) -> str:
@@ -192,6 +206,8 @@ class Table:
         seeds: preset -> the default seeds.
         thesis: the thesis' cells: each a mapping of axis values plus ``metric: [mean, ci90]`` in percent.
         set: ``--set`` overrides given to every run of the table.
+        after: ``(module, *arguments)`` run on each finished run's folder (its result file in the run folder
+            holds the table's metrics; the runs themselves are shared with the tables that train them).
         notes: a one-paragraph description printed with the report.
     """
 
@@ -205,6 +221,7 @@ class Table:
     seeds: dict[str, list[int]]
     thesis: list[dict[str, Any]] = field(default_factory=list)
     set: list[str] = field(default_factory=list)
+    after: tuple[str, ...] = ()
     notes: str = ""
     source: Path | None = None
 
@@ -282,7 +299,7 @@ class Table:
         parts += [s.format(strategy=method).replace("/", "_") for s in self.set]
         parts.append(str(seed))
         return RunSpec(chapter=self.chapter, preset=preset, seed=seed, axes=dict(values), variant=variant,
-                       arguments=tuple(args), run_id="-".join(parts), extra_set=tuple(self.set))
+                       arguments=tuple(args), run_id="-".join(parts), extra_set=tuple(self.set), after=self.after)
 
     def thesis_value(self, axes: Mapping[str, Any], metric: str) -> list[float] | None:
         """The thesis' ``[mean, ci90]`` (percent) for the row with these axis values, or ``None``.
@@ -335,7 +352,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
         raise UsageError(f"{path}: not valid YAML ({err})") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: a table file holds a mapping")
-    known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "notes"}
+    known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "after", "notes"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise UsageError(f"{path}: unknown key {unknown[0]!r} (accepted: {', '.join(sorted(known))})")
@@ -374,10 +391,19 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     if not metrics:
         raise UsageError(f"{path}: metrics: name at least one metric column")
     seeds = {str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {"small": [1, 2, 3]}).items()}
+    after: tuple[str, ...] = ()
+    if data.get("after") is not None:
+        raw = data["after"]
+        accepted = AFTER_MODULES.get(chapter, {})
+        if not isinstance(raw, Mapping) or raw.get("module") not in accepted:
+            got = raw.get("module") if isinstance(raw, Mapping) else raw
+            raise UsageError(f"{path}: after: module {got!r} (accepted for {chapter}: "
+                             f"{', '.join(accepted) or 'none'}), as {{module: M, args: [...]}}")
+        after = (str(raw["module"]), *(str(a) for a in raw.get("args") or []))
     return Table(name=str(data.get("table") or path.stem), chapter=chapter, title=str(data.get("title", "")),
                  axes=axes, axis_specs={n: specs[n] for n in axes}, metrics=metrics, reference=reference,
                  seeds=seeds, thesis=list(data.get("thesis") or []), set=[str(s) for s in data.get("set") or []],
-                 notes=str(data.get("notes", "")).strip(), source=path)
+                 after=after, notes=str(data.get("notes", "")).strip(), source=path)
 
 
 def parse_only(items: Sequence[str]) -> dict[str, list[str]]:

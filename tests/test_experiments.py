@@ -292,3 +292,69 @@ def test_memory_success_is_read_from_the_final_and_the_selected_weights():
     table = load_table("memory-gym")
     assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_final") == [97.3, 0.7]
     assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_selected") is None
+
+
+AFTER_TABLE = """
+table: cache-after
+chapter: memory
+title: a memory table with an after step
+axes:
+  task: [hallway]
+  method: [vanilla]
+metrics: ["cache:full", "cache:4/recency"]
+reference: {method: vanilla}
+seeds: {smoke: [1]}
+after: {module: memory.evaluate, args: [--tokens, "4", --policies, recency, --trials, "8"]}
+"""
+
+
+@pytest.mark.slow
+def test_an_after_step_runs_on_the_finished_run_once_and_feeds_the_report(tmp_path, lifelong_cache, monkeypatch):
+    from experiments.report import build_rows
+    from experiments.runner import execute
+    from experiments.state import read_harness, run_dir, state_of
+
+    monkeypatch.setenv("LONGHORIZON_CACHE", str(lifelong_cache))
+    path = tmp_path / "cache-after.yaml"
+    path.write_text(AFTER_TABLE)
+    table = load_table(path)
+    (spec,) = table.runs("smoke")
+    root = tmp_path / "runs"
+    folder = run_dir(root, spec)
+    assert state_of(spec, root, None).state == "not started"
+    result = execute(spec, str(folder), 1, "cpu", 1)
+    assert result["rc"] == 0, (folder / "harness.log").read_text()[-3000:]
+    st = state_of(spec, root, None)
+    assert st.state == "done"
+    rows = json.loads((folder / "cache_budget.json").read_text())["rows"]
+    assert [(r["policy"], r["tokens"], r["trials"]) for r in rows] == [("full", None, 8), ("recency", 4, 8)]
+    (row,) = build_rows(table, [st])
+    assert row["metrics"]["cache:full"]["values"] == {"1": rows[0]["success_rate"]}
+    assert row["metrics"]["cache:4/recency"]["values"] == {"1": rows[1]["success_rate"]}
+    fit_seconds = read_harness(folder)["seconds"]
+
+    # Another table asking for another budget on the same run: the run is trained, only the after step runs.
+    wider = load_table(_write(tmp_path / "wider.yaml", AFTER_TABLE.replace('"4"', '"2"')
+                              .replace("cache:4/recency", "cache:2/recency")))
+    (other,) = wider.runs("smoke")
+    assert other.run_id == spec.run_id and state_of(other, root, None).state == "trained"
+    metrics_before = (folder / "metrics.json").stat().st_mtime_ns
+    assert execute(other, str(folder), 1, "cpu", 1)["rc"] == 0
+    assert (folder / "metrics.json").stat().st_mtime_ns == metrics_before, "the trained run was run again"
+    harness = read_harness(folder)
+    assert harness["seconds"] == fit_seconds and harness["after_seconds"] > 0
+    assert state_of(other, root, None).state == "done" and state_of(spec, root, None).state == "done"
+    assert [r["tokens"] for r in json.loads((folder / "cache_budget.json").read_text())["rows"]] == [None, 4, 2]
+    log = (folder / "harness.log").read_text()
+    assert log.count("-m memory.fit") == 1 and log.count("-m memory.evaluate") == 2
+
+
+def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):
+    path = _write(tmp_path / "bad.yaml", AFTER_TABLE.replace("module: memory.evaluate", "module: os.system"))
+    with pytest.raises(UsageError, match=r"after: module 'os.system' \(accepted for memory: memory.evaluate\)"):
+        load_table(path)
+
+
+def _write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
