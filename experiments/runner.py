@@ -76,6 +76,21 @@ def _run_logged(cmd: list[str], path: Path, threads: int, attempt: int) -> int:
                 write_harness(path, heartbeat=time.time())
 
 
+def seconds_before(prior: dict[str, Any], *, trained: bool) -> float:
+    """The run's own seconds before this attempt, from its ``harness.json`` (``prior``).
+
+    An after step's seconds are kept apart (``after_seconds``), so a shared run's time stays its own; an attempt
+    that was killed wrote no seconds, so it counts up to its last heartbeat (or its after step's start). A run done
+    before starts again from 0 (it is run anew), unless it is ``trained`` and only its after step is left.
+    """
+    spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" or trained else 0.0
+    if prior.get("state") == "running" and isinstance(prior.get("started"), (int, float)):
+        ends = [t for t in (prior.get("heartbeat"), prior.get("after_started")) if isinstance(t, (int, float))]
+        if ends:
+            spent += max(0.0, min(ends) - prior["started"])
+    return spent
+
+
 def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int,
             from_previous: bool = False) -> dict[str, Any]:
     """Run (or resume) one run in ``folder`` to its end; the body of a Ray task, usable without Ray too.
@@ -96,8 +111,7 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
         start = time.time()
         prior = read_harness(path)
         trained = (path / "metrics.json").is_file()
-        # The run's own seconds; an after step's are kept apart (after_seconds), so a shared run's time stays its own.
-        spent = float(prior.get("seconds") or 0.0) if prior.get("state") != "done" or trained else 0.0
+        spent = seconds_before(prior, trained=trained)
         resume = trained or (path / "config.yaml").is_file()
         if trained:  # only the table's after step is left
             cmd = spec.after_command(path, threads=threads, python=sys.executable)
@@ -105,7 +119,8 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
             cmd = spec.command(path, threads=threads, resume=resume, python=sys.executable, accelerator=accelerator,
                                from_previous=from_previous)
         write_harness(path, state="running", attempt=attempt, host=socket.gethostname(), node=_ray_node(),
-                      started=start, command=["python", *cmd[1:]], resumed=resume, error=None)
+                      started=start, command=["python", *cmd[1:]], resumed=resume, error=None, heartbeat=None,
+                      after_started=start if trained else None)
         rc = _run_logged(cmd, path, threads, attempt)
         fit_seconds = 0.0 if trained else time.time() - start
         finished = rc == 0 and (path / "metrics.json").is_file()
@@ -113,7 +128,7 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
             rc = 1  # a front door that exits 0 without metrics did not finish the run
         if finished and spec.after and not trained:
             cmd = spec.after_command(path, threads=threads, python=sys.executable)
-            write_harness(path, command=["python", *cmd[1:]])
+            write_harness(path, command=["python", *cmd[1:]], after_started=time.time())
             rc = _run_logged(cmd, path, threads, attempt)
         if spec.after and rc == 0:
             if (path / str(spec.after_writes)).is_file():

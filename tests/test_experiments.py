@@ -358,3 +358,16 @@ def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+def test_a_killed_attempt_counts_up_to_its_last_heartbeat_and_an_after_step_is_kept_apart():
+    from experiments.runner import seconds_before
+
+    assert seconds_before({}, trained=False) == 0.0
+    assert seconds_before({"state": "failed", "seconds": 40.0}, trained=False) == 40.0
+    killed = {"state": "running", "seconds": 40.0, "started": 100.0, "heartbeat": 160.0}
+    assert seconds_before(killed, trained=False) == 100.0
+    assert seconds_before({**killed, "after_started": 130.0}, trained=True) == 70.0  # killed in its after step
+    assert seconds_before({**killed, "heartbeat": None}, trained=False) == 40.0  # killed before its first beat
+    assert seconds_before({"state": "done", "seconds": 50.0}, trained=False) == 0.0  # run anew
+    assert seconds_before({"state": "done", "seconds": 50.0}, trained=True) == 50.0  # only its after step left
