@@ -10,6 +10,7 @@ copy that stopped) damages the current one.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,33 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
         with atomic_file(path, before_replace=keep_previous) as f:
             torch.save(checkpoint, f)
+
+
+class RunClock(pl.Callback):
+    """A run's wall seconds across the processes that ran it, carried in every checkpoint.
+
+    A resumed process goes on from the seconds its checkpoint saved, so the time between a process's last checkpoint
+    and its kill (work that is redone) is not counted, and the time the resumed process spends is.
+
+    Args:
+        started: when this process's part began (``time.time()``; default now).
+    """
+
+    def __init__(self, started: float | None = None) -> None:
+        self.started = time.time() if started is None else float(started)  # this process
+        self.before = 0.0  # seconds of the run's earlier processes, up to their last checkpoint
+        self.processes = 1
+
+    def elapsed(self) -> float:
+        """Wall seconds of the run so far, over all its processes."""
+        return self.before + (time.time() - self.started)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seconds": self.elapsed(), "processes": self.processes}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.before = float(state_dict["seconds"])
+        self.processes = int(state_dict["processes"]) + 1
 
 
 class SavedConfig(pl.Callback):

@@ -175,7 +175,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     val_batches = [val_idx[i : i + cfg.train.batch_size].tolist() for i in range(0, len(val_idx), cfg.train.batch_size)]
     val_loader = (DataLoader(val_batches, batch_size=None, collate_fn=ds.collate,
                              generator=torch.Generator().manual_seed(cfg.seed)) if len(val_idx) else None)
-    callbacks: list[Any] = []
+    from callbacks.checkpoint import RunClock
+
+    clock = RunClock(started=started)
+    callbacks: list[Any] = [clock]
     if cfg.eval.every_n_epochs > 0:
         from callbacks.memory_eval import RolloutSuccess
 
@@ -205,6 +208,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     trainer.fit(module, train_dataloaders=train_loader, val_dataloaders=val_loader,
                 ckpt_path=str(ckpt) if ckpt is not None else None)
     train_seconds = time.time() - train_started
+    run_seconds_at_fit_end, fit_ended = clock.elapsed(), time.time()
     selected = {"by": cfg.train.select, "step": int(trainer.global_step)}
     last_weights = None
     if cfg.train.select == "val-loss":
@@ -261,8 +265,11 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
                      "annotation_noise": cfg.data.annotation_noise, "env_kwargs": cfg.data.env_kwargs,
                      "model": spec, "train_trajectories": len(train_idx), "val_trajectories": len(val_idx),
                      **data_info},
+        # total_seconds: every process of the run (each up to its last checkpoint, this one to its end);
+        # train_seconds: this process's training alone.
         "timing": {"train_seconds": train_seconds, "eval_seconds": eval_seconds,
-                   "total_seconds": time.time() - started, "resumed": bool(resume and ckpt is not None)},
+                   "total_seconds": run_seconds_at_fit_end + (time.time() - fit_ended), "processes": clock.processes,
+                   "resumed": bool(resume and ckpt is not None)},
         "attention_plot": str(plot_path) if plot_path else None,
         "curves_plot": str(curves_path) if curves_path else None,
     }

@@ -150,11 +150,15 @@ def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert ckpt.exists() and not (run / "metrics.json").exists(), "the run should have been killed mid-way"
-    killed_at = torch.load(ckpt, map_location="cpu", weights_only=False)["epoch"]
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
+    killed_at, killed_seconds = saved["epoch"], saved["callbacks"]["RunClock"]["seconds"]
     out = _fit(["--resume", str(run), "--set", "eval.workers=1"], env)  # where it runs may change on resume
     assert out.returncode == 0, out.stderr[-3000:]
     resumed, reference = _metrics(run), _metrics(uninterrupted)
     assert resumed["timing"]["resumed"] and killed_at < 3
+    # the run's clock goes on across the kill: the killed process's seconds up to its checkpoint are counted
+    assert resumed["timing"]["processes"] == 2 and reference["timing"]["processes"] == 1
+    assert resumed["timing"]["total_seconds"] > killed_seconds + resumed["timing"]["eval_seconds"] > 0
     assert _comparable(resumed) == _comparable(reference)
     a = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
     b = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
