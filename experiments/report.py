@@ -275,11 +275,13 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
     lines = [f"# {table.name} ({preset})", ""]
     if table.title:
         lines += [table.title, ""]
+    thesis = bool(table.thesis)  # a table beyond the thesis has no published values: no thesis columns
     lines += [f"Mean ± 90% confidence interval over seeds (Student t), in percent; p: Welch's t-test against "
-              f"the reference row ({ref}) with the same other axes; thesis: the published value.", ""]
+              f"the reference row ({ref}) with the same other axes"
+              + ("; thesis: the published value." if thesis else " (no published values: not a thesis table)."), ""]
     head = ["method", *varying]
     for m in table.metrics:
-        head += [metric_label(m), "thesis", "p"]
+        head += [metric_label(m), *(["thesis"] if thesis else []), "p"]
     head += ["seeds", "hours"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -288,7 +290,8 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
         for m in table.metrics:
             s = r["metrics"][m]
             t = s["thesis"]
-            cells += [_cell(r, m), _pct(t["mean"], t["ci90"]) if t else "", _p(s["p_vs_reference"])]
+            cells += [_cell(r, m), *([_pct(t["mean"], t["ci90"]) if t else ""] if thesis else []),
+                      _p(s["p_vs_reference"])]
         done = sum(1 for x in r["runs"].values() if x["state"] == "done")
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")
