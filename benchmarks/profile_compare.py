@@ -13,7 +13,11 @@ Usage::
     python benchmarks/profile_compare.py ../before . [--json compare.json] [-- LIFELONG.FIT ARGS]
 
 The default ``lifelong.fit`` arguments are ``tdgr_profile.py``'s (t-DGR on hammer, push-wall, faucet-close at
-``small``, seed 1, one thread).
+``small``, seed 1, one thread). A lever that is a config key compares within one checkout: give it twice and the
+two values with ``--before-set`` and ``--after-set`` (each a ``--set`` item added to that side's command)::
+
+    python benchmarks/profile_compare.py . . --before-set trainer.precision=32-true \
+        --after-set trainer.precision=bf16-mixed -- --strategy tdgr --tasks hammer,push-wall --preset small
 """
 
 from __future__ import annotations
@@ -56,7 +60,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("before", type=Path, help="checkout of the code before the change")
     p.add_argument("after", type=Path, help="checkout of the code after the change")
     p.add_argument("--json", default=None, help="write both profiles and the ratios here")
+    p.add_argument("--before-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a --set item for the before side only (repeatable)")
+    p.add_argument("--after-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a --set item for the after side only (repeatable)")
     args = p.parse_args(argv[: argv.index("--")] if "--" in argv else argv)
+    if (args.before_set or args.after_set) and not fit_args:
+        p.error("--before-set/--after-set need the lifelong.fit arguments after --")
+    sides = {"before": args.before_set, "after": args.after_set}
+    side_args = {side: fit_args + [a for item in items for a in ("--set", item)] for side, items in sides.items()}
     trees = {"before": args.before.resolve(), "after": args.after.resolve()}
     for side, tree in trees.items():
         if not (tree / "lifelong" / "fit.py").is_file():
@@ -64,10 +76,10 @@ def main(argv: list[str] | None = None) -> int:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        procs = {side: _start(tree, tmp / f"{side}.json", fit_args, tmp / f"{side}.log")
+        procs = {side: _start(tree, tmp / f"{side}.json", side_args[side], tmp / f"{side}.log")
                  for side, tree in trees.items()}
-        print(f"profile_compare: before {_commit(trees['before'])} and after {_commit(trees['after'])}, side by side",
-              flush=True)
+        print(f"profile_compare: before {_commit(trees['before'])} {' '.join(args.before_set)} and after "
+              f"{_commit(trees['after'])} {' '.join(args.after_set)}, side by side", flush=True)
         failed = [side for side, proc in procs.items() if proc.wait() != 0]
         logs = {side: (tmp / f"{side}.log").read_text() for side in trees}
         for side in trees:
@@ -93,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{ph:34s} {wb:11.1f} {wa:8.1f} {shown['wall']}   {cb:10.1f} {ca:8.1f} {shown['cpu']}")
     if args.json:
         Path(args.json).write_text(json.dumps({"commits": {k: _commit(v) for k, v in trees.items()},
-                                               "profiles": profiles, "ratios": ratios}, indent=1))
+                                               "sets": sides, "profiles": profiles, "ratios": ratios}, indent=1))
     return 0
 
 

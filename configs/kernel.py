@@ -39,6 +39,47 @@ RESUME_KEYS = frozenset({"trainer.accelerator", "trainer.threads", "trainer.prog
                          "data.workers"})
 
 
+# Lightning's precision names, and auto (:func:`resolve_precision`).
+PRECISIONS = ("auto", "32-true", "32", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true", "64")
+
+
+def native_bf16_cpu() -> bool:
+    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX), where oneDNN runs it faster than float32."""
+    import torch
+
+    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+def on_cpu(accelerator: str) -> bool:
+    """Whether ``trainer.accelerator`` trains on the CPU here (``auto`` without CUDA)."""
+    import torch
+
+    return accelerator == "cpu" or (accelerator == "auto" and not torch.cuda.is_available())
+
+
+def resolve_precision(precision: str, *, accelerator: str) -> str:
+    """``trainer.precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where bfloat16 is native (a CUDA device
+    that supports it, a CPU with AVX512-BF16 or AMX) and ``32-true`` elsewhere (emulated bfloat16 is about 10x slower
+    on a CPU, ``benchmarks/cnn_speed.py``); any other value is kept. Both chapters resolve it once, when a run's
+    config is made, so the run folder records the precision and a resume on another machine keeps it."""
+    if precision != "auto":
+        return precision
+    import torch
+
+    if on_cpu(accelerator):
+        return "bf16-mixed" if native_bf16_cpu() else "32-true"
+    return "bf16-mixed" if torch.cuda.is_available() and torch.cuda.is_bf16_supported() else "32-true"
+
+
+def warn_emulated_bf16(precision: str, accelerator: str) -> None:
+    """Warn where a bfloat16 precision will be emulated (a CPU without native bfloat16): it trains, slowly."""
+    import warnings
+
+    if "bf16" in str(precision) and on_cpu(accelerator) and not native_bf16_cpu():
+        warnings.warn(f"trainer.precision={precision!r} on a CPU without native bfloat16 (AVX512-BF16 or AMX): it is "
+                      "emulated and slower than 32-true here; set trainer.precision=32-true or auto", stacklevel=2)
+
+
 def derive_seed(*parts: int | str) -> int:
     """A deterministic 31-bit seed from integers and strings (stable across processes, unlike ``hash``).
 

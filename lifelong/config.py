@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from configs import CONFIG_ROOT, ConfigError, check_choice, compose, deep_merge, load_yaml
+from configs.kernel import PRECISIONS, resolve_precision
 from configs.run import check_loggers
 
 LIFELONG_CONFIGS = CONFIG_ROOT / "lifelong"
@@ -78,7 +79,7 @@ class TrainerConfig:
     accelerator: str = "auto"
     devices: int = 1
     num_nodes: int = 1
-    precision: str = "32-true"
+    precision: str = "32-true"  # a Lightning precision or auto (configs.kernel.resolve_precision), resolved once a run
     strategy: str = "auto"  # "auto" becomes "ddp" when devices * num_nodes > 1
     progress_bar: bool | None = None  # None: when stderr is a terminal (a background run's log stays readable)
     threads: int | None = None  # torch intra-op threads; None leaves torch's default
@@ -123,6 +124,7 @@ class LifelongConfig:
             ("trainer.num_nodes", self.trainer.num_nodes >= 1, "must be >= 1"),
             ("data.workers", self.data.workers is None or self.data.workers >= 1, "must be null (every core) or >= 1"),
             ("eval.workers", self.eval.workers is None or self.eval.workers >= 1, "must be null (every core) or >= 1"),
+            ("trainer.precision", str(self.trainer.precision) in PRECISIONS, f"must be one of {', '.join(PRECISIONS)}"),
         ]
         for key, ok, why in checks:
             if not ok:
@@ -177,4 +179,5 @@ def load_config(
     merged["strategies"] = list(strategies)
     cfg = compose(LifelongConfig, [merged], overrides=list(overrides))
     cfg.validate()
+    cfg.trainer.precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)
     return cfg

@@ -39,7 +39,7 @@ from configs import (
     to_dict,
     write_json_atomic,
 )
-from configs.kernel import RESUME_KEYS, derive_seed, make_trainer, prepare_process
+from configs.kernel import RESUME_KEYS, derive_seed, make_trainer, prepare_process, warn_emulated_bf16
 from configs.keys import OBS
 from envs import cache_root
 from lifelong.config import LifelongConfig, load_config
@@ -189,6 +189,7 @@ def fit_stream(
 
     check_composition(strategies)
     prepare_process(cfg.trainer.threads)
+    warn_emulated_bf16(cfg.trainer.precision, cfg.trainer.accelerator)
     if demos is None:
         demos = demonstrations(cfg, stream.task_names, progress=show_progress(cfg))
     learner = make_learner(cfg, stream.num_tasks)

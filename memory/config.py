@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from configs import CONFIG_ROOT, check_choice, check_resume_overrides, compose, load_yaml
 from configs.errors import ConfigError
-from configs.kernel import RESUME_KEYS
+from configs.kernel import PRECISIONS, RESUME_KEYS, resolve_precision
 from configs.run import check_loggers
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
@@ -31,8 +31,6 @@ SELECT_MONITOR = "val/loss_il"
 
 
 
-# Lightning's precision names, and auto (memory.run.resolve_precision)
-PRECISIONS = ("auto", "32-true", "32", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64-true", "64")
 
 
 @dataclass
@@ -101,7 +99,7 @@ class TrainerConfig:
     """Where and how the Trainer runs, named as in the lifelong chapter's ``trainer`` section (one device)."""
 
     accelerator: str = "auto"
-    precision: str = "32-true"  # a Lightning precision, or auto: bf16-mixed where bfloat16 is native, else 32-true
+    precision: str = "32-true"  # a Lightning precision or auto (configs.kernel.resolve_precision), resolved once a run
     threads: int | None = None  # torch threads in the main process; default torch's (one per physical core)
     progress_bar: bool | None = None  # default: when stderr is a terminal
     loggers: list[str] | None = None  # csv, tensorboard, wandb, mlflow; None: csv, and tensorboard when installed
@@ -299,4 +297,5 @@ def build_config(
     ]
     cfg = compose(MemoryConfig, layers, overrides=list(overrides))
     cfg.validate()
+    cfg.trainer.precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)
     return cfg

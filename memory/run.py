@@ -16,12 +16,11 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
-import warnings
 from pathlib import Path
 from typing import Any
 
 from configs import RunFolder, to_dict
-from configs.kernel import epoch_seed, make_trainer, prepare_process
+from configs.kernel import epoch_seed, make_trainer, prepare_process, resolve_precision, warn_emulated_bf16
 from memory.config import SELECT_MONITOR, MemoryConfig, cache_budget
 
 
@@ -147,12 +146,9 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
 
     prepare_process(cfg.trainer.threads)
     started = time.time()
-    on_cpu = cfg.trainer.accelerator == "cpu" or (cfg.trainer.accelerator == "auto" and not torch.cuda.is_available())
-    precision = resolve_precision(cfg.trainer.precision, on_cpu=on_cpu)
-    if "bf16" in precision and on_cpu and not native_bf16_cpu():
-        warnings.warn(f"trainer.precision={cfg.trainer.precision!r} on a CPU without native bfloat16 (AVX512-BF16 "
-                      "or AMX): it is emulated and slower than 32-true here; set trainer.precision=32-true or auto",
-                      stacklevel=1)
+    # resolved when the config was made; a run folder saved before then may still say auto
+    precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)
+    warn_emulated_bf16(precision, cfg.trainer.accelerator)
     interactive = sys.stderr.isatty() if cfg.trainer.progress_bar is None else cfg.trainer.progress_bar
     ds, original, data_info = prepare_data(cfg, progress=interactive)
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
@@ -275,26 +271,6 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     }
     run_dir.write_metrics(metrics)
     return metrics
-
-
-def native_bf16_cpu() -> bool:
-    """Whether this CPU computes bfloat16 natively (AVX512-BF16 or AMX), where oneDNN runs it faster than float32."""
-    import torch
-
-    return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
-
-
-def resolve_precision(precision: str, *, on_cpu: bool) -> str:
-    """``trainer.precision`` as Lightning takes it: ``auto`` is ``bf16-mixed`` where bfloat16 is native (a CUDA device
-    that supports it, a CPU with AVX512-BF16 or AMX) and ``32-true`` elsewhere (emulated bfloat16 is about 10x slower
-    on a CPU, ``benchmarks/cnn_speed.py``); any other value is kept."""
-    if precision != "auto":
-        return precision
-    import torch
-
-    if on_cpu:
-        return "bf16-mixed" if native_bf16_cpu() else "32-true"
-    return "bf16-mixed" if torch.cuda.is_bf16_supported() else "32-true"
 
 
 def load_best(module, path: Path) -> dict[str, Any]:

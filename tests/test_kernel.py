@@ -110,3 +110,21 @@ def test_a_closed_output_pipe_ends_a_command_quietly():
                           cwd=Path(__file__).resolve().parents[1])
     os.close(w)
     assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_precision_auto_takes_bf16_only_where_it_is_native(monkeypatch):
+    import torch
+
+    from configs import kernel
+
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: False)
+    assert kernel.resolve_precision("auto", accelerator="cpu") == "32-true"
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: True)
+    assert kernel.resolve_precision("auto", accelerator="cpu") == "bf16-mixed"
+    assert kernel.resolve_precision("bf16-mixed", accelerator="cpu") == "bf16-mixed"  # an explicit choice is kept
+    assert kernel.resolve_precision("32-true", accelerator="cpu") == "32-true"
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
+    assert kernel.resolve_precision("auto", accelerator="cuda") == "32-true"
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
+    assert kernel.resolve_precision("auto", accelerator="auto") == "bf16-mixed"

@@ -47,3 +47,17 @@ def test_overrides_and_errors_name_the_key():
     with pytest.raises(UsageError, match="accepted: smoke, small, paper"):
         load_config(preset="tiny", strategies=["finetune"])
     assert isinstance(cfg, LifelongConfig)
+
+
+def test_precision_auto_is_resolved_into_the_run_config(monkeypatch):
+    from configs import kernel
+
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: True)
+    cfg = load_config(preset="small", strategies=["tdgr"], overrides=["trainer.accelerator=cpu"])
+    assert cfg.trainer.precision == "bf16-mixed"  # small asks for auto; the saved config holds what it took
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: False)
+    assert load_config(preset="small", strategies=["tdgr"],
+                       overrides=["trainer.accelerator=cpu"]).trainer.precision == "32-true"
+    assert load_config(preset="paper", strategies=["tdgr"]).trainer.precision == "32-true"  # the thesis' float32
+    with pytest.raises(ConfigError, match="trainer.precision.*must be one of.*bf16-mixed.*got 'half'"):
+        load_config(preset="smoke", strategies=["finetune"], overrides=["trainer.precision=half"])

@@ -556,3 +556,16 @@ def test_compiled_training_matches_eager_training(tmp_path):
         runs[compiled] = g.state_dict()
     for name, a in runs[False].items():
         assert torch.allclose(a.float(), runs[True][name].float(), atol=1e-4, rtol=1e-3), name
+
+
+def test_generator_trains_in_the_runs_precision(tmp_path):
+    dtypes: list[torch.dtype] = []
+    for precision in ("32-true", "bf16-mixed"):
+        torch.manual_seed(0)
+        g = make_gen()
+        hook = g.denoiser.register_forward_hook(lambda m, i, out: dtypes.append(out.dtype))
+        train_generator(g, toy_data(200), steps=3, ckpt_dir=tmp_path / precision, seed=0, progress=False,
+                        precision=precision)
+        hook.remove()
+        assert all(p.dtype == torch.float32 for p in g.parameters())  # mixed: the weights stay float32
+    assert dtypes == [torch.float32] * 3 + [torch.bfloat16] * 3

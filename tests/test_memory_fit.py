@@ -16,8 +16,9 @@ import pytest
 import torch
 import yaml
 
-from configs import UsageError, to_dict
-from memory.config import build_config
+from configs import ConfigError, UsageError, to_dict
+from configs.kernel import resolve_precision
+from memory.config import build_config, resume_config
 from memory.fit import main
 
 REPO = Path(__file__).resolve().parents[1]
@@ -54,7 +55,8 @@ def test_presets_resolve_to_the_thesis_settings():
     assert (at.model.dropout, at.train.gradient_clip_val) == (0.1, None)
     assert not at.tuner.self_pairs and not small.tuner.self_pairs  # off in every preset (memory/tokens.py)
     mm = [build_config(task="mortar-mayhem", method=m, preset="small") for m in ("attention-tuner", "vanilla")]
-    assert [(c.epochs(), c.trainer.precision, c.train.select) for c in mm] == [(200, "auto", "val-loss")] * 2
+    auto = resolve_precision("auto", accelerator="auto")  # the preset asks for auto: what this machine makes of it
+    assert [(c.epochs(), c.trainer.precision, c.train.select) for c in mm] == [(200, auto, "val-loss")] * 2
     assert at.trainer.precision == "32-true"  # the paper preset keeps full precision
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
@@ -178,17 +180,19 @@ def test_cosine_schedule_anneals_the_lr_to_zero_by_the_last_step(env, uninterrup
     assert constant["optimizer_states"][0]["param_groups"][0]["lr"] == lr and not constant["lr_schedulers"]
 
 
-def test_precision_auto_takes_bf16_only_where_it_is_native(monkeypatch):
-    from memory import run as memory_run
+def test_precision_auto_is_resolved_once_and_kept_on_resume(monkeypatch):
+    from configs import kernel
 
-    monkeypatch.setattr(memory_run, "native_bf16_cpu", lambda: False)
-    assert memory_run.resolve_precision("auto", on_cpu=True) == "32-true"
-    monkeypatch.setattr(memory_run, "native_bf16_cpu", lambda: True)
-    assert memory_run.resolve_precision("auto", on_cpu=True) == "bf16-mixed"
-    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: False)
-    assert memory_run.resolve_precision("auto", on_cpu=False) == "32-true"
-    assert memory_run.resolve_precision("bf16-mixed", on_cpu=True) == "bf16-mixed"  # an explicit choice is kept
-    assert build_config(task="mortar-mayhem", method="vanilla", preset="small").trainer.precision == "auto"
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: True)
+    cpu = {"trainer": {"accelerator": "cpu"}}
+    cfg = build_config(task="mortar-mayhem", method="vanilla", preset="small", extra=cpu)
+    assert cfg.trainer.precision == "bf16-mixed"  # the small preset says auto; the run folder records what it took
+    monkeypatch.setattr(kernel, "native_bf16_cpu", lambda: False)  # resumed where bfloat16 is not native
+    assert resume_config(to_dict(cfg), accelerator="cpu").trainer.precision == "bf16-mixed"
+    again = build_config(task="mortar-mayhem", method="vanilla", preset="small", extra=cpu)
+    assert again.trainer.precision == "32-true"
+    with pytest.raises(ConfigError, match="trainer.precision.*bf17"):
+        build_config(task="hallway", method="vanilla", preset="smoke", overrides=["trainer.precision=bf17"])
 
 
 def test_bf16_mixed_precision_with_gradient_clipping_trains(env, tmp_path):
@@ -232,8 +236,6 @@ def test_resume_refuses_other_settings(tmp_path, capsys):
 
 
 def test_resume_accepts_hardware_overrides_only():
-    from memory.config import resume_config
-
     saved = to_dict(build_config(task="hallway", method="vanilla", preset="smoke"))
     cfg = resume_config(saved, ["trainer.threads=1", "eval.workers=3"], accelerator="cpu")
     assert (cfg.trainer.threads, cfg.eval.workers, cfg.trainer.accelerator) == (1, 3, "cpu")

@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from callbacks.replay.artifacts import save_atomic
 from callbacks.replay.dynamics import clipped_transitions
 from callbacks.replay.tdgr import ReplayStrategy
-from callbacks.replay.trainer import RunLoggers
+from callbacks.replay.trainer import RunLoggers, run_precision
 from configs import ConfigError
 from configs.integrity import read_torch
 from configs.keys import LENGTH, OBS, TASK, TIMESTEP, TRAJECTORY
@@ -134,7 +134,7 @@ class CRILStrategy(ReplayStrategy):
                        seed=self._seed(trainer, "dynamics", k),
                        accelerator="cuda" if learner.device.type == "cuda" else "cpu", ckpt_every=self.ckpt_every,
                        logger=RunLoggers.of(trainer), log_prefix=f"{self.name}/dynamics",
-                       log_every=int(self.generator_cfg.log_every))
+                       log_every=int(self.generator_cfg.log_every), precision=run_precision(trainer))
         out = self._dir(trainer) / f"dynamics-bucket-{k + 1:02d}.pt"
         save_atomic({"model": model.state_dict(), "meta": self.meta(trainer, obs_dim)}, out)
 

@@ -64,7 +64,9 @@ from callbacks.replay.trainer import (
     RunLoggers,
     accelerator,
     barrier,
+    precision_context,
     rank_zero_work,
+    run_precision,
     show_progress,
 )
 from configs import ConfigError, UsageError, check_choice
@@ -273,12 +275,12 @@ class ReplayStrategy(Strategy):
                 length = self.task_lengths[t]
                 units = self.units([(t, -(-self.priority_states // length), length)])
                 seed = self._seed(trainer, "priority", k, t)
-                with torch.no_grad():
+                with torch.no_grad(), precision_context(trainer):
                     states = self.generate_chunk(trainer, learner, gen, units, seed=seed)
-                pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))
-                states = states[pick[: self.priority_states]]
-                fresh[t] = TensorDict({OBS: states[OBS], TASK: states[TASK],
-                                       ACTION: learner.act(states[OBS], states[TASK])}, batch_size=states.shape)
+                    pick = torch.randperm(states.shape[0], generator=torch.Generator().manual_seed(seed))
+                    states = states[pick[: self.priority_states]]
+                    fresh[t] = TensorDict({OBS: states[OBS], TASK: states[TASK],
+                                           ACTION: learner.act(states[OBS], states[TASK])}, batch_size=states.shape)
             artifacts.save_atomic(by_drift.pack(by_drift.merge_probes(previous, fresh)), path)
         barrier(trainer)
         self.priority_file = name
@@ -305,7 +307,7 @@ class ReplayStrategy(Strategy):
         gen.eval()
 
         def make(chunk: TensorDict, c: int) -> TensorDict:
-            with torch.no_grad():
+            with torch.no_grad(), precision_context(trainer):
                 states = self.generate_chunk(trainer, learner, gen, chunk, seed=self._seed(trainer, "replay", k, c))
                 states.set(ACTION, learner.act(states[OBS], states[TASK]))  # labelled by the previous learner
             return states
@@ -498,7 +500,7 @@ class ReplayStrategy(Strategy):
         gen = train_generator(gen, data, steps=steps, ckpt_dir=work, seed=self._seed(trainer, tag, "train", k),
                               accelerator=accelerator(learner), progress=show_progress(trainer),
                               ckpt_every=self.ckpt_every, log_prefix=f"{self.name}/{tag}",
-                              logger=RunLoggers.of(trainer))
+                              logger=RunLoggers.of(trainer), precision=run_precision(trainer))
         return gen.save(self._dir(trainer) / f"{tag}-bucket-{k + 1:02d}.ckpt")  # weights and identity, atomically
 
     # -- housekeeping -------------------------------------------------------------------------------------------
@@ -531,10 +533,11 @@ class ReplayStrategy(Strategy):
         gen = self.load_generator(trainer, obs_dim)
         gen.eval()
         names = StreamDispatcher.find(trainer).stream.task_names
-        rows = quality.probe(gen, self.seen_tasks, bucket=k + 1, names=names,
-                             heldout=lambda t: self._heldout_data(trainer, t), model_format=self.quality_data,
-                             lengths=self.task_lengths, beyond_length=self.replay_length == "global",
-                             seed=lambda *parts: self._seed(trainer, *parts))
+        with precision_context(trainer):  # the replay's own sampling
+            rows = quality.probe(gen, self.seen_tasks, bucket=k + 1, names=names,
+                                 heldout=lambda t: self._heldout_data(trainer, t), model_format=self.quality_data,
+                                 lengths=self.task_lengths, beyond_length=self.replay_length == "global",
+                                 seed=lambda *parts: self._seed(trainer, *parts))
         logs = quality.quality_logs(rows)
         self.quality.extend(rows)
         for logger in trainer.loggers:

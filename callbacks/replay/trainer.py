@@ -46,6 +46,17 @@ def accelerator(learner: Learner) -> str:
     return "gpu" if learner.device.type == "cuda" else "cpu"
 
 
+def run_precision(trainer: pl.Trainer) -> str:
+    """The run's Lightning precision (``trainer.precision``), for the side models' own training loops."""
+    return str(trainer.precision)
+
+
+def precision_context(trainer: pl.Trainer):
+    """The run's autocast (``bf16-mixed``: bfloat16; ``32-true``: none) for the strategy's forward passes outside
+    Lightning's steps: sampling the replay, labelling it and the probes, as the learner's own steps run."""
+    return trainer.precision_plugin.forward_context()
+
+
 def show_progress(trainer: pl.Trainer) -> bool:
     """Show progress bars for the strategy's own long work (generator training) when the run shows its own."""
     return trainer.is_global_zero and trainer.progress_bar_callback is not None

@@ -178,7 +178,8 @@ class DynamicsModel(pl.LightningModule):
 
 def train_dynamics(model: DynamicsModel, data: TensorDict, *, steps: int, batch_size: int, lr: float, seed: int,
                    ckpt_dir: str | Path | None = None, accelerator: str = "auto", ckpt_every: int = 500,
-                   logger: Any = None, log_prefix: str = "dynamics", log_every: int = 50) -> DynamicsModel:
+                   logger: Any = None, log_prefix: str = "dynamics", log_every: int = 50,
+                   precision: str = "32-true") -> DynamicsModel:
     """Train ``steps`` Adam steps of ``model.loss`` on ``data`` through the side models' one loop
     (:func:`lifelong.generative.train.fit_steps`).
 
@@ -186,7 +187,7 @@ def train_dynamics(model: DynamicsModel, data: TensorDict, *, steps: int, batch_
     ``ckpt_dir`` the loop checkpoints there every ``ckpt_every`` steps and a call that finds a checkpoint continues
     from it. The normaliser is refitted on ``data`` when the loop starts at step 0 (a resumed loop keeps the
     statistics its checkpoint holds). ``<log_prefix>/loss`` goes to ``logger`` every ``log_every`` steps at the
-    model's total step count.
+    model's total step count. ``precision`` is the loop's Lightning precision (the run's ``trainer.precision``).
 
     Returns:
         ``model``, in eval mode.
@@ -202,4 +203,4 @@ def train_dynamics(model: DynamicsModel, data: TensorDict, *, steps: int, batch_
                                                      name="dynamics-step"),
                      steps=steps, ckpt_dir=ckpt_dir, seed=seed, num_samples=n, key="train_dynamics",
                      accelerator=accelerator, logger=logger, log_prefix=log_prefix, ckpt_every=ckpt_every,
-                     fresh=lambda: model.fit_normaliser(data, force=True))
+                     fresh=lambda: model.fit_normaliser(data, force=True), precision=precision)

@@ -163,6 +163,7 @@ def train_generator(
     logger: Any = None,
     log_prefix: str = "generator",
     ckpt_every: int = 1000,
+    precision: str = "32-true",
 ) -> Generator:
     """Train ``generator`` for ``steps`` optimisation steps on ``data``.
 
@@ -182,6 +183,8 @@ def train_generator(
             the generator's total step count.
         log_prefix: metric name prefix.
         ckpt_every: steps between checkpoints.
+        precision: a Lightning precision (the run's ``trainer.precision``: ``bf16-mixed`` trains under bfloat16
+            autocast, the weights and Adam's state staying float32).
 
     Returns:
         The trained generator, on the training device, in eval mode.
@@ -202,7 +205,7 @@ def train_generator(
     return fit_steps(generator, lambda start: StepBatches(generator, data, seed=seed, start=start, steps=steps),
                      steps=steps, ckpt_dir=ckpt_dir, seed=seed, num_samples=data.shape[0], key="train_generator",
                      accelerator=accelerator, progress=progress, logger=logger, log_prefix=log_prefix,
-                     ckpt_every=ckpt_every, fresh=fresh)
+                     ckpt_every=ckpt_every, fresh=fresh, precision=precision)
 
 
 def fit_steps(
@@ -220,6 +223,7 @@ def fit_steps(
     log_prefix: str = "side",
     ckpt_every: int = 1000,
     fresh: Callable[[], None] | None = None,
+    precision: str = "32-true",
 ) -> pl.LightningModule:
     """Train a side model (a LightningModule with ``obs_mean``, ``train_logger`` and ``log_prefix``) for ``steps``
     optimisation steps on ``batches(start)``: the one loop of the module docstring.
@@ -237,6 +241,7 @@ def fit_steps(
         logger, log_prefix: a Lightning logger (or None) the module logs its losses to, under ``log_prefix``.
         ckpt_every: steps between checkpoints.
         fresh: called when the loop starts at step 0 (not on a resume), e.g. to fit the module's normaliser.
+        precision: a Lightning precision for the loop (``32-true``, or ``bf16-mixed`` for bfloat16 autocast).
 
     Raises:
         ValueError: ``ckpt_dir`` holds a checkpoint of a different call (other ``steps`` or ``seed``).
@@ -292,7 +297,7 @@ def fit_steps(
                 default_root_dir=str(ckpt_dir) if ckpt_dir is not None else None,
                 use_distributed_sampler=False,
                 reload_dataloaders_every_n_epochs=0,
-                precision="32-true",
+                precision=precision,
                 plugins=[AtomicCheckpointIO(keep_previous=False)],
             )
             trainer.fit(module, train_dataloaders=batches(start))

@@ -8,6 +8,10 @@ data:
   demos_per_task: 100
 eval:
   episodes: 30
+trainer:
+  # auto: bf16-mixed where bfloat16 is native (AVX512-BF16, AMX, CUDA), else 32-true; 1.51x a four-task t-DGR
+  # run in CPU seconds where native (the learner 2.69x, the generator 1.21x): docs/results/speed.md
+  precision: auto
 strategy_overrides:
   multitask:
     train:
