@@ -225,6 +225,7 @@ class EvaluationCallback(StreamCallback):
             out["forward_transfer_reference"] = f"missing: {self.reference_note}" if self.reference_note else "missing"
         out["success_matrix"] = [[float(v) for v in row] for row in self.matrix]
         out["task_names"] = self.column_names
+        out["bucket_tasks"] = None if bucket_tasks is None else [int(t) for t in bucket_tasks]  # column per bucket
         out["episodes_per_task"] = self.episodes
         out.update(self.extra_metrics)
         return out

@@ -11,7 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ import numpy as np
 
 from configs import write_json_atomic
 from configs.stats import mean_ci90, welch_p
+from experiments.claims import evaluate, find_row, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
 from experiments.table import GENERATIVE, RunSpec, Table, _text
 
@@ -44,7 +45,10 @@ def _lifelong_metrics(state: RunState, references: Path | None) -> dict[str, Any
 
 
 def metric_label(name: str) -> str:
-    """A metric column's heading: ``cache:16/attention`` -> ``K=16 attention``."""
+    """A metric column's heading: ``cache:16/attention`` -> ``K=16 attention``, ``learned:2/2`` -> ``learned,
+    part 2/2``."""
+    if name.startswith("learned:"):
+        return "learned, part " + name.removeprefix("learned:")
     if name.startswith("cache:"):
         budget = name.removeprefix("cache:")
         return "full cache" if budget == "full" else "K=" + budget.replace("/", " ")
@@ -64,7 +68,29 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
     return None if found is None else found.get("success_rate")
 
 
+def learned_value(metrics: Mapping[str, Any], name: str) -> float | None:
+    """``learned:K/P``: the mean success of each task right after its own bucket, ``s_i(i)``, over the K-th of P
+    equal parts of a hard-boundary stream (CW20's second pass: ``learned:2/2``)."""
+    part, _, parts = name.removeprefix("learned:").partition("/")
+    matrix = metrics.get("success_matrix")
+    if not matrix or not part.isdigit() or not parts.isdigit() or not 1 <= int(part) <= int(parts):
+        return None
+    buckets, columns = len(matrix) - 1, len(matrix[0])
+    tasks = metrics.get("bucket_tasks")
+    if tasks is None:  # records written before bucket_tasks: CW10 and CW20 streams cycle through the columns
+        if metrics.get("forgetting") is None or buckets % columns:
+            return None  # a blurry stream (no forgetting) has no task of its own per bucket
+        tasks = [b % columns for b in range(buckets)]
+    if buckets % int(parts):
+        return None
+    size = buckets // int(parts)
+    span = range((int(part) - 1) * size, int(part) * size)
+    return float(np.mean([matrix[b + 1][tasks[b]] for b in span]))
+
+
 def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float | None:
+    if chapter == "lifelong" and name.startswith("learned:"):
+        return learned_value(metrics, name)
     if chapter == "memory":
         if name.startswith("cache:"):
             v = _cache_value(metrics, name)
@@ -119,7 +145,8 @@ def _label(table: Table, spec: RunSpec) -> str:
 
 
 def build_rows(table: Table, states: Sequence[RunState], *, references: Path | None = None,
-               metrics_of: Mapping[str, Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
+               metrics_of: Mapping[str, Mapping[str, Any]] | None = None,
+               extra_metrics: Sequence[str] = ()) -> list[dict[str, Any]]:
     """One row per combination of axes but the seed: metric statistics, per-seed values, p against the
     reference, the thesis' value, and where each run stands.
 
@@ -128,7 +155,9 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         states: its runs' states.
         references: single-task references to fill in a lifelong run's missing forward transfer from.
         metrics_of: run folder -> metrics already loaded (used instead of reading ``metrics.json``).
+        extra_metrics: metrics computed beside the table's columns (the claims' own, e.g. ``learned:2/2``).
     """
+    wanted = list(table.metrics) + [m for m in extra_metrics if m not in table.metrics]
     groups: dict[tuple, list[RunState]] = {}
     for st in states:
         groups.setdefault(st.spec.group(), []).append(st)
@@ -137,7 +166,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
     curves_by_group: dict[tuple, list[tuple[list[float], list[float]]]] = {}
     notes: dict[tuple, list[str]] = {}
     for key, members in groups.items():
-        vals: dict[str, dict[str, float]] = {m: {} for m in table.metrics}
+        vals: dict[str, dict[str, float]] = {m: {} for m in wanted}
         curves = []
         for st in members:
             if st.state != "done":
@@ -152,7 +181,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
             if "forward_transfer" in table.metrics and isinstance(note, str) and not isinstance(
                     metrics.get("forward_transfer"), (int, float)) and "forgetting" in metrics:
                 notes.setdefault(key, []).append(f"{st.spec.run_id}: {note}")
-            for m in table.metrics:
+            for m in wanted:
                 v = metric_value(table.chapter, metrics, m)
                 if v is not None:
                     vals[m][str(st.spec.seed)] = v
@@ -183,7 +212,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                      for st in sorted(members, key=lambda s: s.spec.seed)},
             "metrics": {},
         }
-        for m in table.metrics:
+        for m in wanted:
             values = values_by_group[key][m]
             stat: dict[str, Any] = {"mean": None, "ci90": None, "n": 0, "values": values}
             if values:
@@ -362,13 +391,47 @@ def plot(table: Table, preset: str, rows: Sequence[Mapping[str, Any]], path: Pat
     return path
 
 
+def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *, references: Path | None = None,
+                 other_states: Callable[[Table], Sequence[RunState]] | None = None) -> list[dict[str, Any]]:
+    """The table's claims (:mod:`experiments.claims`) on its rows; a claim on another table's cell reads that
+    table's runs at the same preset through ``other_states`` (none given: those sides are not measured)."""
+    from experiments.table import load_table
+
+    if not table.claims:
+        return []
+    by_table: dict[str, tuple[Table, Sequence[Mapping[str, Any]]]] = {table.name: (table, rows)}
+    for name in other_tables(table.claims, table.name):
+        other = load_table(name)
+        states = list(other_states(other)) if other_states is not None else []
+        by_table[name] = (other, build_rows(other, states, references=references,
+                                            extra_metrics=metrics_of_table(table.claims, name, table.name)))
+
+    def cells(side) -> list[float] | None:
+        t, rs = by_table[side.table or table.name]
+        row = find_row(rs, side.axes, {n: spec.default for n, spec in t.axis_specs.items()})
+        if row is None:
+            return None
+        stat = row["metrics"].get(side.metric)
+        return [] if stat is None else list(stat["values"].values())
+
+    return evaluate(table.claims, table.name, cells)
+
+
 def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
-                 references: Path | None = None) -> tuple[str, dict[str, Any]]:
-    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON."""
-    rows = build_rows(table, states, references=references)
+                 references: Path | None = None,
+                 other_states: Callable[[Table], Sequence[RunState]] | None = None) -> tuple[str, dict[str, Any]]:
+    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON.
+
+    ``other_states(table)``: the runs of another table at this preset, for claims that compare with its cells."""
+    rows = build_rows(table, states, references=references,
+                      extra_metrics=metrics_of_table(table.claims, table.name, table.name))
+    claims = check_claims(table, rows, references=references, other_states=other_states)
     text = markdown(table, preset, rows)
+    if claims:
+        text += f"\nThe thesis' claims at `{preset}` (means over seeds in percent; p: Welch's t-test):\n\n" + "".join(
+            f"- {sentence(c)}\n" for c in claims)
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
-            "reference": table.reference, "metrics": table.metrics,
+            "reference": table.reference, "metrics": table.metrics, "claims": claims,
             "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)

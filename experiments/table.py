@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from configs import CONFIG_ROOT, UsageError
+from experiments.claims import Claim, parse_claims
 
 TABLE_ROOT = CONFIG_ROOT / "experiments"
 PRESETS = ("smoke", "small", "paper")
@@ -209,6 +210,7 @@ class Table:
         after: ``(module, *arguments)`` run on each finished run's folder (its result file in the run folder
             holds the table's metrics; the runs themselves are shared with the tables that train them).
         notes: a one-paragraph description printed with the report.
+        claims: the thesis' claims about the table, checked by the report (:mod:`experiments.claims`).
     """
 
     name: str
@@ -223,6 +225,7 @@ class Table:
     set: list[str] = field(default_factory=list)
     after: tuple[str, ...] = ()
     notes: str = ""
+    claims: list[Claim] = field(default_factory=list)
     source: Path | None = None
 
     @property
@@ -352,7 +355,8 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
         raise UsageError(f"{path}: not valid YAML ({err})") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: a table file holds a mapping")
-    known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "after", "notes"}
+    known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "after", "notes",
+             "claims"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise UsageError(f"{path}: unknown key {unknown[0]!r} (accepted: {', '.join(sorted(known))})")
@@ -403,7 +407,8 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     return Table(name=str(data.get("table") or path.stem), chapter=chapter, title=str(data.get("title", "")),
                  axes=axes, axis_specs={n: specs[n] for n in axes}, metrics=metrics, reference=reference,
                  seeds=seeds, thesis=list(data.get("thesis") or []), set=[str(s) for s in data.get("set") or []],
-                 after=after, notes=str(data.get("notes", "")).strip(), source=path)
+                 after=after, notes=str(data.get("notes", "")).strip(), source=path,
+                 claims=parse_claims(data.get("claims"), where=str(path), metrics=metrics, axes=axes))
 
 
 def parse_only(items: Sequence[str]) -> dict[str, list[str]]:

@@ -20,3 +20,10 @@ thesis:
   - {strategy: dgr, generator: diffusion, average_success: [75.3, 4.4]}
   - {strategy: cril, generator: diffusion, average_success: [53.5, 5.5]}
   - {strategy: tdgr, generator: diffusion, average_success: [81.7, 4.0]}
+claims:  # the thesis' readings of its BB10 table, checked by the report
+  - {claim: "t-DGR above DGR", above: [{strategy: tdgr}, {strategy: dgr}]}
+  - {claim: "t-DGR above PackNet", above: [{strategy: tdgr}, {strategy: packnet}]}
+  - {claim: "DGR above PackNet", above: [{strategy: dgr}, {strategy: packnet}]}
+  - {claim: "t-DGR above Finetune", above: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "DGR above Finetune", above: [{strategy: dgr}, {strategy: finetune}]}
+  - {claim: "PackNet below its own CW10 result", above: [{strategy: packnet, table: cw10}, {strategy: packnet}]}

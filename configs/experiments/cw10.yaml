@@ -20,3 +20,13 @@ thesis:  # percent: [mean, 90% interval]
   - {strategy: dgr, generator: diffusion, average_success: [75.0, 5.8], forward_transfer: [-4.3, 5.1], forgetting: [17.8, 4.1]}
   - {strategy: cril, generator: diffusion, average_success: [28.4, 10.6], forward_transfer: [-1.1, 2.8], forgetting: [68.6, 10.4]}
   - {strategy: tdgr, generator: diffusion, average_success: [81.9, 3.3], forward_transfer: [-0.3, 4.9], forgetting: [14.4, 2.5]}
+claims:  # the thesis' readings of its CW10 table, checked by the report
+  - {claim: "t-DGR above DGR", above: [{strategy: tdgr}, {strategy: dgr}]}
+  - {claim: "DGR above CRIL", above: [{strategy: dgr}, {strategy: cril}]}
+  - {claim: "t-DGR above Finetune", above: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "PackNet forgets about nothing (within 5 points of 0)", metric: forgetting,
+     near: [{strategy: packnet}, 0], within: 5}
+  - {claim: "t-DGR with a GAN falls to Finetune's level (within 10 points)",
+     near: [{strategy: tdgr, generator: gan}, {strategy: finetune}], within: 10}
+  - {claim: "DGR with a GAN falls to Finetune's level (within 10 points)",
+     near: [{strategy: dgr, generator: gan}, {strategy: finetune}], within: 10}

@@ -20,3 +20,12 @@ thesis:
   - {strategy: dgr, generator: diffusion, average_success: [74.1, 4.1], forward_transfer: [18.9, 2.9], forgetting: [23.3, 3.3]}
   - {strategy: cril, generator: diffusion, average_success: [50.8, 4.4], forward_transfer: [4.4, 4.9], forgetting: [46.1, 5.4]}
   - {strategy: tdgr, generator: diffusion, average_success: [83.9, 3.0], forward_transfer: [30.6, 4.5], forgetting: [14.6, 2.9]}
+claims:  # the thesis' readings of its CW20 table, checked by the report (learned: s_i(i) over each pass)
+  - {claim: "PackNet's second pass learns less than its first",
+     above: [{strategy: packnet, metric: "learned:1/2"}, {strategy: packnet, metric: "learned:2/2"}]}
+  - {claim: "t-DGR's second pass learns more than its first (forward transfer)",
+     above: [{strategy: tdgr, metric: "learned:2/2"}, {strategy: tdgr, metric: "learned:1/2"}]}
+  - {claim: "t-DGR above PackNet", above: [{strategy: tdgr}, {strategy: packnet}]}
+  - {claim: "t-DGR above Finetune", above: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "t-DGR's forward transfer above Finetune's", metric: forward_transfer,
+     above: [{strategy: tdgr}, {strategy: finetune}]}
