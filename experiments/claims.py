@@ -10,8 +10,10 @@ other than this one, at the same preset) or, for ``near``, a number in percent::
       - {claim: "PackNet far below its CW10 result", above: [{strategy: packnet, table: cw10}, {strategy: packnet}]}
 
 ``above`` holds when the first side's mean is higher and Welch's t-test gives p < 0.1 (the thesis' 90% intervals);
-a higher mean without that (or with one seed a side) is reported as holding in the means only. ``near`` holds
-when the means differ by at most ``within`` percentage points. A side without a measured run leaves the claim
+a higher mean without that (or with one seed a side) is reported as holding in the means only. ``at_least``
+holds unless the second side is higher with p < 0.1 (a lower mean within the noise is said so). ``near`` holds
+when the means differ by at most ``within`` percentage points. The second side may be a number (percent): then
+the first side's mean is compared with it directly. A side without a measured run leaves the claim
 "not measured yet".
 """
 
@@ -25,7 +27,7 @@ from configs.errors import UsageError
 from configs.stats import welch_p
 
 SIGNIFICANCE = 0.1  # p below this: the difference is outside the 90% intervals' noise
-KINDS = ("above", "near")
+KINDS = ("above", "at_least", "near")
 
 
 @dataclass(frozen=True)
@@ -61,7 +63,7 @@ def parse_claims(raw: Any, *, where: str, metrics: Sequence[str], axes: Mapping[
     if raw is None:
         return []
     if not isinstance(raw, list):
-        raise UsageError(f"{where}: claims: a list of {{claim: TEXT, above|near: [SIDE, SIDE], ...}}")
+        raise UsageError(f"{where}: claims: a list of {{claim: TEXT, above|at_least|near: [SIDE, SIDE], ...}}")
     out = []
     for i, item in enumerate(raw):
         name = item.get("claim") if isinstance(item, Mapping) else None
@@ -70,23 +72,23 @@ def parse_claims(raw: Any, *, where: str, metrics: Sequence[str], axes: Mapping[
             raise UsageError(f"{label}: needs a text, as {{claim: TEXT, ...}}")
         unknown = sorted(set(item) - {"claim", "metric", "within", *KINDS})
         if unknown:
-            raise UsageError(f"{label}: unknown key {unknown[0]!r} (accepted: claim, metric, within, above, near)")
+            raise UsageError(f"{label}: unknown key {unknown[0]!r} (accepted: claim, metric, within, "
+                             f"{', '.join(KINDS)})")
         kinds = [k for k in KINDS if k in item]
         if len(kinds) != 1:
-            raise UsageError(f"{label}: give exactly one of above, near")
+            raise UsageError(f"{label}: give exactly one of {', '.join(KINDS)}")
         kind = kinds[0]
         metric = str(item.get("metric") or metrics[0])
         pair = item[kind]
         if not isinstance(pair, list) or len(pair) != 2:
             raise UsageError(f"{label}: {kind} takes two sides, [SIDE, SIDE]")
-        sides = tuple(_side(s, label=label, metric=metric, axes=axes, number_ok=kind == "near" and j == 1)
-                      for j, s in enumerate(pair))
+        sides = tuple(_side(s, label=label, metric=metric, axes=axes, number_ok=j == 1) for j, s in enumerate(pair))
         within = item.get("within")
         if kind == "near" and not (isinstance(within, (int, float)) and within >= 0):
             raise UsageError(f"{label}: near needs within: the largest gap that still holds, in percentage points "
                              f"(>= 0), got {within!r}")
-        if kind == "above" and within is not None:
-            raise UsageError(f"{label}: within goes with near, not above")
+        if kind != "near" and within is not None:
+            raise UsageError(f"{label}: within goes with near, not {kind}")
         out.append(Claim(text=name.strip(), kind=kind, sides=sides,  # type: ignore[arg-type]
                          within=None if within is None else float(within)))
     return out
@@ -95,7 +97,7 @@ def parse_claims(raw: Any, *, where: str, metrics: Sequence[str], axes: Mapping[
 def _side(raw: Any, *, label: str, metric: str, axes: Mapping[str, Sequence[Any]], number_ok: bool) -> Side:
     if isinstance(raw, (int, float)) and not isinstance(raw, bool):
         if not number_ok:
-            raise UsageError(f"{label}: a number can only be the second side of near")
+            raise UsageError(f"{label}: a number can only be the second side")
         return Side(value=float(raw), metric=metric)
     if not isinstance(raw, Mapping) or not raw:
         raise UsageError(f"{label}: a side is a mapping of axis values (with metric: and table: if needed)")
@@ -147,7 +149,7 @@ def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[flo
         row: dict[str, Any] = {"claim": c.text, "kind": c.kind,
                                "sides": [s.describe(own) for s in c.sides], "metrics": [s.metric for s in c.sides],
                                "means": [None, None], "seeds": [0 if v is None else len(v) for v in values],
-                               "p": None, "verdict": "not measured yet"}
+                               "p": None, "fixed": c.sides[1].value is not None, "verdict": "not measured yet"}
         if a is None or b is None:
             row["verdict"] = "names no row of the table"
         elif a and b:
@@ -156,13 +158,21 @@ def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[flo
             fixed = c.sides[1].value is not None
             p = None if fixed else welch_p(a, b)
             row["p"] = p
+            significant = p is not None and p < SIGNIFICANCE
             if c.kind == "above":
                 if ma <= mb:
                     row["verdict"] = "does not hold"
-                elif p is not None and p < SIGNIFICANCE:
+                elif significant or fixed:
                     row["verdict"] = "holds"
                 else:
                     row["verdict"] = "holds in the means only"
+            elif c.kind == "at_least":
+                if ma >= mb:
+                    row["verdict"] = "holds"
+                elif significant or fixed:
+                    row["verdict"] = "does not hold"
+                else:
+                    row["verdict"] = "holds within the noise (a lower mean)"
             else:
                 row["verdict"] = "holds" if abs(ma - mb) * 100 <= (c.within or 0.0) + 1e-9 else "does not hold"
         out.append(row)
@@ -176,6 +186,5 @@ def sentence(row: Mapping[str, Any]) -> str:
     ma, mb = (100 * m for m in row["means"])
     p = row["p"]
     stats = f"{ma:.1f} against {mb:.1f}" + (f", p = {p:.3f}" if p is not None else "")
-    seeds = "/".join(str(n) for n in row["seeds"]) if row["kind"] == "above" or row["p"] is not None else \
-        str(row["seeds"][0])
+    seeds = str(row["seeds"][0]) if row.get("fixed") else "/".join(str(n) for n in row["seeds"])
     return f"{row['claim']}: **{row['verdict']}** ({stats}; seeds {seeds})."

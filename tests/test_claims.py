@@ -30,6 +30,9 @@ claims:
   - {claim: "PackNet's second half learns less", above: [{strategy: packnet, metric: "learned:1/2"},
                                                           {strategy: packnet, metric: "learned:2/2"}]}
   - {claim: "PackNet below its CW10 record", above: [{strategy: packnet, table: cw10}, {strategy: packnet}]}
+  - {claim: "t-DGR above 50%", above: [{strategy: tdgr}, 50]}
+  - {claim: "Finetune at least t-DGR", at_least: [{strategy: finetune}, {strategy: tdgr}]}
+  - {claim: "t-DGR at least Finetune", at_least: [{strategy: tdgr}, {strategy: finetune}]}
 """
 
 
@@ -65,6 +68,9 @@ def test_the_report_says_which_claims_hold_with_the_numbers(tmp_path, capsys):
     assert claims["t-DGR above Finetune"]["means"] == pytest.approx([0.70, 0.12])
     assert claims["t-DGR above Finetune"]["p"] < 0.01
     assert claims["Finetune above t-DGR"]["verdict"] == "does not hold"
+    assert claims["t-DGR above 50%"]["verdict"] == "holds" and claims["t-DGR above 50%"]["p"] is None
+    assert claims["Finetune at least t-DGR"]["verdict"] == "does not hold"
+    assert claims["t-DGR at least Finetune"]["verdict"] == "holds"
     assert claims["PackNet forgets nothing"]["verdict"] == "holds"
     assert claims["Finetune forgets nothing"]["verdict"] == "does not hold"
     assert claims["PackNet's second half learns less"]["means"] == pytest.approx([0.87, 0.30])
@@ -96,7 +102,8 @@ def test_learned_parts_follow_the_columns_each_bucket_trained():
     ('{claim: "x", above: [{strategy: tdgr}, {strategy: dgr}], near: [{strategy: tdgr}, 0]}', "exactly one of"),
     ('{claim: "x", near: [{strategy: tdgr}, 0]}', "near needs within"),
     ('{claim: "x", above: [{method: tdgr}, {strategy: dgr}]}', "'method' is not an axis"),
-    ('{claim: "x", above: [{strategy: tdgr}, 0]}', "a number can only be the second side of near"),
+    ('{claim: "x", above: [0, {strategy: tdgr}]}', "a number can only be the second side"),
+    ('{claim: "x", at_least: [{strategy: tdgr}, {strategy: dgr}], within: 3}', "within goes with near"),
     ('{claim: "x", abov: [{strategy: tdgr}, {strategy: dgr}]}', "unknown key 'abov'"),
 ])
 def test_a_malformed_claim_is_refused_naming_it(tmp_path, claim, message):
@@ -106,11 +113,20 @@ def test_a_malformed_claim_is_refused_naming_it(tmp_path, claim, message):
         load_table(path)
 
 
-def test_the_thesis_tables_claims_name_their_own_rows():
-    for name in ("cw10", "bb10", "cw20"):
+def test_every_tables_claims_name_cells_that_exist():
+    from experiments.table import table_names
+
+    def text(v):
+        return str(v).lower()
+
+    for name in table_names():
         table = load_table(name)
-        assert table.claims, name
         for claim in table.claims:
             for side in claim.sides:
-                if side.value is None and side.table is None:
-                    assert all(str(v) in [str(x) for x in table.axes[k]] for k, v in side.axes.items()), claim
+                if side.value is not None:
+                    continue
+                target = load_table(side.table) if side.table else table
+                for k, v in side.axes.items():
+                    assert k in target.axes and text(v) in [text(x) for x in target.axes[k]], (name, claim.text)
+                assert side.metric in target.metrics or side.metric.startswith("learned:"), (name, claim.text)
+    assert all(load_table(n).claims for n in ("cw10", "bb10", "cw20", "ltmb", "memory-gym"))

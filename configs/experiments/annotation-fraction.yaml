@@ -15,3 +15,6 @@ thesis:  # the thesis measured 0%, 0.1%, 1%, 5%, 10%, 90%, 100%; 30% is not amon
   - {task: hallway, annotated_fraction: 1.0, success: [99.9, 0.1]}
   - {task: mortar-mayhem, annotated_fraction: 0.1, success: [100.0, 0.0]}
   - {task: mortar-mayhem, annotated_fraction: 1.0, success: [99.8, 0.4]}
+claims:  # the thesis: a small annotated fraction already helps, nearly as much as every annotation
+  - {claim: "10% annotated above vanilla", above: [{annotated_fraction: 0.1}, {table: ltmb, task: hallway, method: vanilla}]}
+  - {claim: "10% annotated near 100% (within 10 points)", near: [{annotated_fraction: 0.1}, {annotated_fraction: 1.0}], within: 10}

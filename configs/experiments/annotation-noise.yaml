@@ -15,3 +15,7 @@ thesis:  # the thesis measured sigma 0, 1, 2, 5, 10, 20; 4 is not among them
   - {task: hallway, annotation_noise: 2.0, success: [82.0, 38.5]}
   - {task: mortar-mayhem, annotation_noise: 0.0, success: [99.8, 0.4]}
   - {task: mortar-mayhem, annotation_noise: 2.0, success: [99.7, 0.5]}
+claims:  # the thesis: imprecise annotations degrade AttentionTuner gracefully
+  - {claim: "sigma 2 still above vanilla", above: [{annotation_noise: 2.0}, {table: ltmb, task: hallway, method: vanilla}]}
+  - {claim: "sigma 4 not below vanilla", at_least: [{annotation_noise: 4.0}, {table: ltmb, task: hallway, method: vanilla}]}
+  - {claim: "sigma 0 at least sigma 4", at_least: [{annotation_noise: 0.0}, {annotation_noise: 4.0}]}

@@ -12,3 +12,12 @@ metrics: ["cache:full", "cache:8/attention", "cache:8/recency", "cache:16/attent
 reference: {method: vanilla}
 after: {module: memory.evaluate, args: [--tokens, "8,16,32", --policies, "attention,recency"]}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
+claims:  # beyond the thesis: the tuned head's choice keeps a small budget near the full cache where recency does not
+  - {claim: "Hallway, AttentionTuner: K=8 by attention near the full cache (within 5 points)",
+     near: [{task: hallway, method: attention-tuner, metric: "cache:8/attention"}, {task: hallway, method: attention-tuner, metric: "cache:full"}], within: 5}
+  - {claim: "Hallway, AttentionTuner: K=8 by attention above K=8 by recency",
+     above: [{task: hallway, method: attention-tuner, metric: "cache:8/attention"}, {task: hallway, method: attention-tuner, metric: "cache:8/recency"}]}
+  - {claim: "Mortar Mayhem, AttentionTuner: K=8 by attention near the full cache (within 5 points)",
+     near: [{task: mortar-mayhem, method: attention-tuner, metric: "cache:8/attention"}, {task: mortar-mayhem, method: attention-tuner, metric: "cache:full"}], within: 5}
+  - {claim: "Mortar Mayhem, AttentionTuner: K=8 by attention above K=8 by recency",
+     above: [{task: mortar-mayhem, method: attention-tuner, metric: "cache:8/attention"}, {task: mortar-mayhem, method: attention-tuner, metric: "cache:8/recency"}]}

@@ -15,3 +15,7 @@ thesis:
   - {task: ordering, method: attention-tuner, success: [99.9, 0.3]}
   - {task: counting, method: vanilla, success: [6.0, 0.7]}
   - {task: counting, method: attention-tuner, success: [6.5, 0.4]}
+claims:  # the thesis' readings of its LTMB rows, checked by the report
+  - {claim: "AttentionTuner above vanilla on Hallway", above: [{task: hallway, method: attention-tuner}, {task: hallway, method: vanilla}]}
+  - {claim: "AttentionTuner above vanilla on Ordering", above: [{task: ordering, method: attention-tuner}, {task: ordering, method: vanilla}]}
+  - {claim: "Counting: both methods alike (within 5 points)", near: [{task: counting, method: attention-tuner}, {task: counting, method: vanilla}], within: 5}

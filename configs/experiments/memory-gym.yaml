@@ -15,3 +15,12 @@ thesis:
   - {task: mystery-path, method: attention-tuner, success: [98.7, 0.4]}
   - {task: searing-spotlights, method: vanilla, success: [62.2, 5.5]}
   - {task: searing-spotlights, method: attention-tuner, success: [64.2, 3.4]}
+claims:  # the thesis' readings of its Memory Gym rows (final weights), checked by the report
+  - {claim: "AttentionTuner above vanilla on Mortar Mayhem", metric: success_final,
+     above: [{task: mortar-mayhem, method: attention-tuner}, {task: mortar-mayhem, method: vanilla}]}
+  - {claim: "Mystery Path: vanilla at 90% or more", metric: success_final,
+     at_least: [{task: mystery-path, method: vanilla}, 90]}
+  - {claim: "Mystery Path: AttentionTuner at 90% or more", metric: success_final,
+     at_least: [{task: mystery-path, method: attention-tuner}, 90]}
+  - {claim: "Searing Spotlights: AttentionTuner not below vanilla", metric: success_final,
+     at_least: [{task: searing-spotlights, method: attention-tuner}, {task: searing-spotlights, method: vanilla}]}

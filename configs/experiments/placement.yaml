@@ -18,3 +18,6 @@ thesis:  # "last layer" is layer 4 of 4 in the thesis, layer 2 of 2 at small
   - {task: hallway, layers: [1], heads: all, success: [89.4, 22.5]}
   - {task: mortar-mayhem, layers: [0], heads: one, success: [99.8, 0.4]}
   - {task: mortar-mayhem, layers: [0], heads: all, success: [100.0, 0.1]}
+claims:  # the thesis: the memory loss on the first layer's head works best
+  - {claim: "first layer, one head at least last layer, one head", at_least: [{layers: [0], heads: one}, {layers: [1], heads: one}]}
+  - {claim: "first layer, one head at least last layer, all heads", at_least: [{layers: [0], heads: one}, {layers: [1], heads: all}]}

@@ -12,3 +12,6 @@ reference: {replay_length: global}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 thesis:
   - {strategy: tdgr, replay_length: global, average_success: [81.9, 3.3], forward_transfer: [-0.3, 4.9], forgetting: [14.4, 2.5]}
+claims:  # the choice of the default: does each task's own length replay better than the global one?
+  - {claim: "per_task above global", above: [{replay_length: per_task}, {replay_length: global}]}
+  - {claim: "per_task at least global", at_least: [{replay_length: per_task}, {replay_length: global}]}

@@ -20,3 +20,8 @@ thesis:
   - {strategy: dgr, replay_ratio: 0.8, average_success: [69.2, 4.9]}
   - {strategy: tdgr, replay_ratio: 0.9, average_success: [81.9, 3.3]}
   - {strategy: dgr, replay_ratio: 0.9, average_success: [75.0, 5.8]}
+claims:  # the thesis: t-DGR above DGR at every replay ratio, both rising with it
+  - {claim: "t-DGR above DGR at r = 0.5", above: [{strategy: tdgr, replay_ratio: 0.5}, {strategy: dgr, replay_ratio: 0.5}]}
+  - {claim: "t-DGR above DGR at r = 0.7", above: [{strategy: tdgr, replay_ratio: 0.7}, {strategy: dgr, replay_ratio: 0.7}]}
+  - {claim: "t-DGR above DGR at r = 0.9", above: [{strategy: tdgr, replay_ratio: 0.9}, {strategy: dgr, replay_ratio: 0.9}]}
+  - {claim: "t-DGR at r = 0.9 above r = 0.5", above: [{strategy: tdgr, replay_ratio: 0.9}, {strategy: tdgr, replay_ratio: 0.5}]}
