@@ -36,8 +36,10 @@ per_task:
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 84}}
     train: {epochs: 50}       # 3,100 steps (the thesis: 18,750)
+    trainer: {precision: auto}  # the 84x84 CNN 1.67x faster in bf16 where it is native (docs/results/speed.md)
     eval: {wave: 16}
   searing-spotlights:
     data: {n: 10000, env_kwargs: {frame_size: 84}}
     train: {epochs: 20}       # 3,000 steps (the thesis: about 75,000)
+    trainer: {precision: auto}
     eval: {wave: 16}
