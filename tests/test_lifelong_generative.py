@@ -569,3 +569,18 @@ def test_generator_trains_in_the_runs_precision(tmp_path):
         hook.remove()
         assert all(p.dtype == torch.float32 for p in g.parameters())  # mixed: the weights stay float32
     assert dtypes == [torch.float32] * 3 + [torch.bfloat16] * 3
+
+
+def test_replay_sampling_and_labelling_run_in_the_runs_precision():
+    import lightning.pytorch as pl
+
+    from callbacks.replay.trainer import precision_context, run_precision
+
+    for precision, autocast in (("32-true", False), ("bf16-mixed", True)):
+        trainer = pl.Trainer(accelerator="cpu", precision=precision, logger=False, enable_checkpointing=False,
+                             enable_progress_bar=False, enable_model_summary=False)
+        assert run_precision(trainer) == precision
+        with precision_context(trainer):
+            assert torch.is_autocast_enabled("cpu") is autocast
+            out = torch.nn.Linear(4, 4)(torch.randn(2, 4))
+        assert out.dtype == (torch.bfloat16 if autocast else torch.float32)
