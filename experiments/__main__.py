@@ -153,13 +153,14 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _other_states(args: argparse.Namespace):
-    """Another table's runs at this preset (its default seeds), where this run root and the records say they stand:
-    for claims that compare with that table's cells."""
-    def states(other):
-        return [state_of(s, args.run_root, _records(args)) for s in other.runs(args.preset)]
+def _other_runs(args: argparse.Namespace):
+    """Another table's runs at this preset (its default seeds), where this run root and the records say they stand,
+    and its single-task references: for claims that compare with that table's cells."""
+    def runs(other: Table):
+        states = [state_of(s, args.run_root, _records(args)) for s in other.runs(args.preset)]
+        return states, _references(args, other)
 
-    return states
+    return runs
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -169,7 +170,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
     out = _out(args, table)
     text, _ = write_report(table, args.preset, states, out, references=_references(args, table),
-                           other_states=_other_states(args))
+                           other_runs=_other_runs(args))
     print(text, end="")
     print(f"[experiments] wrote {out / 'report.md'}, report.json, report.png")
     return 0
@@ -225,7 +226,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     out = _out(args, table)
     text, _ = write_report(table, args.preset, states, out, references=_references(args, table),
-                           other_states=_other_states(args))
+                           other_runs=_other_runs(args))
     print(text, end="")
     print(f"[experiments] wrote {out / 'report.md'}, report.json, report.png")
     return 0 if all(s.state == "done" for s in states) else 1

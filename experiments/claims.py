@@ -124,19 +124,6 @@ def other_tables(claims: Sequence[Claim], own: str) -> list[str]:
     return sorted({s.table for c in claims for s in c.sides if s.table not in (None, own)})
 
 
-def find_row(rows: Sequence[Mapping[str, Any]], axes: Mapping[str, Any], defaults: Mapping[str, Any]) -> Any:
-    """The row whose axes match ``axes``; among several, the one whose other axes are at their defaults."""
-    def text(v: Any) -> str:
-        return str(v).lower()
-
-    hits = [r for r in rows if all(text(r["axes"].get(k, defaults.get(k))) == text(v) for k, v in axes.items())]
-    if len(hits) > 1:
-        hits = [r for r in hits if all(k in axes or defaults.get(k) is None
-                                       or text(r["axes"].get(k, defaults.get(k))) == text(defaults[k])
-                                       for k in r["axes"])]
-    return hits[0] if len(hits) == 1 else None
-
-
 def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[float] | None]) -> list[dict[str, Any]]:
     """Each claim's verdict with the numbers: ``cells(side)`` gives a side's per-seed values (fractions), or None
     where the side names no row."""
@@ -146,16 +133,16 @@ def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[flo
         for s in c.sides:
             values.append([s.value / 100] if s.value is not None else cells(s))
         a, b = values
+        fixed = c.sides[1].value is not None
         row: dict[str, Any] = {"claim": c.text, "kind": c.kind,
                                "sides": [s.describe(own) for s in c.sides], "metrics": [s.metric for s in c.sides],
                                "means": [None, None], "seeds": [0 if v is None else len(v) for v in values],
-                               "p": None, "fixed": c.sides[1].value is not None, "verdict": "not measured yet"}
+                               "p": None, "fixed": fixed, "verdict": "not measured yet"}
         if a is None or b is None:
             row["verdict"] = "names no row of the table"
         elif a and b:
             ma, mb = sum(a) / len(a), sum(b) / len(b)
             row["means"] = [ma, mb]
-            fixed = c.sides[1].value is not None
             p = None if fixed else welch_p(a, b)
             row["p"] = p
             significant = p is not None and p < SIGNIFICANCE

@@ -19,7 +19,7 @@ import numpy as np
 
 from configs import write_json_atomic
 from configs.stats import mean_ci90, welch_p
-from experiments.claims import evaluate, find_row, metrics_of_table, other_tables, sentence
+from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
 from experiments.table import GENERATIVE, RunSpec, Table, _text
 
@@ -391,10 +391,27 @@ def plot(table: Table, preset: str, rows: Sequence[Mapping[str, Any]], path: Pat
     return path
 
 
-def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *, references: Path | None = None,
-                 other_states: Callable[[Table], Sequence[RunState]] | None = None) -> list[dict[str, Any]]:
+def find_row(rows: Sequence[Mapping[str, Any]], axes: Mapping[str, Any], defaults: Mapping[str, Any]) -> Any:
+    """The row whose axes match ``axes`` (compared as the thesis' cells are, :func:`_text`); among several, the one
+    whose other axes are at their defaults; None when no single row is named."""
+    def value(row: Mapping[str, Any], k: str) -> str:
+        return _text(row["axes"].get(k, defaults.get(k)))
+
+    hits = [r for r in rows if all(value(r, k) == _text(v) for k, v in axes.items())]
+    if len(hits) > 1:
+        hits = [r for r in hits if all(k in axes or defaults.get(k) is None or value(r, k) == _text(defaults[k])
+                                       for k in r["axes"])]
+    return hits[0] if len(hits) == 1 else None
+
+
+# Another table's runs at the same preset and the single-task references its forward transfer needs.
+OtherRuns = Callable[[Table], tuple[Sequence[RunState], Path | None]]
+
+
+def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *,
+                 other_runs: OtherRuns | None = None) -> list[dict[str, Any]]:
     """The table's claims (:mod:`experiments.claims`) on its rows; a claim on another table's cell reads that
-    table's runs at the same preset through ``other_states`` (none given: those sides are not measured)."""
+    table's runs at the same preset through ``other_runs`` (none given: those sides are not measured)."""
     from experiments.table import load_table
 
     if not table.claims:
@@ -402,7 +419,7 @@ def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *, references:
     by_table: dict[str, tuple[Table, Sequence[Mapping[str, Any]]]] = {table.name: (table, rows)}
     for name in other_tables(table.claims, table.name):
         other = load_table(name)
-        states = list(other_states(other)) if other_states is not None else []
+        states, references = other_runs(other) if other_runs is not None else ([], None)
         by_table[name] = (other, build_rows(other, states, references=references,
                                             extra_metrics=metrics_of_table(table.claims, name, table.name)))
 
@@ -418,14 +435,13 @@ def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *, references:
 
 
 def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
-                 references: Path | None = None,
-                 other_states: Callable[[Table], Sequence[RunState]] | None = None) -> tuple[str, dict[str, Any]]:
+                 references: Path | None = None, other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any]]:
     """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON.
 
-    ``other_states(table)``: the runs of another table at this preset, for claims that compare with its cells."""
+    ``other_runs(table)``: another table's runs at this preset and its references, for claims on its cells."""
     rows = build_rows(table, states, references=references,
                       extra_metrics=metrics_of_table(table.claims, table.name, table.name))
-    claims = check_claims(table, rows, references=references, other_states=other_states)
+    claims = check_claims(table, rows, other_runs=other_runs)
     text = markdown(table, preset, rows)
     if claims:
         text += f"\nThe thesis' claims at `{preset}` (means over seeds in percent; p: Welch's t-test):\n\n" + "".join(

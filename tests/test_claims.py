@@ -114,10 +114,8 @@ def test_a_malformed_claim_is_refused_naming_it(tmp_path, claim, message):
 
 
 def test_every_tables_claims_name_cells_that_exist():
+    from experiments.table import _text as text
     from experiments.table import table_names
-
-    def text(v):
-        return str(v).lower()
 
     for name in table_names():
         table = load_table(name)
