@@ -24,6 +24,8 @@ claims:  # the thesis' readings of its CW10 table, checked by the report
   - {claim: "t-DGR above DGR", above: [{strategy: tdgr}, {strategy: dgr}]}
   - {claim: "DGR above CRIL", above: [{strategy: dgr}, {strategy: cril}]}
   - {claim: "t-DGR above Finetune", above: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "Multitask above t-DGR (the joint-training upper bound)", above: [{strategy: multitask}, {strategy: tdgr}]}
+  - {claim: "oEWC at Finetune's level (within 10 points)", near: [{strategy: ewc}, {strategy: finetune}], within: 10}
   - {claim: "PackNet forgets about nothing (within 5 points of 0)", metric: forgetting,
      near: [{strategy: packnet}, 0], within: 5}
   - {claim: "t-DGR with a GAN falls to Finetune's level (within 10 points)",
