@@ -275,8 +275,9 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "running"
     if "trained" in states:
         return "not evaluated"
-    if states == {"done"}:  # finished runs without this value: forward transfer without references, or the
-        return "n/a" if metric == "forward_transfer" else "not measured"  # final weights of runs that kept none
+    if states == {"done"}:  # finished runs without this value: forward transfer without references, forgetting
+        # and forward transfer where boundaries are blurry (Multitask), or the final weights of runs that kept none
+        return "n/a" if metric in ("forward_transfer", "forgetting") else "not measured"
     return "not run"
 
 

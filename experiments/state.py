@@ -135,7 +135,10 @@ def run_seconds(folder: Path, metrics: dict[str, Any] | None = None) -> float | 
         total = metrics["timing"].get("total_seconds")
         if isinstance(total, (int, float)):
             return float(total)
-    seconds = read_harness(folder).get("seconds")
+    info = read_harness(folder)
+    if info.get("resumed"):  # the harness times one attempt: a resumed run's total is unknown
+        return None
+    seconds = info.get("seconds")
     return float(seconds) if isinstance(seconds, (int, float)) else None
 
 

@@ -128,3 +128,15 @@ def test_every_tables_claims_name_cells_that_exist():
                     assert k in target.axes and text(v) in [text(x) for x in target.axes[k]], (name, claim.text)
                 assert side.metric in target.metrics or side.metric.startswith("learned:"), (name, claim.text)
     assert all(load_table(n).claims for n in ("cw10", "bb10", "cw20", "ltmb", "memory-gym"))
+
+
+def test_a_metric_the_finished_runs_do_not_define_reads_n_a_and_a_missing_evaluation_not_measured():
+    from experiments.report import _cell
+
+    row = {"metrics": {m: {"n": 0} for m in ("forgetting", "forward_transfer", "success_final")},
+           "runs": {1: {"state": "done"}, 2: {"state": "done"}}}
+    assert _cell(row, "forgetting") == "n/a"  # Multitask: no task boundaries, so no forgetting
+    assert _cell(row, "forward_transfer") == "n/a"
+    assert _cell(row, "success_final") == "not measured"  # records from before the final weights were evaluated
+    row["runs"][2]["state"] = "running"
+    assert _cell(row, "forgetting") == "running"

@@ -30,3 +30,17 @@ def test_a_record_writes_every_machine_path_relative_and_leaves_checkpoints_out(
     assert "demonstrations from $LONGHORIZON_CACHE/hallway/abc" in log
     assert 'File "memory/run.py", line 10' in log
     assert json.loads((record / "metrics.json").read_text())["curves_plot"] == "curves.png"
+
+
+def test_run_seconds_takes_the_runs_own_clock_and_refuses_one_attempts_time_for_a_resumed_run(tmp_path):
+    from experiments.state import run_seconds
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    (folder / "harness.json").write_text(json.dumps({"seconds": 200.0, "resumed": False}))
+    assert run_seconds(folder) == 200.0
+    (folder / "harness.json").write_text(json.dumps({"seconds": 200.0, "resumed": True}))
+    assert run_seconds(folder) is None  # the last attempt's seconds are not the run's
+    assert run_seconds(folder, {"timing": {"total_seconds": 1800.0}}) == 1800.0  # the memory run's own clock
+    (folder / "timing.json").write_text(json.dumps({"total_seconds": 3600.0}))
+    assert run_seconds(folder) == 3600.0  # lifelong's timing.json
