@@ -11,6 +11,10 @@ train:
   lr: 1.0e-3
   batch_size: 64
   gradient_clip_val: 1.0  # not in the thesis: guards against a loss spike on leaving the plateau at lr 1e-3
+trainer:
+  # auto: bf16-mixed where bfloat16 is native (AVX512-BF16, AMX, CUDA), else 32-true. A training step where it is
+  # native: 1.6x float32 on LTMB's Minigrid model, 1.67x on the 84x84 Nature CNN (docs/results/speed.md)
+  precision: auto
 eval:
   trials: 1000
   every_n_epochs: 5
@@ -31,15 +35,12 @@ per_task:
   mortar-mayhem:
     data: {n: 1000, env_kwargs: {command_count: [8, 9, 10], frame_size: 42}}
     train: {epochs: 200, select: val-loss}  # val-loss: the final weights can sit in a loss spike
-    trainer: {precision: auto}  # bf16 where it is native
     eval: {wave: 16}
   mystery-path:
     data: {n: 4000, env_kwargs: {frame_size: 84}}
     train: {epochs: 50}       # 3,100 steps (the thesis: 18,750)
-    trainer: {precision: auto}  # the 84x84 CNN 1.67x faster in bf16 where it is native (docs/results/speed.md)
     eval: {wave: 16}
   searing-spotlights:
     data: {n: 10000, env_kwargs: {frame_size: 84}}
     train: {epochs: 20}       # 3,000 steps (the thesis: about 75,000)
-    trainer: {precision: auto}
     eval: {wave: 16}
