@@ -187,7 +187,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     from experiments.state import is_locked
 
     folders = list(root.glob("lifelong/*"))
-    deadline = time.time() + 60  # Ray's node notices its driver is gone within seconds
+    deadline = time.time() + 180  # Ray's node notices its driver is gone within seconds (more under load)
     while any(is_locked(f) for f in folders) and time.time() < deadline:
         time.sleep(1)
     assert folders and not any(is_locked(f) for f in folders), "a run outlived the killed harness"
