@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
         model.zero_grad()
         model(obs, actions, lengths).float().sum().backward()
 
-    def cnn() -> None:
+    def embed() -> None:
         model.zero_grad()
         model.obs_embedder(frames).float().sum().backward()
 
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> dict[str, float]:
 
     native = torch.ops.mkldnn._is_mkldnn_bf16_supported()
     out: dict[str, float] = {}
-    for name, fn in (("step", full), ("embedder", cnn), ("transformer", layers)):
+    for name, fn in (("step", full), ("embedder", embed), ("transformer", layers)):
         fp32 = best_time(fn, args.repeats)
         with torch.autocast("cpu", dtype=torch.bfloat16):
             bf16 = best_time(fn, args.repeats)
