@@ -132,7 +132,10 @@ def run_seconds(folder: Path, metrics: dict[str, Any] | None = None) -> float | 
     except (OSError, ValueError, KeyError, TypeError):
         pass
     if metrics and isinstance(metrics.get("timing"), dict):
-        total = metrics["timing"].get("total_seconds")
+        timing_info = metrics["timing"]
+        total = timing_info.get("total_seconds")
+        if timing_info.get("resumed") and "processes" not in timing_info:
+            return None  # written before runs kept their clock across resumes: the last process's time alone
         if isinstance(total, (int, float)):
             return float(total)
     info = read_harness(folder)

@@ -42,5 +42,8 @@ def test_run_seconds_takes_the_runs_own_clock_and_refuses_one_attempts_time_for_
     (folder / "harness.json").write_text(json.dumps({"seconds": 200.0, "resumed": True}))
     assert run_seconds(folder) is None  # the last attempt's seconds are not the run's
     assert run_seconds(folder, {"timing": {"total_seconds": 1800.0}}) == 1800.0  # the memory run's own clock
+    resumed = {"total_seconds": 1800.0, "resumed": True}
+    assert run_seconds(folder, {"timing": {**resumed, "processes": 2}}) == 1800.0  # its clock went on across resumes
+    assert run_seconds(folder, {"timing": resumed}) is None  # written before the clock was kept: one process's time
     (folder / "timing.json").write_text(json.dumps({"total_seconds": 3600.0}))
     assert run_seconds(folder) == 3600.0  # lifelong's timing.json
