@@ -111,7 +111,9 @@ def _out(args: argparse.Namespace, table: Table) -> Path:
 
 
 def _references(args: argparse.Namespace, table: Table) -> Path | None:
-    """Single-task references for forward transfer: RECORDS/lifelong/reference-<benchmark>-<preset>."""
+    """Single-task references for forward transfer: RECORDS/lifelong/reference-<benchmark>-<preset>, else another
+    benchmark's at this preset (CW20 repeats CW10's tasks). Each reference file is named by its task and a hash of
+    its single-task settings, so a folder made for other settings leaves forward transfer blank, never wrong."""
     records = _records(args)
     if table.chapter != "lifelong" or records is None:
         return None
@@ -119,7 +121,8 @@ def _references(args: argparse.Namespace, table: Table) -> Path | None:
         p = records / "lifelong" / f"reference-{bench}-{args.preset}"
         if p.is_dir():
             return p
-    return None
+    others = sorted(p for p in (records / "lifelong").glob(f"reference-*-{args.preset}") if p.is_dir())
+    return others[0] if others else None
 
 
 def cmd_list() -> int:

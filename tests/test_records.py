@@ -47,3 +47,20 @@ def test_run_seconds_takes_the_runs_own_clock_and_refuses_one_attempts_time_for_
     assert run_seconds(folder, {"timing": resumed}) is None  # written before the clock was kept: one process's time
     (folder / "timing.json").write_text(json.dumps({"total_seconds": 3600.0}))
     assert run_seconds(folder) == 3600.0  # lifelong's timing.json
+
+
+def test_a_benchmark_without_its_own_references_takes_another_benchmarks_at_the_same_preset(tmp_path):
+    import argparse
+
+    from experiments.__main__ import _references
+    from experiments.table import load_table
+
+    args = argparse.Namespace(records=str(tmp_path), preset="small")
+    cw20 = load_table("cw20")
+    assert _references(args, cw20) is None
+    (tmp_path / "lifelong" / "reference-cw10-smoke").mkdir(parents=True)
+    assert _references(args, cw20) is None  # another preset's references never stand in
+    (tmp_path / "lifelong" / "reference-cw10-small").mkdir()
+    assert _references(args, cw20) == tmp_path / "lifelong" / "reference-cw10-small"  # CW20 repeats CW10's tasks
+    (tmp_path / "lifelong" / "reference-cw20-small").mkdir()
+    assert _references(args, cw20) == tmp_path / "lifelong" / "reference-cw20-small"  # its own come first
