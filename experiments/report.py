@@ -51,19 +51,40 @@ def metric_label(name: str) -> str:
         return "learned, part " + name.removeprefix("learned:")
     if name.startswith("cache:"):
         budget = name.removeprefix("cache:")
-        return "full cache" if budget == "full" else "K=" + budget.replace("/", " ")
+        if budget == "full":
+            return "full cache"
+        tokens, policy, window = _cache_budget(name)
+        return f"K={tokens} {policy}" + ("" if window is None else f", window {window}")
     return METRIC_NAMES.get(name, name)
 
 
+def _cache_budget(name: str) -> tuple[str, str, int | None]:
+    """``cache:K/POLICY[/wN]`` -> ``(K, POLICY, N)``; N is None where the name gives no window."""
+    tokens, _, rest = name.removeprefix("cache:").partition("/")
+    policy, _, window = rest.partition("/")
+    if window and not (window.startswith("w") and window[1:].isdigit()):
+        raise ValueError(f"cache metric {name!r}: the window part must be wN (N recent tokens kept), got {window!r}")
+    return tokens, policy, int(window[1:]) if window else None
+
+
 def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
-    """``cache:full`` or ``cache:K/POLICY`` from the run's ``memory.evaluate`` rows (the last row that matches)."""
-    budget = name.removeprefix("cache:")
-    tokens, _, policy = budget.partition("/")
+    """``cache:full`` or ``cache:K/POLICY[/wN]`` from the run's ``memory.evaluate`` rows (the last row that matches).
+
+    ``/wN``: the attention policy with N recent tokens always kept; without it, the default window
+    (``memory.cache.CacheBudget``: K // 2). A recency window is the whole budget, so its rows match any window.
+    """
+    from memory.cache import CacheBudget
+
     found = None
+    if name == "cache:full":
+        rows = [r for r in (metrics.get("after") or {}).get("rows", []) if r.get("policy") == "full"]
+        return rows[-1].get("success_rate") if rows else None
+    tokens, policy, window = _cache_budget(name)
+    if window is None and policy == "attention" and tokens.isdigit() and int(tokens) >= 2:
+        window = CacheBudget(tokens=int(tokens), policy="attention").window
     for row in (metrics.get("after") or {}).get("rows", []):
-        if budget == "full" and row.get("policy") == "full":
-            found = row
-        elif budget != "full" and row.get("policy") == policy and str(row.get("tokens")) == tokens:
+        if row.get("policy") == policy and str(row.get("tokens")) == tokens and (
+                policy != "attention" or row.get("window") is None or row.get("window") == window):
             found = row
     return None if found is None else found.get("success_rate")
 

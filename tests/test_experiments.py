@@ -294,6 +294,29 @@ def test_memory_success_is_read_from_the_final_and_the_selected_weights():
     assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_selected") is None
 
 
+def test_cache_metrics_tell_the_attention_policys_windows_apart():
+    from experiments.report import metric_label, metric_value
+
+    def row(policy, tokens, window, success):
+        return {"policy": policy, "tokens": tokens, "window": window, "success_rate": success}
+
+    # one run evaluated by two tables: the default window (K // 2) first, a 2-token window after it
+    metrics = {"after": {"rows": [row("full", None, None, 1.0), row("attention", 8, 4, 0.05),
+                                  row("recency", 8, 4, 0.04), row("attention", 8, 2, 1.0), row("attention", 16, 2, 0.9)]}}
+    assert metric_value("memory", metrics, "cache:full") == 1.0
+    assert metric_value("memory", metrics, "cache:8/attention") == 0.05  # the default window, not the last row
+    assert metric_value("memory", metrics, "cache:8/attention/w2") == 1.0
+    assert metric_value("memory", metrics, "cache:8/recency") == 0.04
+    assert metric_value("memory", metrics, "cache:16/attention") is None  # only a 2-token window was evaluated
+    assert metric_value("memory", metrics, "cache:8/attention/w3") is None
+    assert metric_label("cache:8/attention/w2") == "K=8 attention, window 2"
+    assert metric_label("cache:16/recency") == "K=16 recency"
+    with pytest.raises(ValueError, match="the window part must be wN.*got 'x2'"):
+        metric_value("memory", metrics, "cache:8/attention/x2")
+    table = load_table("bounded-cache-window")
+    assert "cache:8/attention/w2" in table.metrics and table.after[-1] == "2"
+
+
 AFTER_TABLE = """
 table: cache-after
 chapter: memory
