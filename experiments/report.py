@@ -75,18 +75,16 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
     """
     from memory.cache import CacheBudget
 
-    found = None
+    rows = (metrics.get("after") or {}).get("rows", [])
     if name == "cache:full":
-        rows = [r for r in (metrics.get("after") or {}).get("rows", []) if r.get("policy") == "full"]
-        return rows[-1].get("success_rate") if rows else None
-    tokens, policy, window = _cache_budget(name)
-    if window is None and policy == "attention" and tokens.isdigit() and int(tokens) >= 2:
-        window = CacheBudget(tokens=int(tokens), policy="attention").window
-    for row in (metrics.get("after") or {}).get("rows", []):
-        if row.get("policy") == policy and str(row.get("tokens")) == tokens and (
-                policy != "attention" or row.get("window") is None or row.get("window") == window):
-            found = row
-    return None if found is None else found.get("success_rate")
+        found = [r for r in rows if r.get("policy") == "full"]
+    else:
+        tokens, policy, window = _cache_budget(name)
+        if window is None and policy == "attention" and tokens.isdigit() and int(tokens) >= 2:
+            window = CacheBudget(tokens=int(tokens), policy="attention").window
+        found = [r for r in rows if r.get("policy") == policy and str(r.get("tokens")) == tokens
+                 and (policy != "attention" or r.get("window") == window)]
+    return found[-1].get("success_rate") if found else None
 
 
 def learned_value(metrics: Mapping[str, Any], name: str) -> float | None:
