@@ -301,8 +301,9 @@ def test_cache_metrics_tell_the_attention_policys_windows_apart():
         return {"policy": policy, "tokens": tokens, "window": window, "success_rate": success}
 
     # one run evaluated by two tables: the default window (K // 2) first, a 2-token window after it
-    metrics = {"after": {"rows": [row("full", None, None, 1.0), row("attention", 8, 4, 0.05),
-                                  row("recency", 8, 4, 0.04), row("attention", 8, 2, 1.0), row("attention", 16, 2, 0.9)]}}
+    rows = [row("full", None, None, 1.0), row("attention", 8, 4, 0.05), row("recency", 8, 4, 0.04),
+            row("attention", 8, 2, 1.0), row("attention", 16, 2, 0.9)]
+    metrics = {"after": {"rows": rows}}
     assert metric_value("memory", metrics, "cache:full") == 1.0
     assert metric_value("memory", metrics, "cache:8/attention") == 0.05  # the default window, not the last row
     assert metric_value("memory", metrics, "cache:8/attention/w2") == 1.0
