@@ -127,7 +127,8 @@ class NatureCNN(nn.Module):
             x = x.contiguous()
         elif self.memory_format == "channels_last":
             x = x.contiguous(memory_format=torch.channels_last)
-        x = x.float() / 255.0 if x.dtype == torch.uint8 else x.float()
+        # uint8 -> float is a new tensor, scaled in place (the same numbers as `/ 255.0`, one allocation fewer)
+        x = x.float().div_(255.0) if x.dtype == torch.uint8 else x.float()
         return self.fc(self.cnn(x).flatten(1))
 
 
