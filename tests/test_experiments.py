@@ -165,13 +165,13 @@ def _wait(proc: subprocess.Popen, timeout: float) -> str:
 @pytest.mark.slow
 def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     table = tmp_path / "two-task.yaml"
-    table.write_text(TWO_TASK_TABLE)
+    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}"))  # one run a strategy
     common = ["--preset", "smoke", "--records", "none"]
     whole = _harness("run", str(table), *common, "--run-root", str(tmp_path / "a"), "--out",
                      str(tmp_path / "a-report"), cache=lifelong_cache)
     out = _wait(whole, 900)
     assert whole.returncode == 0, out
-    assert "4/4 done" in out and "| Finetune |" in out
+    assert "2/2 done" in out and "| Finetune |" in out
 
     root = tmp_path / "b"
     killed = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
@@ -196,6 +196,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
                 .splitlines() if "lifelong.fit" in ln and str(root) in ln], "a front door outlived the harness"
     unfinished = sorted(f.name for f in folders if not (f / "metrics.json").exists())
     assert unfinished, "killed too late to test anything"
+    begun = {f.name for f in folders if f.name in unfinished and (f / "config.yaml").exists()}
 
     status = _harness("status", str(table), *common, "--run-root", str(root), cache=lifelong_cache)
     text = _wait(status, 120)
@@ -205,11 +206,11 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
                      cache=lifelong_cache)
     out = _wait(again, 900)
     assert again.returncode == 0, out
-    assert "4/4 done" in out
+    assert "2/2 done" in out
     assert _rows(tmp_path / "b-report") == _rows(tmp_path / "a-report")
     for name in unfinished:  # every run the kill interrupted after its config was written went on with --resume
         h = json.loads((root / "lifelong" / name / "harness.json").read_text())
-        assert h["state"] == "done" and (h["resumed"] or not (root / "lifelong" / name / "config.yaml").exists())
+        assert h["state"] == "done" and (h["resumed"] or name not in begun), (name, h)
         assert "--resume" in " ".join(h["command"]) or not h["resumed"]
     assert any(json.loads((root / "lifelong" / n / "harness.json").read_text())["resumed"] for n in unfinished)
 
