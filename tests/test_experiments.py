@@ -196,7 +196,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
                 .splitlines() if "lifelong.fit" in ln and str(root) in ln], "a front door outlived the harness"
     unfinished = sorted(f.name for f in folders if not (f / "metrics.json").exists())
     assert unfinished, "killed too late to test anything"
-    begun = {f.name for f in folders if f.name in unfinished and (f / "config.yaml").exists()}
+    begun = {name for name in unfinished if (root / "lifelong" / name / "config.yaml").exists()}
 
     status = _harness("status", str(table), *common, "--run-root", str(root), cache=lifelong_cache)
     text = _wait(status, 120)
