@@ -4,8 +4,9 @@ Every run is one Ray task asking for ``cpus_per_run`` CPUs (and ``gpus_per_run``
 ``python -m lifelong.fit`` or ``python -m memory.fit`` as a child process with ``--set <threads key>=cpus_per_run``:
 a run started here is exactly a run a user could start by hand. The task holds the run folder's lock
 (:class:`experiments.state.RunLock`) while its child runs, so no two harnesses ever run one folder; the child dies
-with the task (``PR_SET_PDEATHSIG`` on Linux), which dies with its Ray node, which dies with the harness when Ray
-was started embedded: killing the harness loses at most the runs' own last epochs. (A run started by hand with
+with the task (``PR_SET_PDEATHSIG`` on Linux), and the task stops its child within a second of the harness' death
+when both share a machine (it watches the harness' process; Ray's own cleanup of a dead driver's tasks can take
+much longer): killing the harness loses at most the runs' own last epochs. (A run started by hand with
 the front door holds no lock: do not run the harness on a folder that is in use by hand.)
 
 Running a table again skips its finished runs, resumes the stopped ones with ``--resume`` and starts the rest. A
@@ -42,6 +43,40 @@ from experiments.table import RunSpec
 
 ATTEMPTS = 2  # the first try and one retry
 HEARTBEAT_SECONDS = 30.0
+WATCH_SECONDS = 0.5  # how often a task looks whether its harness is still alive
+
+
+class HarnessGone(Exception):
+    """The harness that started this task died: its run was stopped, to be resumed by the next harness."""
+
+
+@dataclass(frozen=True)
+class Process:
+    """One process, told apart from a later one that reuses its pid by its start time (Linux)."""
+
+    host: str
+    pid: int
+    started: str | None
+
+    @classmethod
+    def this(cls) -> Process:
+        return cls(socket.gethostname(), os.getpid(), _start_time(os.getpid()))
+
+    def alive(self) -> bool:
+        """False only when this process is known to be gone; a process on another machine counts as alive."""
+        if self.host != socket.gethostname() or self.started is None:
+            return True
+        return _start_time(self.pid) == self.started
+
+
+def _start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` (``None`` when it is gone, or a zombie: dead, not yet reaped)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = stat[stat.rindex(")") + 2:].split()  # from field 3 on, after the name (which may hold spaces)
+    return None if fields[0] in ("Z", "X") else fields[19]
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
@@ -61,19 +96,31 @@ def child_env(threads: int) -> dict[str, str]:
     return env
 
 
-def _run_logged(cmd: list[str], path: Path, threads: int, attempt: int) -> int:
-    """Run ``cmd`` with its output appended to the run's log, beating the harness' heartbeat; its exit code."""
+def _run_logged(cmd: list[str], path: Path, threads: int, attempt: int, harness: Process | None = None) -> int:
+    """Run ``cmd`` with its output appended to the run's log, beating the harness' heartbeat; its exit code.
+
+    Raises:
+        HarnessGone: ``harness`` died; the child was killed.
+    """
     with open(path / LOG_FILE, "ab") as log:
         log.write(f"\n[experiments] attempt {attempt} on {socket.gethostname()}: {' '.join(cmd[1:])}\n".encode())
         log.flush()
         proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                 env=child_env(threads),
                                 preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None)
+        beat = time.time()
         while True:
             try:
-                return proc.wait(timeout=HEARTBEAT_SECONDS)
+                return proc.wait(timeout=WATCH_SECONDS if harness else HEARTBEAT_SECONDS)
             except subprocess.TimeoutExpired:
+                pass
+            if harness is not None and not harness.alive():
+                proc.kill()
+                proc.wait()
+                raise HarnessGone(str(harness.pid))
+            if time.time() - beat >= HEARTBEAT_SECONDS:
                 write_harness(path, heartbeat=time.time())
+                beat = time.time()
 
 
 def seconds_before(prior: dict[str, Any], *, trained: bool) -> float:
@@ -92,8 +139,11 @@ def seconds_before(prior: dict[str, Any], *, trained: bool) -> float:
 
 
 def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, attempt: int,
-            from_previous: bool = False) -> dict[str, Any]:
+            from_previous: bool = False, harness: Process | None = None) -> dict[str, Any]:
     """Run (or resume) one run in ``folder`` to its end; the body of a Ray task, usable without Ray too.
+
+    ``harness`` is the process that asked for the run: when it dies, the run is stopped where it stands (its
+    ``harness.json`` stays ``running``, which an unlocked folder reads as stopped) and the task ends.
 
     Returns:
         ``{"run_id", "rc", "seconds", "host"}``; ``rc`` is ``None`` when another process holds the run.
@@ -121,7 +171,7 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
         write_harness(path, state="running", attempt=attempt, host=socket.gethostname(), node=_ray_node(),
                       started=start, command=["python", *cmd[1:]], resumed=resume, error=None, heartbeat=None,
                       after_started=start if trained else None)
-        rc = _run_logged(cmd, path, threads, attempt)
+        rc = _run_logged(cmd, path, threads, attempt, harness)
         fit_seconds = 0.0 if trained else time.time() - start
         finished = rc == 0 and (path / "metrics.json").is_file()
         if rc == 0 and not finished:
@@ -129,7 +179,7 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
         if finished and spec.after and not trained:
             cmd = spec.after_command(path, threads=threads, python=sys.executable)
             write_harness(path, command=["python", *cmd[1:]], after_started=time.time())
-            rc = _run_logged(cmd, path, threads, attempt)
+            rc = _run_logged(cmd, path, threads, attempt, harness)
         if spec.after and rc == 0:
             if (path / str(spec.after_writes)).is_file():
                 done = [d for d in read_harness(path).get("after_done") or [] if d != list(spec.after)]
@@ -142,6 +192,9 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
         write_harness(path, state="done" if finished else "failed", rc=rc, seconds=spent + fit_seconds,
                       finished=time.time(), error=None if finished else log_tail(path), **extra)
         return {"run_id": spec.run_id, "rc": rc, "seconds": seconds, "host": socket.gethostname()}
+    except HarnessGone:
+        return {"run_id": spec.run_id, "rc": None, "seconds": time.time() - start, "host": socket.gethostname(),
+                "stopped": True}
     finally:
         lock.release()
 
@@ -292,6 +345,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
     accelerator = "gpu" if gpus_per_run > 0 else "cpu"
     task = ray.remote(execute).options(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)
     by_id = {s.run_id: s for s in specs}
+    harness = Process.this()
     attempts: dict[str, int] = {}
     pending: dict[Any, str] = {}
     queue: list[RunSpec] = list(todo)
@@ -299,7 +353,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
     def submit(spec: RunSpec) -> None:
         attempts[spec.run_id] = attempts.get(spec.run_id, 0) + 1
         folder = str(run_dir(run_root, spec).resolve())
-        ref = task.remote(spec, folder, cpus_per_run, accelerator, attempts[spec.run_id], from_previous)
+        ref = task.remote(spec, folder, cpus_per_run, accelerator, attempts[spec.run_id], from_previous, harness)
         pending[ref] = spec.run_id
 
     def counts() -> dict[str, int]:

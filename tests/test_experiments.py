@@ -385,6 +385,27 @@ def _write(path: Path, text: str) -> Path:
     return path
 
 
+def test_a_run_stops_within_seconds_of_its_harness_dying_and_only_then(tmp_path):
+    from experiments.runner import HarnessGone, Process, _run_logged, _start_time
+
+    me = Process.this()
+    assert me.alive() and Process("another-machine", me.pid, me.started).alive()
+    assert not Process(me.host, me.pid, "0").alive()  # the same pid, a different process
+    harness = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(2)"])
+    watched = Process(me.host, harness.pid, _start_time(harness.pid))
+    assert watched.alive()
+    assert _run_logged([sys.executable, "-c", "print('short')"], tmp_path, 1, 1, watched) == 0
+    pid_file = tmp_path / "child.pid"
+    child = f"import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"
+    start = time.time()
+    with pytest.raises(HarnessGone):
+        _run_logged([sys.executable, "-c", child], tmp_path, 1, 1, watched)
+    assert time.time() - start < 30  # the harness lived 2 s; the child would have slept 120 s
+    harness.wait()
+    assert not Path(f"/proc/{pid_file.read_text()}").exists(), "the run outlived its harness"
+    assert "short" in (tmp_path / "harness.log").read_text()
+
+
 def test_a_killed_attempt_counts_up_to_its_last_heartbeat_and_an_after_step_is_kept_apart():
     from experiments.runner import seconds_before
 
