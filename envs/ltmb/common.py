@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, SupportsFloat
 
 import numpy as np
 from minigrid.core.actions import Actions
@@ -162,8 +162,22 @@ def check_reset_options(env_name: str, options: dict[str, Any] | None) -> None:
         raise ValueError(f"{env_name}.reset accepts no options (configure it at construction), got {sorted(options)}")
 
 
+def check_length(length: int) -> int:
+    """``length`` as an int, checked: every LTMB task needs at least one hall, query or room.
+
+    Raises:
+        ValueError: when it is below 1.
+    """
+    if int(length) < 1:
+        raise ValueError(f"length must be >= 1, got {length}")
+    return int(length)
+
+
 class LTMBEnv(MiniGridEnv):
     """Base of the LTMB environments: episodes configured at construction, every random choice from ``np_random``.
+
+    ``pickup`` and ``drop`` are no-ops in every task (:data:`DISABLED_ACTIONS`), so the world the agent remembers
+    stays as it was shown.
 
     Args:
         mission_func: returns the mission string (a module-level function, so the env pickles).
@@ -171,6 +185,9 @@ class LTMBEnv(MiniGridEnv):
         max_steps: episode truncation.
         render_mode, tile_size: as in :class:`minigrid.minigrid_env.MiniGridEnv`.
     """
+
+    # the constructor keywords :attr:`settings` reports (each an attribute of the same name)
+    SETTINGS: tuple[str, ...] = ("length", "max_steps")
 
     def __init__(
         self, *, mission_func: Callable[[], str], width: int, height: int, max_steps: int, render_mode: str | None, tile_size: int
@@ -200,6 +217,15 @@ class LTMBEnv(MiniGridEnv):
         """
         check_reset_options(type(self).__name__, options)
         return super().reset(seed=seed)
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """The resolved constructor settings (what ``make_env(task, **settings)`` rebuilds)."""
+        return {key: getattr(self, key) for key in self.SETTINGS}
+
+    def step(self, action: int) -> tuple[dict[str, Any], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Minigrid's step, with the disabled actions turned into the no-op."""
+        return super().step(NOOP if int(action) in DISABLED_ACTIONS else action)
 
 
 @dataclass

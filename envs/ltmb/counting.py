@@ -37,7 +37,7 @@ from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import Door
 
-from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
+from envs.ltmb.common import OBJECTS, LTMBEnv, check_length, make_object
 
 SIZE = 5
 AGENT_POS = (2, 3)
@@ -64,6 +64,8 @@ class CountingEnv(LTMBEnv):
         tile_size: pixels per cell for ``render``.
     """
 
+    SETTINGS = ("length", "test_room_prob", "empty_tile_prob", "max_steps")
+
     def __init__(
         self,
         *,
@@ -74,13 +76,11 @@ class CountingEnv(LTMBEnv):
         render_mode: str | None = None,
         tile_size: int = TILE_PIXELS,
     ) -> None:
-        if int(length) < 1:
-            raise ValueError(f"length must be >= 1, got {length}")
+        self.length = check_length(length)
         if not 0.0 <= float(test_room_prob) <= 1.0:
             raise ValueError(f"test_room_prob must be in [0, 1], got {test_room_prob}")
         if not 0.0 <= float(empty_tile_prob) <= 1.0:
             raise ValueError(f"empty_tile_prob must be in [0, 1], got {empty_tile_prob}")
-        self.length = int(length)
         self.test_room_prob = float(test_room_prob)
         self.empty_tile_prob = float(empty_tile_prob)
         max_steps = 10 * self.length if max_steps is None else int(max_steps)
@@ -96,16 +96,6 @@ class CountingEnv(LTMBEnv):
             render_mode=render_mode,
             tile_size=tile_size,
         )
-
-    @property
-    def settings(self) -> dict[str, Any]:
-        """The resolved constructor settings (what ``make_env("counting", **settings)`` rebuilds)."""
-        return {
-            "length": self.length,
-            "test_room_prob": self.test_room_prob,
-            "empty_tile_prob": self.empty_tile_prob,
-            "max_steps": self.max_steps,
-        }
 
     @property
     def correct_door(self) -> tuple[int, int]:
@@ -150,8 +140,6 @@ class CountingEnv(LTMBEnv):
             ``(obs, reward, terminated, truncated, info)``; on the last step ``info["success"]`` says whether all
             rooms were passed.
         """
-        if int(action) in DISABLED_ACTIONS:
-            action = NOOP
         obs, reward, terminated, truncated, info = super().step(action)
         pos = tuple(int(v) for v in self.agent_pos)
         if pos[1] == 0:  # the only open cells in the top wall are doors

@@ -32,7 +32,7 @@ from minigrid.core.constants import COLOR_NAMES, TILE_PIXELS
 from minigrid.core.grid import Grid
 from minigrid.core.world_object import Door, Wall
 
-from envs.ltmb.common import DISABLED_ACTIONS, NOOP, OBJECTS, LTMBEnv, make_object
+from envs.ltmb.common import OBJECTS, LTMBEnv, check_length, make_object
 
 HEIGHT = 9
 CORRIDOR_Y = 4
@@ -82,9 +82,7 @@ class HallwayEnv(LTMBEnv):
         render_mode: str | None = None,
         tile_size: int = TILE_PIXELS,
     ) -> None:
-        if int(length) < 1:
-            raise ValueError(f"length must be >= 1, got {length}")
-        self.length = int(length)
+        self.length = check_length(length)
         max_steps = 8 * self.length + 64 if max_steps is None else int(max_steps)
         self.target: int = 0  # index into OBJECTS
         self.target_hall: int = 0
@@ -97,11 +95,6 @@ class HallwayEnv(LTMBEnv):
             render_mode=render_mode,
             tile_size=tile_size,
         )
-
-    @property
-    def settings(self) -> dict[str, Any]:
-        """The resolved constructor settings (what ``make_env("hallway", **settings)`` rebuilds)."""
-        return {"length": self.length, "max_steps": self.max_steps}
 
     @property
     def success_pos(self) -> tuple[int, int]:
@@ -146,8 +139,6 @@ class HallwayEnv(LTMBEnv):
             ``(obs, reward, terminated, truncated, info)``; on the last step ``info["success"]`` says whether the
             agent entered the matching hall.
         """
-        if int(action) in DISABLED_ACTIONS:
-            action = NOOP
         obs, reward, terminated, truncated, info = super().step(action)
         if isinstance(self.grid.get(*self.agent_pos), Door):
             success = tuple(int(v) for v in self.agent_pos) == self.success_pos

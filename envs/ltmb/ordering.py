@@ -30,7 +30,7 @@ from minigrid.core.actions import Actions
 from minigrid.core.constants import TILE_PIXELS
 from minigrid.core.grid import Grid
 
-from envs.ltmb.common import NOOP, OBJECTS, LTMBEnv, make_object
+from envs.ltmb.common import NOOP, OBJECTS, LTMBEnv, check_length, make_object
 
 SIZE = 7
 AGENT_POS = (3, 5)
@@ -63,9 +63,7 @@ class OrderingEnv(LTMBEnv):
         render_mode: str | None = None,
         tile_size: int = TILE_PIXELS,
     ) -> None:
-        if int(length) < 1:
-            raise ValueError(f"length must be >= 1, got {length}")
-        self.length = int(length)
+        self.length = check_length(length)
         max_steps = 2 * (NUM_SHOWN + self.length) if max_steps is None else int(max_steps)
         self.order: np.ndarray = np.arange(NUM_SHOWN)  # order[i]: index into OBJECTS shown at step i
         self.query: tuple[int, int] = (0, 1)  # (left, right) object indices of the current query
@@ -78,11 +76,6 @@ class OrderingEnv(LTMBEnv):
             render_mode=render_mode,
             tile_size=tile_size,
         )
-
-    @property
-    def settings(self) -> dict[str, Any]:
-        """The resolved constructor settings (what ``make_env("ordering", **settings)`` rebuilds)."""
-        return {"length": self.length, "max_steps": self.max_steps}
 
     def first_seen(self, index: int) -> int:
         """Step (0-based) at which object ``OBJECTS[index]`` was shown."""
