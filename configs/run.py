@@ -207,15 +207,25 @@ class RunFolder:
         return run
 
     @classmethod
-    def open(cls, path: str | Path) -> RunFolder:
-        """Reopen an existing run folder for ``--resume``.
+    def existing(cls, path: str | Path, *, action: str = "open") -> RunFolder:
+        """An existing run folder, to read: nothing is written to it (``action`` names the use in the error).
 
         Raises:
             UsageError: the folder does not exist or holds no ``config.yaml``.
         """
         run = cls(path)
         if not run.config_path.is_file():
-            raise UsageError(f"cannot resume {str(run.path)!r}: no {cls.CONFIG} there (is it a run folder?)")
+            raise UsageError(f"cannot {action} {str(run.path)!r}: no {cls.CONFIG} there (is it a run folder?)")
+        return run
+
+    @classmethod
+    def open(cls, path: str | Path) -> RunFolder:
+        """Reopen an existing run folder for ``--resume`` (its ``checkpoints/`` and ``logs/`` made if missing).
+
+        Raises:
+            UsageError: the folder does not exist or holds no ``config.yaml``.
+        """
+        run = cls.existing(path, action="resume")
         run.checkpoints.mkdir(exist_ok=True)
         run.logs.mkdir(exist_ok=True)
         return run

@@ -176,7 +176,7 @@ def load_run(path: str | Path, *, reference_dir: str | Path | None = None) -> Ru
     Raises:
         UsageError: an unreadable ``config.yaml`` or ``metrics.json``, or metrics without a success matrix.
     """
-    run = RunFolder.open(path)
+    run = RunFolder.existing(path)
     try:
         cfg = from_dict(LifelongConfig, run.load_config())
     except Exception as err:  # noqa: BLE001 - a config error of any kind, named with its folder

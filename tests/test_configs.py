@@ -75,6 +75,13 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
         RunFolder.create(run.path, prefix="x")
     with pytest.raises(UsageError, match="no config.yaml"):
         RunFolder.open(tmp_path / "nothing")
+    record = tmp_path / "record"  # a committed record: read, never written to (no checkpoints/ appears in it)
+    record.mkdir()
+    (record / RunFolder.CONFIG).write_text("seed: 1\n")
+    assert RunFolder.existing(record).load_config() == {"seed": 1}
+    assert sorted(p.name for p in record.iterdir()) == [RunFolder.CONFIG]
+    with pytest.raises(UsageError, match="cannot evaluate .*no config.yaml"):
+        RunFolder.existing(tmp_path / "nothing", action="evaluate")
     auto = RunFolder.create(None, prefix="tdgr", root=tmp_path / "runs")
     assert auto.path.name.startswith("tdgr-") and auto.checkpoints.is_dir() and auto.logs.is_dir()
     group = RunFolder.create(tmp_path / "seeds", prefix="x", subfolders=False)
