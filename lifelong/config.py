@@ -124,6 +124,8 @@ class LifelongConfig:
             ("trainer.num_nodes", self.trainer.num_nodes >= 1, "must be >= 1"),
             ("data.workers", self.data.workers is None or self.data.workers >= 1, "must be null (every core) or >= 1"),
             ("eval.workers", self.eval.workers is None or self.eval.workers >= 1, "must be null (every core) or >= 1"),
+            ("trainer.threads", self.trainer.threads is None or self.trainer.threads >= 1,
+             "must be null (torch's default) or >= 1"),
             ("trainer.precision", str(self.trainer.precision) in PRECISIONS, f"must be one of {', '.join(PRECISIONS)}"),
         ]
         for key, ok, why in checks:

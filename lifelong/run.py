@@ -398,7 +398,9 @@ def resume_jobs(path: str, overrides: Sequence[str] = (), *, from_previous: bool
             return [job for s in subs for job in resume_jobs(str(s), overrides, from_previous=from_previous)]
     run = RunFolder.open(path)
     saved, ckpt = resume_point(run, from_previous=from_previous, command=COMMAND, **resume_hooks(run))
-    return [(compose(LifelongConfig, [saved], overrides=list(overrides)), run, ckpt)]
+    cfg = compose(LifelongConfig, [saved], overrides=list(overrides))
+    cfg.validate()  # what --set changed at the resume
+    return [(cfg, run, ckpt)]
 
 
 def explain_damage(err: DamagedFileError, run: RunFolder | None) -> DamagedFileError:

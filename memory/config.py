@@ -158,6 +158,8 @@ class MemoryConfig:
             ("train.select", self.train.select in SELECT, f"must be one of {', '.join(SELECT)}"),
             ("trainer.precision", str(self.trainer.precision) in PRECISIONS,
              f"must be one of {', '.join(PRECISIONS)}"),
+            ("trainer.threads", self.trainer.threads is None or self.trainer.threads >= 1,
+             "must be null (torch's default) or >= 1"),
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),

@@ -121,6 +121,7 @@ def test_replay_ratio_sweep_runs_each_ratio_into_its_own_folder(cache, tmp_path,
     (("--seed", "1,1"), "--seed names 1 twice"),
     (("--strategy", ","), "--strategy names no strategy in ','"),
     (("--set", "train.epochs_per_bucket=0"), "'train.epochs_per_bucket' must be >= 1, got 0"),
+    (("--set", "trainer.threads=0"), "'trainer.threads' must be null (torch's default) or >= 1, got 0"),
     (("--set", "strategy_options.tdgr.generator_checkpoint=notes.txt"), "'notes.txt' is not a generator checkpoint"),
     (("--set", "strategy_options.tdgr.generator_checkpoint=missing.ckpt"), "no file at 'missing.ckpt'"),
 ])

@@ -84,6 +84,8 @@ def test_presets_resolve_to_the_thesis_settings():
          "'data.val_fraction' is 0"),
         (["--task", "hallway", "--method", "vanilla", "--set", "trainer.precision=half"],
          "config key 'trainer.precision' must be one of auto, 32-true"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "trainer.threads=-1"],
+         "config key 'trainer.threads' must be null (torch's default) or >= 1, got -1"),
         (["--task", "hallway", "--method", "vanilla", "--set", "train.threads=1"],
          "unknown config key 'train.threads': it is 'trainer.threads'"),
         (["--method", "vanilla"], "--task and --method are required"),
