@@ -107,7 +107,13 @@ def _records(args: argparse.Namespace) -> Path | None:
 
 
 def _out(args: argparse.Namespace, table: Table) -> Path:
-    return Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}"
+    """The report folder, made now, so that a folder that cannot be written fails before any run, not after."""
+    out = Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"--out {str(out)!r}: cannot make the report folder ({err.strerror})") from None
+    return out
 
 
 def _references(args: argparse.Namespace, table: Table) -> Path | None:
@@ -187,6 +193,8 @@ def cmd_record(args: argparse.Namespace) -> int:
     records = _records(args)
     if records is None:
         raise UsageError("record needs --records DIR")
+    if not Path(args.run_root).is_dir():
+        raise UsageError(f"--run-root {args.run_root!r}: no such folder (where `run` put the run folders)")
     n = 0
     for spec in specs:
         src = run_dir(args.run_root, spec)
@@ -221,13 +229,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             if spec.after:
                 print(shlex.join(spec.after_command(folder, threads=args.cpus_per_run)))
         return 0
+    out = _out(args, table)
     progress = Progress(table.name, len(specs))
     states = run_all(specs, run_root=args.run_root, records=records, cpus_per_run=args.cpus_per_run,
                      gpus_per_run=args.gpus_per_run, address=args.address, progress=progress,
                      from_previous=args.from_previous, parallel=args.parallel)
     from experiments.report import write_report
 
-    out = _out(args, table)
     text, _ = write_report(table, args.preset, states, out, references=_references(args, table),
                            other_runs=_other_runs(args))
     print(text, end="")

@@ -86,7 +86,7 @@ def test_thesis_values_and_reference_rows():
         "strategy": "tdgr", "benchmark": "cw10", "replay_ratio": 0.7}
 
 
-def test_bad_input_is_named_with_what_is_accepted(capsys):
+def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
     with pytest.raises(UsageError, match="accepted: .*cw10"):
         load_table("cw11")
     with pytest.raises(UsageError, match="no axis 'strat'"):
@@ -104,6 +104,13 @@ def test_bad_input_is_named_with_what_is_accepted(capsys):
     assert "1,x" in capsys.readouterr().err
     assert main(["run", "cw10", "--parallel", "0", "--dry-run"]) == 2
     assert "--parallel 0" in capsys.readouterr().err
+    blocked = tmp_path / "a-file"  # a report folder that cannot be made fails before any run starts
+    blocked.write_text("")
+    assert main(["run", "cw10", "--only", "strategy=finetune", "--run-root", str(tmp_path / "runs"),
+                 "--out", str(blocked / "report")]) == 2
+    assert "cannot make the report folder" in capsys.readouterr().err and not (tmp_path / "runs").exists()
+    assert main(["record", "cw10", "--run-root", str(tmp_path / "nowhere"), "--records", str(tmp_path)]) == 2
+    assert "no such folder" in capsys.readouterr().err
 
 
 def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_path):
