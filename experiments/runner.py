@@ -211,18 +211,23 @@ def _ray_node() -> str | None:
 
 @dataclass
 class Progress:
-    """A live line (a terminal) or plain lines (a pipe): done / running / failed / left, elapsed, remaining."""
+    """A live line (a terminal) or plain lines (a pipe): done / running / failed / left, elapsed, remaining.
+
+    In a pipe (a background log) a line is written at every event and, between events, every ``every`` seconds.
+    """
 
     table: str
     total: int
     stream: Any = sys.stderr
     live: bool | None = None
+    every: float = 600.0
 
     def __post_init__(self) -> None:
         if self.live is None:
             self.live = bool(getattr(self.stream, "isatty", lambda: False)())
         self.start = time.time()
         self._last = ""
+        self._written = self.start
 
     def line(self, counts: dict[str, int], remaining: float | None) -> str:
         left = counts.get("not started", 0) + counts.get("stopped", 0) + counts.get("trained", 0)
@@ -240,8 +245,9 @@ class Progress:
         else:
             if event:
                 self.stream.write(event + "\n")
-            if text != self._last and event:
+            if (text != self._last and event) or time.time() - self._written >= self.every:
                 self.stream.write(text + "\n")
+                self._written = time.time()
         self.stream.flush()
         self._last = text
 
@@ -373,7 +379,6 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         submit(queue.pop(0))
     report(f"[experiments] {len(todo)} to run ({sum(1 for s in todo if states[s.run_id].state == 'stopped')} "
            f"to resume), {len(specs) - len(todo)} done or running elsewhere; {slots} at a time")
-    started = time.time()
     while pending:
         ready, _ = ray.wait(list(pending), num_returns=1, timeout=2.0)
         for ref in ready:
@@ -403,10 +408,11 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         # refresh the running/left counts of runs Ray has started
         for run_id in pending.values():
             st = state_of(by_id[run_id], run_root, records)
+            if st.state == "running" and states[run_id].state != "running":
+                report(f"[experiments] {run_id}: running (attempt {attempts[run_id]}), its output in "
+                       f"{run_dir(run_root, by_id[run_id]) / LOG_FILE}")
             states[run_id] = st
-        if progress and progress.live:
-            report()
+        report()
     if progress:
         progress.close()
-    del started
     return [states[s.run_id] for s in specs]

@@ -3,8 +3,10 @@ failed runs, and the report of the committed CW10 records."""
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -164,6 +166,26 @@ def lifelong_cache(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("lh-cache")
 
 
+def test_progress_in_a_pipe_writes_at_events_and_every_so_often(monkeypatch):
+    from experiments.runner import Progress
+
+    clock = [1000.0]
+    monkeypatch.setattr(time, "time", lambda: clock[0])
+    stream = io.StringIO()
+    progress = Progress("t", 2, stream=stream, live=False, every=600.0)
+    counts = {"running": 1, "not started": 1}
+    progress.update(counts, None, event="[experiments] a: running")
+    progress.update(counts, None)  # no event, too soon: nothing
+    clock[0] += 599
+    progress.update(counts, None)
+    assert stream.getvalue().splitlines() == ["[experiments] a: running",
+                                              "[experiments] t: 0/2 done, 1 running, 0 failed, 1 left; 0 s elapsed"]
+    clock[0] += 1  # ten minutes without an event: the counts again, with the time
+    progress.update(counts, None)
+    assert stream.getvalue().splitlines()[-1] == ("[experiments] t: 0/2 done, 1 running, 0 failed, 1 left; "
+                                                  "10 min 00 s elapsed")
+
+
 def _wait(proc: subprocess.Popen, timeout: float) -> str:
     out, _ = proc.communicate(timeout=timeout)
     return out
@@ -179,6 +201,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     out = _wait(whole, 900)
     assert whole.returncode == 0, out
     assert "2/2 done" in out and "| Finetune |" in out
+    assert re.search(r"tdgr-\S+: running \(attempt 1\), its output in \S+harness.log", out), out
 
     root = tmp_path / "b"
     killed = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
