@@ -182,6 +182,10 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
                                         seeds=eval_seeds(cfg.seed, cfg.eval.trials_during_training),
                                         every_n_epochs=cfg.eval.every_n_epochs, wave=cfg.eval.wave))
     epochs = cfg.epochs()
+    if not interactive:  # a background log gets a line an epoch instead of the progress bar
+        from callbacks.memory_eval import EpochLine
+
+        callbacks.append(EpochLine(epochs=epochs, clock=clock.elapsed))
     trainer = make_trainer(
         run_dir,
         seed=cfg.seed,

@@ -129,6 +129,10 @@ def test_smoke_run_writes_every_output(method, env, uninterrupted, tmp_path):
         run = tmp_path / "run"
         out = _fit(["--task", "hallway", "--method", method, "--preset", "smoke", "--run-dir", str(run), *FAST], env)
         assert out.returncode == 0, out.stderr[-3000:]
+        # no terminal, no progress bar: a line an epoch, with that epoch's training and held-out numbers
+        lines = [ln for ln in out.stderr.splitlines() if ln.startswith("[memory] epoch ")]
+        assert [ln.split(":")[0] for ln in lines] == ["[memory] epoch 1/2", "[memory] epoch 2/2"], out.stderr[-3000:]
+        assert all("loss " in ln and "val acc " in ln and "min in all" in ln for ln in lines)
     assert (run / "config.yaml").is_file() and (run / "checkpoints" / "last.ckpt").is_file()
     assert (run / "attention.png").stat().st_size > 1000
     assert (run / "curves.png").stat().st_size > 1000
