@@ -1,4 +1,4 @@
-"""Records keep no path of the machine a run ran on, and no checkpoints."""
+"""Records keep no path of the machine a run ran on, and no checkpoints; the README quotes only what they hold."""
 
 from __future__ import annotations
 
@@ -64,3 +64,26 @@ def test_a_benchmark_without_its_own_references_takes_another_benchmarks_at_the_
     assert _references(args, cw20) == tmp_path / "lifelong" / "reference-cw10-small"  # CW20 repeats CW10's tasks
     (tmp_path / "lifelong" / "reference-cw20-small").mkdir()
     assert _references(args, cw20) == tmp_path / "lifelong" / "reference-cw20-small"  # its own come first
+
+
+def test_every_number_in_the_readme_results_tables_is_in_the_report_its_section_links():
+    import re
+
+    readme = (PROJECT_ROOT / "README.md").read_text()
+    results = readme[readme.index("\n## Results"):]
+    results = results[:results.index("\n## ", 1)]
+    sections = results.split("\n### ")[1:]
+    assert sections
+    number = re.compile(r"(?<![\d.])-?\d+\.\d(?!\d)")
+    checked = 0
+    for section in sections:
+        title = section.splitlines()[0]
+        links = re.findall(r"\]\((docs/results/[^)]+/report\.md)\)", section)
+        assert links, f"{title}: links no report"
+        reports = "\n".join((PROJECT_ROOT / link).read_text() for link in links)
+        rows = [ln for ln in section.splitlines() if ln.startswith("| ") and not ln.startswith("|---")][1:]
+        for row in rows:
+            for value in number.findall(row):
+                assert value in reports, f"{title}: {value} in the row {row!r} is in none of {links}"
+                checked += 1
+    assert checked > 30
