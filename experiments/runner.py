@@ -242,14 +242,13 @@ class Progress:
             if event:
                 self.stream.write("\r\033[K" + event + "\n")
             self.stream.write("\r\033[K" + text)
-        else:
+        else:  # _last: the counts line last written, so an event whose counts a quiet refresh saw first still has it
             if event:
                 self.stream.write(event + "\n")
             if (text != self._last and event) or time.time() - self._written >= self.every:
                 self.stream.write(text + "\n")
-                self._written = time.time()
+                self._last, self._written = text, time.time()
         self.stream.flush()
-        self._last = text
 
     def close(self) -> None:
         if self.live:

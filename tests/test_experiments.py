@@ -184,6 +184,11 @@ def test_progress_in_a_pipe_writes_at_events_and_every_so_often(monkeypatch):
     progress.update(counts, None)
     assert stream.getvalue().splitlines()[-1] == ("[experiments] t: 0/2 done, 1 running, 0 failed, 1 left; "
                                                   "10 min 00 s elapsed")
+    done = {"done": 1, "running": 1}  # a quiet refresh sees a run done before its task's end is an event
+    progress.update(done, None)
+    progress.update(done, None, event="[experiments] b: done")
+    assert stream.getvalue().splitlines()[-2:] == ["[experiments] b: done", "[experiments] t: 1/2 done, 1 running, "
+                                                   "0 failed, 0 left; 10 min 00 s elapsed"]
 
 
 def _wait(proc: subprocess.Popen, timeout: float) -> str:
@@ -235,8 +240,9 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     again = _harness("run", str(table), *common, "--run-root", str(root), "--out", str(tmp_path / "b-report"),
                      cache=lifelong_cache)
     out = _wait(again, 900)
-    assert again.returncode == 0, out
-    assert "2/2 done" in out
+    logs = "\n".join(f"--- {n}:\n" + (root / "lifelong" / n / "harness.log").read_text()[-4000:]
+                     for n in unfinished if (root / "lifelong" / n / "harness.log").is_file())
+    assert again.returncode == 0 and "2/2 done" in out, out[-4000:] + logs
     assert _rows(tmp_path / "b-report") == _rows(tmp_path / "a-report")
     for name in unfinished:  # every run the kill interrupted after its config was written went on with --resume
         h = json.loads((root / "lifelong" / name / "harness.json").read_text())
