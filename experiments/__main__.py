@@ -7,6 +7,7 @@
     python -m experiments status cw10 --preset small
     python -m experiments report cw10 --preset small [--out DIR]
     python -m experiments record cw10 --preset small
+    python -m experiments plan PLAN.yaml            # several tables' runs in turn (a queue kept in a file)
 """
 
 from __future__ import annotations
@@ -31,9 +32,22 @@ examples:
   python -m experiments status cw10 --preset small               # done / running / failed / not started
   python -m experiments report cw10 --preset small               # docs/results/cw10-small/report.{md,json,png}
   python -m experiments record cw10 --preset small               # copy finished runs to docs/results/<chapter>/
+  python -m experiments plan queue.yaml --parallel 1             # the plan's steps in turn, each a `run`
 
 Running the same command again skips finished runs, resumes stopped ones and starts the rest.
 tables: {tables}
+"""
+
+
+PLAN_HELP = """\
+Run several tables' selections in turn, as one queue kept in a file: each step is `run TABLE --preset PRESET
+[--seeds ...] [--only ...]`, with this command's options. Every step is checked before the first starts; a step
+whose runs fail does not stop the next. Running the plan again skips what is done and resumes the rest.
+
+  preset: small
+  steps:
+    - {table: ltmb, seeds: [2, 3], only: {task: counting}}
+    - {table: bb10, seeds: [2], only: {strategy: tdgr, generator: diffusion}}
 """
 
 
@@ -54,7 +68,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                 description="The thesis' tables as data: run every run of a table on Ray (embedded "
                                             "or a cluster), see where they stand, and report them as the thesis "
                                             "does.", epilog=EPILOG.replace("{tables}", ", ".join(table_names())))
-    sub = p.add_subparsers(dest="command", required=True, metavar="{list,run,status,report,record}")
+    sub = p.add_subparsers(dest="command", required=True, metavar="{list,run,status,report,record,plan}")
     sub.add_parser("list", help="the tables, their axes and run counts")
 
     def common(q: argparse.ArgumentParser) -> None:
@@ -70,21 +84,30 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                        help="committed records: a run with RECORDS/<chapter>/<run>/metrics.json counts as done "
                             "(default docs/results; 'none' to ignore them)")
 
+    def running(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--cpus-per-run", type=int, default=1, help="CPUs (threads) each run asks Ray for (default 1)")
+        q.add_argument("--parallel", type=int, default=None, metavar="N",
+                       help="at most N runs at a time (default: as many as the CPUs allow, CPUs // --cpus-per-run)")
+        q.add_argument("--gpus-per-run", type=float, default=0.0,
+                       help="GPUs each run asks Ray for; >0 runs them with --accelerator gpu (default 0: CPU)")
+        q.add_argument("--address", default=None,
+                       help="an existing Ray cluster ('auto' or HOST:PORT); default: Ray embedded on this machine")
+        q.add_argument("--dry-run", action="store_true", help="print every command it would run, run nothing")
+        q.add_argument("--from-previous", action="store_true",
+                       help="resume runs whose last checkpoint is damaged from their previous resume point (the "
+                            "front doors' --resume RUN_DIR --from-previous)")
+
     q = sub.add_parser("run", help="run (or resume) every run of a table, then write its report",
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     common(q)
-    q.add_argument("--cpus-per-run", type=int, default=1, help="CPUs (threads) each run asks Ray for (default 1)")
-    q.add_argument("--parallel", type=int, default=None, metavar="N",
-                   help="at most N runs at a time (default: as many as the CPUs allow, CPUs // --cpus-per-run)")
-    q.add_argument("--gpus-per-run", type=float, default=0.0,
-                   help="GPUs each run asks Ray for; >0 runs them with --accelerator gpu (default 0: CPU)")
-    q.add_argument("--address", default=None,
-                   help="an existing Ray cluster ('auto' or HOST:PORT); default: Ray embedded on this machine")
-    q.add_argument("--dry-run", action="store_true", help="print every command it would run, run nothing")
-    q.add_argument("--from-previous", action="store_true",
-                   help="resume runs whose last checkpoint is damaged from their previous resume point (the front "
-                        "doors' --resume RUN_DIR --from-previous)")
+    running(q)
     q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
+    q = sub.add_parser("plan", help="run the steps of a plan file in turn, each a `run` of a table's selection",
+                       description=PLAN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+    q.add_argument("plan", help="a YAML file: preset and steps (as above)")
+    q.add_argument("--run-root", default="runs/experiments", help="where run folders live (default runs/experiments)")
+    q.add_argument("--records", default="docs/results", help="committed records (default docs/results; 'none')")
+    running(q)
     for name, text in (("status", "where every run of a table stands, and the time spent and left"),
                        ("report", "the table: markdown, JSON and a figure"),
                        ("record", "copy the table's finished runs (no checkpoints) into RECORDS/<chapter>/")):
@@ -243,11 +266,70 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0 if all(s.state == "done" for s in states) else 1
 
 
+def plan_steps(path: str | Path) -> list[list[str]]:
+    """The ``run`` arguments of every step of a plan file, each checked (table, preset, seeds, axes).
+
+    Raises:
+        UsageError: an unreadable plan or a bad step, named by its number.
+    """
+    from configs.compose import load_yaml
+
+    try:
+        plan = load_yaml(path)
+    except (OSError, ValueError) as err:
+        raise UsageError(f"plan {str(path)!r}: cannot read it ({err})") from None
+    steps = plan.get("steps") if isinstance(plan, dict) else None
+    if not isinstance(steps, list) or not steps:
+        raise UsageError(f"plan {str(path)!r}: needs a non-empty list 'steps' (see --help)")
+    preset = str(plan.get("preset", "small"))
+    if preset not in PRESETS:
+        raise UsageError(f"plan {str(path)!r}: preset {preset!r} (accepted: {', '.join(PRESETS)})")
+    out = []
+    for i, step in enumerate(steps, 1):
+        extra = sorted(set(step) - {"table", "seeds", "only"}) if isinstance(step, dict) else None
+        if not isinstance(step, dict) or "table" not in step or extra:
+            raise UsageError(f"plan {str(path)!r}, step {i}: {step!r}: expected table, and optionally seeds and only"
+                             + (f" (not {', '.join(extra)})" if extra else ""))
+        only = step.get("only") or {}
+        if not isinstance(only, dict):
+            raise UsageError(f"plan {str(path)!r}, step {i}: only must map axes to values, got {only!r}")
+        seeds = step.get("seeds")
+        seeds = ",".join(str(x) for x in (seeds if isinstance(seeds, list) else [seeds])) if seeds is not None else None
+        items = [f"{key}=" + ",".join(str(v) for v in (values if isinstance(values, list) else [values]))
+                 for key, values in only.items()]
+        try:
+            load_table(str(step["table"])).runs(preset, seeds=_seeds(seeds), only=parse_only(items))
+        except UsageError as err:
+            raise UsageError(f"plan {str(path)!r}, step {i}: {err}") from None
+        argv = [str(step["table"]), "--preset", preset, *(["--seeds", seeds] if seeds is not None else [])]
+        out.append(argv + [a for item in items for a in ("--only", item)])
+    return out
+
+
+def cmd_plan(args: argparse.Namespace) -> int:
+    steps = plan_steps(args.plan)
+    options = ["--run-root", args.run_root, "--records", args.records, "--cpus-per-run", str(args.cpus_per_run),
+               "--gpus-per-run", str(args.gpus_per_run)]
+    options += ["--parallel", str(args.parallel)] if args.parallel is not None else []
+    options += ["--address", args.address] if args.address else []
+    options += [flag for flag, on in (("--dry-run", args.dry_run), ("--from-previous", args.from_previous)) if on]
+    codes = []
+    for i, step in enumerate(steps, 1):
+        print(f"[experiments] plan step {i}/{len(steps)}: run {shlex.join(step)}", file=sys.stderr, flush=True)
+        codes.append(cmd_run(parse_args(["run", *step, *options])))
+    failed = [i for i, c in enumerate(codes, 1) if c]
+    print(f"[experiments] plan: {len(steps) - len(failed)}/{len(steps)} steps complete"
+          + (f"; steps {', '.join(map(str, failed))} left runs not done" if failed else ""), file=sys.stderr)
+    return 1 if failed else 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     def body() -> int:
         args = parse_args(argv)
         if args.command == "list":
             return cmd_list()
+        if args.command == "plan":
+            return cmd_plan(args)
         if args.preset not in PRESETS:
             raise UsageError(f"--preset {args.preset!r} (accepted: {', '.join(PRESETS)})")
         return {"run": cmd_run, "status": cmd_status, "report": cmd_report, "record": cmd_record}[args.command](args)

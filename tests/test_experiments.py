@@ -115,6 +115,31 @@ def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
     assert "no such folder" in capsys.readouterr().err
 
 
+def test_a_plan_runs_its_steps_in_turn_and_refuses_a_bad_step_before_any(capsys, tmp_path):
+    plan = tmp_path / "plan.yaml"
+    plan.write_text("preset: small\nsteps:\n  - {table: cw10, seeds: [2], only: {strategy: [packnet, finetune]}}\n"
+                    "  - {table: ltmb, seeds: 3, only: {task: ordering, method: vanilla}}\n")
+    assert main(["plan", str(plan), "--run-root", str(tmp_path / "runs"), "--records", "none", "--dry-run"]) == 0
+    captured = capsys.readouterr()
+    commands = [ln for ln in captured.out.splitlines() if ln.startswith("python -m")]
+    assert [c.split()[3:7] for c in commands] == [["--strategy", "finetune", "--benchmark", "cw10"],
+                                                  ["--strategy", "packnet", "--benchmark", "cw10"],
+                                                  ["--task", "ordering", "--method", "vanilla"]]
+    assert "--seed 2 " in commands[0] and "--seed 3 " in commands[2] and "--preset small" in commands[2]
+    assert "plan step 2/2: run ltmb --preset small --seeds 3 --only task=ordering --only method=vanilla" in captured.err
+    plan.write_text("preset: small\nsteps:\n  - {table: cw10, seeds: [2]}\n  - {table: ltmb, only: {task: hall}}\n")
+    assert main(["plan", str(plan), "--run-root", str(tmp_path / "runs"), "--dry-run"]) == 2
+    err = capsys.readouterr()
+    assert "step 2: --only task=hall: not a value of table 'ltmb'" in err.err and "python -m" not in err.out
+    plan.write_text("steps:\n  - {table: ltmb, seed: 1}\n")
+    assert main(["plan", str(plan), "--dry-run"]) == 2
+    assert "step 1" in capsys.readouterr().err
+    from experiments.__main__ import plan_steps
+
+    committed = sorted((REPO / "configs" / "experiments" / "plans").glob("*.yaml"))
+    assert committed and all(plan_steps(p) for p in committed)  # the committed plans name real tables and axes
+
+
 def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_path):
     records = tmp_path / "records"  # Finetune's committed records only, whatever else gets recorded later
     for s in (1, 2, 3):
