@@ -315,12 +315,19 @@ def init_ray(address: str | None, *, num_cpus: int | None = None) -> Any:
     return ray
 
 
+def run_order(specs: Sequence[RunSpec], states: dict[str, RunState]) -> list[RunSpec]:
+    """The runs left to run, in the order to run them: those begun before (stopped, or trained with only their after
+    step left) first, so that what was started ends first; then the rest, each group in table order."""
+    todo = [s for s in specs if states[s.run_id].state not in ("done", "running")]
+    return sorted(todo, key=lambda s: states[s.run_id].state not in ("stopped", "trained"))
+
+
 def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
             gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
             on_event: Callable[[str], None] | None = None, from_previous: bool = False,
             parallel: int | None = None) -> list[RunState]:
     """Run every spec not yet done, on Ray, at most ``parallel`` at a time (default: as many as the CPUs
-    allow); return the final states.
+    allow), in :func:`run_order`; return the final states.
 
     Raises:
         UsageError: bad resources, or Ray cannot start.
@@ -332,7 +339,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
     if parallel is not None and parallel < 1:
         raise UsageError(f"--parallel {parallel}: must be at least 1")
     states = {s.run_id: state_of(s, run_root, records) for s in specs}
-    todo = [s for s in specs if states[s.run_id].state not in ("done", "running")]
+    todo = run_order(specs, states)
     if not todo:
         if on_event:
             on_event("[experiments] nothing to run: every run is done or running elsewhere")
@@ -406,11 +413,11 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
             submit(queue.pop(0))
         # refresh the running/left counts of runs Ray has started
         for run_id in pending.values():
-            st = state_of(by_id[run_id], run_root, records)
-            if st.state == "running" and states[run_id].state != "running":
+            st, before = state_of(by_id[run_id], run_root, records), states[run_id].state
+            states[run_id] = st
+            if st.state == "running" and before != "running":
                 report(f"[experiments] {run_id}: running (attempt {attempts[run_id]}), its output in "
                        f"{run_dir(run_root, by_id[run_id]) / LOG_FILE}")
-            states[run_id] = st
         report()
     if progress:
         progress.close()

@@ -3,6 +3,7 @@ failed runs, and the report of the committed CW10 records."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import os
@@ -19,6 +20,7 @@ import pytest
 
 from configs import UsageError
 from experiments.__main__ import main
+from experiments.state import state_of
 from experiments.table import load_table, parse_only
 
 REPO = Path(__file__).resolve().parents[1]
@@ -113,6 +115,17 @@ def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
     assert "cannot make the report folder" in capsys.readouterr().err and not (tmp_path / "runs").exists()
     assert main(["record", "cw10", "--run-root", str(tmp_path / "nowhere"), "--records", str(tmp_path)]) == 2
     assert "no such folder" in capsys.readouterr().err
+
+
+def test_runs_begun_before_go_on_first_then_the_rest_in_table_order(tmp_path):
+    from experiments.runner import run_order
+
+    specs = load_table("ltmb").runs("small", only=parse_only(["task=counting"]))
+    states = {s.run_id: state_of(s, tmp_path, None) for s in specs}  # nothing here: all not started
+    assert [s.run_id for s in run_order(specs, states)] == [s.run_id for s in specs]
+    for spec, state in zip(specs, ("done", "not started", "not started", "stopped", "running", "trained")):
+        states[spec.run_id] = dataclasses.replace(states[spec.run_id], state=state)
+    assert [s.run_id for s in run_order(specs, states)] == [specs[i].run_id for i in (3, 5, 1, 2)]
 
 
 def test_a_plan_runs_its_steps_in_turn_and_refuses_a_bad_step_before_any(capsys, tmp_path):
