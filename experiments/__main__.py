@@ -71,18 +71,21 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     sub = p.add_subparsers(dest="command", required=True, metavar="{list,run,status,report,record,plan}")
     sub.add_parser("list", help="the tables, their axes and run counts")
 
-    def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("table", help="a table name (see `list`) or a path to a table file")
-        q.add_argument("--preset", default="small", help=f"size preset: {', '.join(PRESETS)} (default small)")
-        q.add_argument("--seeds", default=None, help="comma-separated seeds (default: the table's for the preset)")
-        q.add_argument("--only", action="append", default=[], metavar="KEY=VALUE[,VALUE]",
-                       help="keep only runs with these axis values (repeatable), e.g. --only strategy=tdgr")
+    def folders(q: argparse.ArgumentParser) -> None:
         q.add_argument("--run-root", default="runs/experiments",
                        help="where run folders live: RUN_ROOT/<chapter>/<run> (default runs/experiments; on a "
                             "cluster, a folder every node sees)")
         q.add_argument("--records", default="docs/results",
                        help="committed records: a run with RECORDS/<chapter>/<run>/metrics.json counts as done "
                             "(default docs/results; 'none' to ignore them)")
+
+    def common(q: argparse.ArgumentParser) -> None:
+        q.add_argument("table", help="a table name (see `list`) or a path to a table file")
+        q.add_argument("--preset", default="small", help=f"size preset: {', '.join(PRESETS)} (default small)")
+        q.add_argument("--seeds", default=None, help="comma-separated seeds (default: the table's for the preset)")
+        q.add_argument("--only", action="append", default=[], metavar="KEY=VALUE[,VALUE]",
+                       help="keep only runs with these axis values (repeatable), e.g. --only strategy=tdgr")
+        folders(q)
 
     def running(q: argparse.ArgumentParser) -> None:
         q.add_argument("--cpus-per-run", type=int, default=1, help="CPUs (threads) each run asks Ray for (default 1)")
@@ -105,8 +108,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     q = sub.add_parser("plan", help="run the steps of a plan file in turn, each a `run` of a table's selection",
                        description=PLAN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("plan", help="a YAML file: preset and steps (as above)")
-    q.add_argument("--run-root", default="runs/experiments", help="where run folders live (default runs/experiments)")
-    q.add_argument("--records", default="docs/results", help="committed records (default docs/results; 'none')")
+    folders(q)
     running(q)
     for name, text in (("status", "where every run of a table stands, and the time spent and left"),
                        ("report", "the table: markdown, JSON and a figure"),
