@@ -188,7 +188,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         vals: dict[str, dict[str, float]] = {m: {} for m in wanted}
         curves = []
         for st in members:
-            if st.state != "done":
+            if st.state not in ("done", "outdated"):  # outdated: a record with part of the table's metrics
                 continue
             if metrics_of is not None and str(st.folder) in metrics_of:
                 metrics = metrics_of[str(st.folder)]
@@ -224,10 +224,10 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
             "axes": dict(spec.axes),
             "is_reference": is_reference,
             "runs": {str(st.spec.seed): {"state": st.state, "run": st.spec.run_id,
-                                         **({"error": (st.error or "").splitlines()[-1:]} if st.state == "failed"
-                                            else {}),
-                                         "hours": round(st.seconds / 3600, 3) if st.seconds and st.state == "done"
-                                         else None}
+                                         **({"error": (st.error or "").splitlines()[-1:]}
+                                            if st.state in ("failed", "outdated") else {}),
+                                         "hours": round(st.seconds / 3600, 3)
+                                         if st.seconds and st.state in ("done", "outdated") else None}
                      for st in sorted(members, key=lambda s: s.spec.seed)},
             "metrics": {},
         }
@@ -294,8 +294,8 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "running"
     if "trained" in states:
         return "not evaluated"
-    if states == {"done"}:  # finished runs without this value: forward transfer without references, forgetting
-        # and forward transfer where boundaries are blurry (Multitask), or the final weights of runs that kept none
+    if states <= {"done", "outdated"}:  # finished runs without this value: forward transfer without references,
+        # forgetting and forward transfer where boundaries are blurry (Multitask), the final weights of older records
         return "n/a" if metric in ("forward_transfer", "forgetting") else "not measured"
     return "not run"
 
@@ -341,7 +341,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
             t = s["thesis"]
             cells += [_cell(r, m), *([_pct(t["mean"], t["ci90"]) if t else ""] if thesis else []),
                       _p(s["p_vs_reference"])]
-        done = sum(1 for x in r["runs"].values() if x["state"] == "done")
+        done = sum(1 for x in r["runs"].values() if x["state"] in ("done", "outdated"))
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Per seed (percent; run folder names under `<chapter>/`):", ""]
@@ -356,6 +356,11 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
     if failed:
         lines += ["", "Failed runs (last log line):", ""]
         lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in failed]
+    stale = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i["state"] == "outdated"]
+    if stale:
+        lines += ["", "Outdated records (their cells show what they measured; `run` runs them again and `record` "
+                  "replaces them):", ""]
+        lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in stale]
     missing = [n for r in rows for n in r.get("notes", [])]
     if missing:
         lines += ["", "Forward transfer n/a where no single-task reference exists (`python -m lifelong.reference` "

@@ -230,7 +230,7 @@ class Progress:
         self._written = self.start
 
     def line(self, counts: dict[str, int], remaining: float | None) -> str:
-        left = counts.get("not started", 0) + counts.get("stopped", 0) + counts.get("trained", 0)
+        left = sum(counts.get(k, 0) for k in ("not started", "stopped", "trained", "outdated"))
         eta = f", about {format_seconds(remaining)} left" if remaining is not None else ""
         return (f"[experiments] {self.table}: {counts.get('done', 0)}/{self.total} done, "
                 f"{counts.get('running', 0)} running, {counts.get('failed', 0)} failed, {left} left; "

@@ -7,6 +7,8 @@ A run is
   process holding it dies, so a killed harness never leaves a run marked as running);
 * ``failed``: the harness' last attempts ended with an error (``harness.json``; the next ``run`` tries again);
 * ``stopped``: it has a ``config.yaml`` but no metrics and nobody runs it (``run`` resumes it with ``--resume``);
+* ``outdated``: only a committed record holds it, and that record lacks part of what the table now measures (see
+  :func:`outdated`): reports still read what it has, ``run`` runs it again and ``record`` replaces it;
 * ``not started``.
 """
 
@@ -25,7 +27,7 @@ from configs import write_json_atomic
 from experiments.table import RunSpec
 
 # "trained": the run's front door finished but the table's ``after`` step has not run on it yet.
-STATES = ("done", "running", "failed", "trained", "stopped", "not started")
+STATES = ("done", "running", "failed", "trained", "stopped", "outdated", "not started")
 HARNESS_FILE = "harness.json"
 LOCK_FILE = "harness.lock"
 LOG_FILE = "harness.log"
@@ -153,15 +155,32 @@ def after_done(folder: Path, spec: RunSpec) -> bool:
     return list(spec.after) in done and (Path(folder) / str(spec.after_writes)).is_file()
 
 
+def outdated(chapter: str, metrics: dict[str, Any] | None) -> str | None:
+    """Why a run's metrics lack part of what the tables measure now (None when they do not): a memory run whose
+    preset selects weights by held-out loss, recorded before the final weights (the thesis' protocol) were
+    evaluated beside the selected ones."""
+    if chapter == "memory" and isinstance(metrics, dict):
+        by = (metrics.get("selected") or {}).get("by", "last")
+        if by != "last" and not isinstance(metrics.get("final"), dict):
+            return f"weights selected by {by} evaluated alone, the final weights not"
+    return None
+
+
 def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) -> RunState:
     folder = run_dir(run_root, spec)
     trained = (folder / "metrics.json").is_file()
     if trained and after_done(folder, spec):
         return RunState(spec, "done", folder, folder / "metrics.json", run_seconds(folder, _json(folder)))
+    stale: RunState | None = None
     if records is not None:
         rec = record_dir(records, spec)
         if (rec / "metrics.json").is_file() and after_done(rec, spec):
-            return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, _json(rec)))
+            metrics = _json(rec)
+            why = outdated(spec.chapter, metrics)
+            if why is None:
+                return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, metrics))
+            stale = RunState(spec, "outdated", rec, rec / "metrics.json", run_seconds(rec, metrics),
+                             error=f"its record is outdated: {why}")
     if is_locked(folder):
         started = read_harness(folder).get("started")
         elapsed = time.time() - started if isinstance(started, (int, float)) else None
@@ -173,7 +192,7 @@ def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) ->
         return RunState(spec, "failed", folder, None, None, error=info.get("error") or log_tail(folder))
     if (folder / "config.yaml").is_file():
         return RunState(spec, "stopped", folder, None, None)
-    return RunState(spec, "not started", folder, None, None)
+    return stale or RunState(spec, "not started", folder, None, None)
 
 
 def _json(folder: Path) -> dict[str, Any] | None:

@@ -369,6 +369,33 @@ def test_memory_success_is_read_from_the_final_and_the_selected_weights():
     assert table.thesis_value({"task": "mystery-path", "method": "vanilla"}, "success_selected") is None
 
 
+
+def test_a_record_without_the_final_weights_is_run_again_reported_meanwhile_and_replaced(capsys, tmp_path):
+    records, root = tmp_path / "records", tmp_path / "runs"
+    spec = load_table("memory-gym").runs("small", seeds=[1], only=parse_only(["task=mortar-mayhem",
+                                                                              "method=vanilla"]))[0]
+    rec = records / "memory" / spec.run_id
+    rec.mkdir(parents=True)
+    (rec / "metrics.json").write_text(json.dumps({"success_rate": 0.25, "selected": {"by": "val-loss"}}))
+    st = state_of(spec, root, records)
+    assert st.state == "outdated" and "final weights" in st.error and st.folder == rec
+    assert main(["run", "memory-gym", "--seeds", "1", "--only", "task=mortar-mayhem", "--only", "method=vanilla",
+                 "--run-root", str(root), "--records", str(records), "--dry-run"]) == 0
+    assert f"--run-dir {root}/memory/{spec.run_id}" in capsys.readouterr().out  # a fresh run, not a resume
+    assert main(["report", "memory-gym", "--seeds", "1", "--only", "task=mortar-mayhem", "--only", "method=vanilla",
+                 "--run-root", str(root), "--records", str(records), "--out", str(tmp_path / "report")]) == 0
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "| 1 |  | 25.0 | outdated |" in report and "Outdated records" in report
+    assert _rows(tmp_path / "report")["Vanilla Transformer"]["success_selected"] == {"1": 0.25}
+    # its rerun, once done in the run root, is what counts (and what `record` copies over the old record)
+    (rec / "metrics.json").write_text(json.dumps({"success_rate": 0.25, "selected": {"by": "val-loss"},
+                                                  "final": {"success_rate": 0.5}}))
+    assert state_of(spec, root, records).state == "done"
+    run = root / "memory" / spec.run_id
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps({"success_rate": 0.3, "selected": {"by": "last"}}))
+    assert state_of(spec, root, records).folder == run
+
 def test_cache_metrics_tell_the_attention_policys_windows_apart():
     from experiments.report import metric_label, metric_value
 
