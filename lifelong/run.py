@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import hashlib
 import importlib
+import inspect
 import json
 import os
 import re
@@ -73,6 +74,19 @@ RUN_DIR_ENV = "LONGHORIZON_RUN_DIR"  # set by rank 0 so that DDP children reopen
 CKPT_ENV = "LONGHORIZON_CKPT"
 
 
+def option_names(klass: type) -> list[str]:
+    """The keyword arguments a strategy class takes, its own and those its ``**kwargs`` pass to its bases."""
+    names: list[str] = []
+    for base in klass.__mro__:
+        if "__init__" not in vars(base) or base is object:
+            continue
+        params = list(inspect.signature(base.__init__).parameters.values())[1:]
+        names += [p.name for p in params if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and p.name not in names]
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    return sorted(names)
+
+
 def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[Strategy]:
     """Instantiate strategies by registry name, with their ``strategy_options`` as keyword arguments.
 
@@ -84,8 +98,14 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
         check_choice(name, STRATEGIES, what="strategy")
         module, cls = STRATEGIES[name].split(":")
         kwargs = dict(options.get(name) or {})
+        klass = getattr(importlib.import_module(module), cls)
+        accepted = option_names(klass)
+        unknown = sorted(set(kwargs) - set(accepted))
+        if unknown:
+            raise ConfigError(f"config key 'strategy_options.{name}.{unknown[0]}': {name} has no such option; "
+                              f"accepted: {', '.join(accepted) or 'none'}")
         try:
-            out.append(getattr(importlib.import_module(module), cls)(**kwargs))
+            out.append(klass(**kwargs))
         except TypeError as err:
             raise ConfigError(f"config key 'strategy_options.{name}': {err}") from None
     try:

@@ -124,6 +124,8 @@ def test_replay_ratio_sweep_runs_each_ratio_into_its_own_folder(cache, tmp_path,
     (("--set", "trainer.threads=0"), "'trainer.threads' must be null (torch's default) or >= 1, got 0"),
     (("--set", "strategy_options.tdgr.generator_checkpoint=notes.txt"), "'notes.txt' is not a generator checkpoint"),
     (("--set", "strategy_options.tdgr.generator_checkpoint=missing.ckpt"), "no file at 'missing.ckpt'"),
+    (("--set", "strategy_options.tdgr.temperature=2"),  # a misspelt option, named with those tdgr takes
+     "'strategy_options.tdgr.temperature': tdgr has no such option; accepted: generation_chunk, generator,"),
 ])
 def test_bad_sweeps_sizes_and_checkpoints_are_refused_before_a_run_folder(cache, tmp_path, capsys, extra, message,
                                                                          monkeypatch):
