@@ -13,7 +13,7 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 """
 
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
-from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides
+from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides, check_seeds
 from configs.integrity import DamagedFileError
 from configs.resume import resume_point
 from configs.run import RunFolder, make_loggers, quiet_library_notices, write_json_atomic
@@ -26,6 +26,7 @@ __all__ = [
     "UsageError",
     "check_choice",
     "check_resume_overrides",
+    "check_seeds",
     "compose",
     "deep_merge",
     "from_dict",

@@ -38,6 +38,19 @@ def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
     return value
 
 
+SEED_MAX = 2**32 - 1  # numpy's seed range, which every seed of a run reaches through Lightning's seed_everything
+
+
+def check_seeds(config: object, keys: Sequence[str] = ("seed", "data.seed")) -> None:
+    """Refuse a seed of ``config`` (dotted attribute names) outside [0, 2^32 - 1], naming the key."""
+    for key in keys:
+        value: object = config
+        for part in key.split("."):
+            value = getattr(value, part)
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= SEED_MAX:
+            raise ConfigError(f"config key {key!r} must be an integer in [0, {SEED_MAX}], got {value!r}")
+
+
 def check_resume_overrides(overrides: Sequence[str], accepted: Iterable[str]) -> None:
     """Refuse ``--set key=value`` items of a resumed run whose key is not in ``accepted`` (hardware keys only).
 

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import UsageError
+from configs.errors import SEED_MAX
 from configs.kernel import run_command
 from experiments.state import STATES, run_dir, state_of
 from experiments.table import PRESETS, Table, load_table, parse_only, table_names
@@ -60,6 +61,8 @@ def _seeds(text: str | None) -> list[int] | None:
         raise UsageError(f"--seeds {text!r}: expected comma-separated integers, e.g. 1,2,3") from None
     if not seeds or len(set(seeds)) != len(seeds):
         raise UsageError(f"--seeds {text!r}: give distinct integers, e.g. 1,2,3")
+    if any(not 0 <= s <= SEED_MAX for s in seeds):
+        raise UsageError(f"--seeds {text!r}: seeds are integers in [0, {SEED_MAX}]")
     return seeds
 
 

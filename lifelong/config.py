@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, ConfigError, check_choice, compose, deep_merge, load_yaml
+from configs import CONFIG_ROOT, ConfigError, check_choice, check_seeds, compose, deep_merge, load_yaml
 from configs.kernel import PRECISIONS, resolve_precision
 from configs.run import check_loggers
 
@@ -132,6 +132,7 @@ class LifelongConfig:
             if not ok:
                 section, name = key.split(".")
                 raise ConfigError(f"config key {key!r} {why}, got {getattr(getattr(self, section), name)!r}")
+        check_seeds(self)
         try:
             check_loggers(self.trainer.loggers)
         except ConfigError as err:

@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, check_choice, check_resume_overrides, compose, load_yaml
+from configs import CONFIG_ROOT, check_choice, check_resume_overrides, check_seeds, compose, load_yaml
 from configs.errors import ConfigError
 from configs.kernel import PRECISIONS, RESUME_KEYS, resolve_precision
 from configs.run import check_loggers
@@ -167,6 +167,7 @@ class MemoryConfig:
         for key, ok, why in checks:
             if not ok:
                 raise ConfigError(f"config key {key!r} {why}, got {_get(self, key)!r}")
+        check_seeds(self)
         for layer in self.tuner.layers:
             if not 0 <= layer < self.model.n_layers:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is "
@@ -186,6 +187,16 @@ class MemoryConfig:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
                               "'data.val_fraction' is 0")
         self.epochs()
+        self._check_env()
+
+    def _check_env(self) -> None:
+        """Build the task's environment once, so that a bad ``data.env_kwargs`` fails here, before a run folder."""
+        from memory.data.tasks import make_task_env
+
+        try:
+            make_task_env(self.task, **self.data.env_kwargs).close()
+        except (TypeError, ValueError) as err:
+            raise ConfigError(f"config key 'data.env_kwargs': {err}") from None
 
 
 def cache_budget(cfg: MemoryConfig, tokens: int | None | str = "config", policy: str | None = None):

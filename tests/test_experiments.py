@@ -106,6 +106,8 @@ def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
     assert "tiny" in capsys.readouterr().err
     assert main(["run", "cw10", "--seeds", "1,x", "--dry-run"]) == 2
     assert "1,x" in capsys.readouterr().err
+    assert main(["run", "ltmb", "--seeds", "1,-1", "--dry-run"]) == 2
+    assert "--seeds '1,-1': seeds are integers in [0, 4294967295]" in capsys.readouterr().err
     assert main(["run", "cw10", "--parallel", "0", "--dry-run"]) == 2
     assert "--parallel 0" in capsys.readouterr().err
     blocked = tmp_path / "a-file"  # a report folder that cannot be made fails before any run starts
