@@ -10,7 +10,8 @@ other than this one, at the same preset) or, for ``near``, a number in percent::
       - {claim: "PackNet far below its CW10 result", above: [{strategy: packnet, table: cw10}, {strategy: packnet}]}
 
 ``above`` holds when the first side's mean is higher and Welch's t-test gives p < 0.1 (the thesis' 90% intervals);
-a higher mean without that (or with one seed a side) is reported as holding in the means only. ``at_least``
+a higher mean without that (or with one seed a side) is reported as holding in the means only; ``below`` is the
+same with a lower mean (forgetting, a cost). ``at_least``
 holds unless the second side is higher with p < 0.1 (a lower mean within the noise is said so). ``near`` holds
 when the means differ by at most ``within`` percentage points. The second side may be a number (percent): then
 the first side's mean is compared with it directly. A side without a measured run leaves the claim
@@ -27,7 +28,7 @@ from configs.errors import UsageError
 from configs.stats import welch_p
 
 SIGNIFICANCE = 0.1  # p below this: the difference is outside the 90% intervals' noise
-KINDS = ("above", "at_least", "near")
+KINDS = ("above", "below", "at_least", "near")
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ def parse_claims(raw: Any, *, where: str, metrics: Sequence[str], axes: Mapping[
     if raw is None:
         return []
     if not isinstance(raw, list):
-        raise UsageError(f"{where}: claims: a list of {{claim: TEXT, above|at_least|near: [SIDE, SIDE], ...}}")
+        raise UsageError(f"{where}: claims: a list of {{claim: TEXT, {'|'.join(KINDS)}: [SIDE, SIDE], ...}}")
     out = []
     for i, item in enumerate(raw):
         name = item.get("claim") if isinstance(item, Mapping) else None
@@ -146,8 +147,8 @@ def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[flo
             p = None if fixed else welch_p(a, b)
             row["p"] = p
             significant = p is not None and p < SIGNIFICANCE
-            if c.kind == "above":
-                if ma <= mb:
+            if c.kind in ("above", "below"):
+                if (ma <= mb) if c.kind == "above" else (ma >= mb):
                     row["verdict"] = "does not hold"
                 elif significant or fixed:
                     row["verdict"] = "holds"

@@ -469,7 +469,8 @@ def write_report(table: Table, preset: str, states: Sequence[RunState], out: str
     claims = check_claims(table, rows, other_runs=other_runs)
     text = markdown(table, preset, rows)
     if claims:
-        text += f"\nThe thesis' claims at `{preset}` (means over seeds in percent; p: Welch's t-test):\n\n" + "".join(
+        whose = "This project's claims (beyond the thesis)" if table.beyond_thesis else "The thesis' claims"
+        text += f"\n{whose} at `{preset}` (means over seeds in percent; p: Welch's t-test):\n\n" + "".join(
             f"- {sentence(c)}\n" for c in claims)
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
             "reference": table.reference, "metrics": table.metrics, "claims": claims,

@@ -211,6 +211,7 @@ class Table:
             holds the table's metrics; the runs themselves are shared with the tables that train them).
         notes: a one-paragraph description printed with the report.
         claims: the thesis' claims about the table, checked by the report (:mod:`experiments.claims`).
+        beyond_thesis: the table measures something the thesis did not (its claims are this project's).
     """
 
     name: str
@@ -226,6 +227,7 @@ class Table:
     after: tuple[str, ...] = ()
     notes: str = ""
     claims: list[Claim] = field(default_factory=list)
+    beyond_thesis: bool = False
     source: Path | None = None
 
     @property
@@ -356,7 +358,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     if not isinstance(data, dict):
         raise UsageError(f"{path}: a table file holds a mapping")
     known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "after", "notes",
-             "claims"}
+             "claims", "beyond_thesis"}
     unknown = sorted(set(data) - known)
     if unknown:
         raise UsageError(f"{path}: unknown key {unknown[0]!r} (accepted: {', '.join(sorted(known))})")
@@ -408,7 +410,14 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
                  axes=axes, axis_specs={n: specs[n] for n in axes}, metrics=metrics, reference=reference,
                  seeds=seeds, thesis=list(data.get("thesis") or []), set=[str(s) for s in data.get("set") or []],
                  after=after, notes=str(data.get("notes", "")).strip(), source=path,
-                 claims=parse_claims(data.get("claims"), where=str(path), metrics=metrics, axes=axes))
+                 claims=parse_claims(data.get("claims"), where=str(path), metrics=metrics, axes=axes),
+                 beyond_thesis=_flag(data.get("beyond_thesis", False), key="beyond_thesis", path=path))
+
+
+def _flag(value: Any, *, key: str, path: Path) -> bool:
+    if not isinstance(value, bool):
+        raise UsageError(f"{path}: {key} takes true or false, got {value!r}")
+    return value
 
 
 def parse_only(items: Sequence[str]) -> dict[str, list[str]]:

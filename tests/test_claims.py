@@ -33,6 +33,8 @@ claims:
   - {claim: "t-DGR above 50%", above: [{strategy: tdgr}, 50]}
   - {claim: "Finetune at least t-DGR", at_least: [{strategy: finetune}, {strategy: tdgr}]}
   - {claim: "t-DGR at least Finetune", at_least: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "t-DGR forgets less than Finetune", metric: forgetting, below: [{strategy: tdgr}, {strategy: finetune}]}
+  - {claim: "Finetune forgets less than t-DGR", metric: forgetting, below: [{strategy: finetune}, {strategy: tdgr}]}
 """
 
 
@@ -72,6 +74,9 @@ def test_the_report_says_which_claims_hold_with_the_numbers(tmp_path, capsys):
     assert claims["Finetune at least t-DGR"]["verdict"] == "does not hold"
     assert claims["t-DGR at least Finetune"]["verdict"] == "holds"
     assert claims["PackNet forgets nothing"]["verdict"] == "holds"
+    assert claims["t-DGR forgets less than Finetune"]["verdict"] == "holds"
+    assert claims["t-DGR forgets less than Finetune"]["means"] == pytest.approx([0.10, 0.77])
+    assert claims["Finetune forgets less than t-DGR"]["verdict"] == "does not hold"
     assert claims["Finetune forgets nothing"]["verdict"] == "does not hold"
     assert claims["PackNet's second half learns less"]["means"] == pytest.approx([0.87, 0.30])
     assert claims["PackNet's second half learns less"]["verdict"] == "holds"

@@ -12,6 +12,7 @@ metrics: ["cache:full", "cache:8/attention", "cache:8/attention/w2", "cache:16/a
 reference: {method: vanilla}
 after: {module: memory.evaluate, args: [--tokens, "8,16", --policies, attention, --window, "2"]}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
+beyond_thesis: true
 claims:  # beyond the thesis: with more of the budget to the tuned head, K=8 keeps the full cache's success
   - {claim: "Hallway, AttentionTuner: K=8 with a 2-token window near the full cache (within 5 points)",
      near: [{task: hallway, method: attention-tuner, metric: "cache:8/attention/w2"}, {task: hallway, method: attention-tuner, metric: "cache:full"}], within: 5}

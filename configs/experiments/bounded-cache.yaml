@@ -12,6 +12,7 @@ metrics: ["cache:full", "cache:8/attention", "cache:8/recency", "cache:16/attent
 reference: {method: vanilla}
 after: {module: memory.evaluate, args: [--tokens, "8,16,32", --policies, "attention,recency"]}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
+beyond_thesis: true
 claims:  # beyond the thesis: the tuned head's choice keeps a small budget near the full cache where recency does not
   - {claim: "Hallway, AttentionTuner: K=8 by attention near the full cache (within 5 points)",
      near: [{task: hallway, method: attention-tuner, metric: "cache:8/attention"}, {task: hallway, method: attention-tuner, metric: "cache:full"}], within: 5}

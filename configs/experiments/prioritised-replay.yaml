@@ -13,8 +13,9 @@ seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 thesis:
   - {strategy: tdgr, benchmark: cw10, priority: uniform, average_success: [81.9, 3.3], forward_transfer: [-0.3, 4.9], forgetting: [14.4, 2.5]}
   - {strategy: tdgr, benchmark: bb10, priority: uniform, average_success: [81.7, 3.4]}
+beyond_thesis: true
 claims:  # beyond the thesis: does the budget by drift help?
   - {claim: "CW10: drift above uniform", above: [{benchmark: cw10, priority: drift}, {benchmark: cw10, priority: uniform}]}
   - {claim: "CW10: drift forgets less than uniform", metric: forgetting,
-     above: [{benchmark: cw10, priority: uniform}, {benchmark: cw10, priority: drift}]}
+     below: [{benchmark: cw10, priority: drift}, {benchmark: cw10, priority: uniform}]}
   - {claim: "BB10: drift above uniform", above: [{benchmark: bb10, priority: drift}, {benchmark: bb10, priority: uniform}]}
