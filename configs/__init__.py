@@ -16,7 +16,7 @@ from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_ya
 from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides, check_seeds
 from configs.integrity import DamagedFileError
 from configs.resume import resume_point
-from configs.run import RunFolder, make_loggers, quiet_library_notices, write_json_atomic
+from configs.run import RunFolder, make_dir, make_loggers, quiet_library_notices, write_json_atomic
 
 __all__ = [
     "CONFIG_ROOT",
@@ -31,6 +31,7 @@ __all__ = [
     "deep_merge",
     "from_dict",
     "load_yaml",
+    "make_dir",
     "make_loggers",
     "parse_overrides",
     "quiet_library_notices",

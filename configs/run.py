@@ -141,6 +141,20 @@ def link_atomic(path: str | Path, name: str | Path) -> None:
     os.replace(tmp, name)
 
 
+
+def make_dir(path: str | Path, *, what: str = "folder") -> Path:
+    """``mkdir -p`` that names the folder and the reason when it cannot be made (a read-only or missing parent).
+
+    Raises:
+        UsageError: e.g. ``cannot make the run folder '/proc/x': No such file or directory``.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UsageError(f"cannot make the {what} {str(path)!r}: {err.strerror or err}") from None
+    return path
+
 class RunFolder:
     """A run folder on disk.
 
@@ -200,7 +214,7 @@ class RunFolder:
         if run.config_path.exists():
             raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
                              "continue it")
-        run.path.mkdir(parents=True, exist_ok=True)
+        make_dir(run.path, what="run folder")
         if subfolders:
             run.checkpoints.mkdir(exist_ok=True)
             run.logs.mkdir(exist_ok=True)

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from configs import RunFolder, UsageError, from_dict, to_dict, write_json_atomic
+from configs import RunFolder, UsageError, from_dict, make_dir, to_dict, write_json_atomic
 from lifelong.config import LifelongConfig
 from lifelong.metrics import cw_metrics, mean_ci90
 
@@ -247,8 +247,7 @@ def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
                                                                         for g in groups for r in g.runs})
     text = markdown(table, ",".join(sorted({g.preset for g in groups})), rows)
     if out is not None:
-        folder = Path(out)
-        folder.mkdir(parents=True, exist_ok=True)
+        folder = make_dir(out, what="report folder")
         (folder / "report.md").write_text(text)
         write_json_atomic(folder / "report.json", {"groups": [g.summary() for g in groups]})
         plot(table, ",".join(sorted({g.preset for g in groups})), rows, folder / "report.png")
@@ -270,7 +269,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         _, text = report(args.runs, args.out, reference_dir=args.reference_dir)
     except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"lifelong.report: error: {err}", file=sys.stderr)
         return 2
     print(text, end="")
     if args.out:

@@ -205,9 +205,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--trajectories", type=int, default=20, help="generated trajectories per method")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
-    from configs import quiet_library_notices
+    from configs import UsageError, make_dir, quiet_library_notices
 
     quiet_library_notices()
+    try:
+        make_dir(args.out, what="output folder")
+    except UsageError as err:
+        parser.error(f"--out: {err}")
     torch.set_num_threads(args.threads)
     res = run(Path(args.out), args.preset, args.seed, n_traj=args.trajectories, progress=sys.stderr.isatty())
     print(f"{'method':<8} {'mean dist to path point j':>26} {'coverage':>9} {'train s':>8}")

@@ -86,6 +86,9 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
     assert auto.path.name.startswith("tdgr-") and auto.checkpoints.is_dir() and auto.logs.is_dir()
     group = RunFolder.create(tmp_path / "seeds", prefix="x", subfolders=False)
     assert group.path.is_dir() and not group.checkpoints.exists() and not group.logs.exists()
+    (tmp_path / "a-file").write_text("")  # a folder that cannot be made is named, with why
+    with pytest.raises(UsageError, match=r"cannot make the run folder '.*a-file/run': Not a directory"):
+        RunFolder.create(tmp_path / "a-file" / "run", prefix="x")
 
 
 def test_atomic_json_leaves_no_temporary_files(tmp_path):

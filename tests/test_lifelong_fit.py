@@ -181,7 +181,10 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     assert got == pytest.approx([m["forward_transfer_fixed_ref_0.5"] for m in runs])
 
     assert report_main([str(tmp_path / "nowhere")]) == 2
-    assert "no such run folder" in capsys.readouterr().err
+    assert "lifelong.report: error: no such run folder" in capsys.readouterr().err
+    (tmp_path / "a-file").write_text("")
+    assert report_main([str(parent), "--out", str(tmp_path / "a-file" / "report")]) == 2
+    assert "cannot make the report folder" in capsys.readouterr().err
     (parent / "seed-1" / "metrics.json").write_text("{not json")
     assert report_main([str(parent / "seed-1")]) == 2
     assert "unreadable metrics" in capsys.readouterr().err
