@@ -235,10 +235,9 @@ def cmd_record(args: argparse.Namespace) -> int:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from experiments.runner import Progress, run_all
+    from experiments.runner import Progress, check_resources, run_all
 
-    if args.parallel is not None and args.parallel < 1:
-        raise UsageError(f"--parallel {args.parallel}: must be at least 1")
+    check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     table, specs = _specs(args)
     records = _records(args)
     if args.dry_run:
@@ -312,6 +311,9 @@ def plan_steps(path: str | Path) -> list[list[str]]:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    from experiments.runner import check_resources
+
+    check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     steps = plan_steps(args.plan)
     options = ["--run-root", args.run_root, "--records", args.records, "--cpus-per-run", str(args.cpus_per_run),
                "--gpus-per-run", str(args.gpus_per_run)]

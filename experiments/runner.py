@@ -315,6 +315,16 @@ def init_ray(address: str | None, *, num_cpus: int | None = None) -> Any:
     return ray
 
 
+def check_resources(cpus_per_run: int, gpus_per_run: float, parallel: int | None) -> None:
+    """Refuse resources no run can have (before any run, and before a dry run prints commands that would fail)."""
+    if cpus_per_run < 1:
+        raise UsageError(f"--cpus-per-run {cpus_per_run}: must be at least 1")
+    if gpus_per_run < 0:
+        raise UsageError(f"--gpus-per-run {gpus_per_run:g}: must be 0 or more")
+    if parallel is not None and parallel < 1:
+        raise UsageError(f"--parallel {parallel}: must be at least 1")
+
+
 def run_order(specs: Sequence[RunSpec], states: dict[str, RunState]) -> list[RunSpec]:
     """The runs left to run, in the order to run them: those begun before (stopped, or trained with only their after
     step left) first, so that what was started ends first; then the rest, each group in table order."""
@@ -332,12 +342,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
     Raises:
         UsageError: bad resources, or Ray cannot start.
     """
-    if cpus_per_run < 1:
-        raise UsageError(f"--cpus-per-run {cpus_per_run}: must be at least 1")
-    if gpus_per_run < 0:
-        raise UsageError(f"--gpus-per-run {gpus_per_run}: must be 0 or more")
-    if parallel is not None and parallel < 1:
-        raise UsageError(f"--parallel {parallel}: must be at least 1")
+    check_resources(cpus_per_run, gpus_per_run, parallel)
     states = {s.run_id: state_of(s, run_root, records) for s in specs}
     todo = run_order(specs, states)
     if not todo:

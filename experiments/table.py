@@ -264,6 +264,10 @@ class Table:
                 raise UsageError(f"--only {key}={','.join(bad)}: not a value of table {self.name!r} "
                                  f"(accepted: {', '.join(sorted(known))})")
         if "seed" in only:
+            bad = [v for v in only["seed"] if v not in {str(s) for s in seeds}]
+            if bad:
+                raise UsageError(f"--only seed={','.join(bad)}: not a seed of table {self.name!r} at {preset} "
+                                 f"(its seeds: {', '.join(map(str, seeds))}; --seeds runs others)")
             seeds = [s for s in seeds if str(s) in only["seed"]]
         names = list(self.axes)
         out: dict[str, RunSpec] = {}
@@ -279,6 +283,10 @@ class Table:
             for seed in seeds:
                 run = self._spec(values, preset, int(seed))
                 out.setdefault(run.run_id, run)
+        if not out:
+            chosen = " ".join(f"--only {k}={','.join(v)}" for k, v in only.items())
+            raise UsageError(f"{chosen}: selects no run of table {self.name!r} (an axis that does not apply to a "
+                             "method keeps its default there)")
         return list(out.values())
 
     def _spec(self, values: dict[str, Any], preset: str, seed: int) -> RunSpec:

@@ -108,6 +108,12 @@ def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
     assert "1,x" in capsys.readouterr().err
     assert main(["run", "ltmb", "--seeds", "1,-1", "--dry-run"]) == 2
     assert "--seeds '1,-1': seeds are integers in [0, 4294967295]" in capsys.readouterr().err
+    with pytest.raises(UsageError, match=r"--only seed=9: not a seed of table 'cw10' at small \(its seeds: 1, 2, 3"):
+        load_table("cw10").runs("small", only=parse_only(["seed=9"]))
+    with pytest.raises(UsageError, match="selects no run of table 'cw10'"):  # finetune has no GAN run
+        load_table("cw10").runs("small", only=parse_only(["strategy=finetune", "generator=gan"]))
+    assert main(["run", "cw10", "--cpus-per-run", "0", "--dry-run"]) == 2  # refused before a dry run prints
+    assert "--cpus-per-run 0: must be at least 1" in capsys.readouterr().err
     assert main(["run", "cw10", "--parallel", "0", "--dry-run"]) == 2
     assert "--parallel 0" in capsys.readouterr().err
     blocked = tmp_path / "a-file"  # a report folder that cannot be made fails before any run starts
