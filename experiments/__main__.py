@@ -18,6 +18,7 @@ import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from configs import UsageError
 from configs.errors import SEED_MAX
@@ -111,6 +112,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     q = sub.add_parser("plan", help="run the steps of a plan file in turn, each a `run` of a table's selection",
                        description=PLAN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("plan", help="a YAML file: preset and steps (as above)")
+    q.add_argument("--status", action="store_true", help="where each step's runs stand and the time left; run nothing")
     folders(q)
     running(q)
     for name, text in (("status", "where every run of a table stands, and the time spent and left"),
@@ -122,6 +124,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
             q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
         if name == "status":
             q.add_argument("--cpus-per-run", type=int, default=1, help="for the time-left estimate (default 1)")
+            q.add_argument("--parallel", type=int, default=None, metavar="N",
+                           help="for the time-left estimate: at most N runs at a time")
     return p.parse_args(argv)
 
 
@@ -168,7 +172,7 @@ def cmd_list() -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from experiments.runner import estimate_remaining, format_seconds
+    from experiments.runner import format_seconds
 
     table, specs = _specs(args)
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
@@ -179,15 +183,27 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(f"{st.spec.run_id:{width}s}  {st.state:11s}{secs}{where}")
         if st.state == "failed" and st.error:
             print("\n".join("    " + ln for ln in st.error.splitlines()[-5:]))
+    print(_summary(f"{table.name} {args.preset}", states, args.cpus_per_run, args.parallel))
+    return 0
+
+
+# States from least to most work left (a run shared by two tables, e.g. trained for one and its after step left
+# for the other, counts in a plan's total with the state that leaves more to do).
+WORK_LEFT = ("done", "running", "failed", "trained", "stopped", "outdated", "not started")
+
+
+def _summary(name: str, states: Sequence, cpus_per_run: int, parallel: int | None = None) -> str:
+    """One line: how many runs stand where, the time they took and an estimate of the time left."""
+    from experiments.runner import estimate_remaining, format_seconds
+
     counts = {k: sum(1 for s in states if s.state == k) for k in STATES}
     spent = sum(s.seconds or 0.0 for s in states if s.state in ("done", "running"))
-    slots = max(1, (os.cpu_count() or 1) // max(1, args.cpus_per_run))
-    left = estimate_remaining(states, slots)
-    print(f"{table.name} {args.preset}: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v)
-          + f"; {format_seconds(spent)} spent, "
-          + (f"about {format_seconds(left)} left at {slots} at a time" if left is not None
-             else "time left unknown until a run finishes"))
-    return 0
+    slots = max(1, (os.cpu_count() or 1) // max(1, cpus_per_run))
+    slots = min(slots, parallel) if parallel else slots
+    left = estimate_remaining(list(states), slots)
+    return (f"{name}: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + f"; {format_seconds(spent)} spent, "
+            + (f"about {format_seconds(left)} left at {slots} at a time" if left is not None
+               else "time left unknown until a run finishes"))
 
 
 def _other_runs(args: argparse.Namespace):
@@ -315,6 +331,20 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     steps = plan_steps(args.plan)
+    if args.status:
+        seen: dict[str, Any] = {}
+        for i, step in enumerate(steps, 1):
+            q = parse_args(["status", *step, "--run-root", args.run_root, "--records", args.records])
+            _, specs = _specs(q)
+            states = [state_of(spec, args.run_root, _records(q)) for spec in specs]
+            for st in states:  # a run two tables share counts once, where it has more left to do
+                before = seen.get(st.spec.run_id)
+                if before is None or WORK_LEFT.index(st.state) > WORK_LEFT.index(before.state):
+                    seen[st.spec.run_id] = st
+            print(_summary(f"step {i}/{len(steps)} ({shlex.join(step)})", states, args.cpus_per_run, args.parallel))
+        print(_summary(f"plan ({len(seen)} runs, each counted once)", list(seen.values()), args.cpus_per_run,
+                       args.parallel))
+        return 0
     options = ["--run-root", args.run_root, "--records", args.records, "--cpus-per-run", str(args.cpus_per_run),
                "--gpus-per-run", str(args.gpus_per_run)]
     options += ["--parallel", str(args.parallel)] if args.parallel is not None else []
