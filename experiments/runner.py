@@ -266,20 +266,22 @@ def format_seconds(s: float | None) -> str:
 
 
 def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
-    """Time left: the mean duration of the finished runs of each method (else of all), times the runs left,
-    spread over ``slots`` parallel runs."""
+    """Time left: the mean duration of the finished runs of each run's row (its axes but the seed), else of its
+    method, else of all, times the runs left, spread over ``slots`` parallel runs."""
     done = [s for s in states if s.state == "done" and s.seconds]
     if not done:
         return None
-    by_method: dict[str, list[float]] = {}
+    by: dict[Any, list[float]] = {}
     for s in done:
-        by_method.setdefault(s.spec.method, []).append(float(s.seconds))
-    overall = sum(float(s.seconds) for s in done) / len(done)
+        for key in (s.spec.group(), s.spec.method):
+            by.setdefault(key, []).append(float(s.seconds))
+    overall = [float(s.seconds) for s in done]
     total = 0.0
     for s in states:
-        if s.state in ("done",):
+        if s.state == "done":
             continue
-        mean = sum(by_method.get(s.spec.method, [overall])) / len(by_method.get(s.spec.method, [overall]))
+        seconds = by.get(s.spec.group()) or by.get(s.spec.method) or overall
+        mean = sum(seconds) / len(seconds)
         if s.state == "running" and s.seconds:
             total += max(0.0, mean - float(s.seconds))
         else:

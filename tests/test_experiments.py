@@ -136,6 +136,21 @@ def test_runs_begun_before_go_on_first_then_the_rest_in_table_order(tmp_path):
     assert [s.run_id for s in run_order(specs, states)] == [specs[i].run_id for i in (3, 5, 1, 2)]
 
 
+def test_time_left_is_estimated_from_finished_runs_of_the_same_row_else_the_same_method(tmp_path):
+    from experiments.runner import estimate_remaining
+
+    specs = {(s.axes["task"], s.method, s.seed): s for s in load_table("ltmb").runs("small")}
+    st = {k: state_of(s, tmp_path, None) for k, s in specs.items()}  # all not started
+    assert estimate_remaining(list(st.values()), 1) is None  # nothing finished: unknown
+    for key, seconds in ((("hallway", "vanilla", 1), 100.0), (("counting", "vanilla", 1), 1000.0)):
+        st[key] = dataclasses.replace(st[key], state="done", seconds=seconds)
+    left = [st[("hallway", "vanilla", 2)], st[("counting", "vanilla", 2)], st[("ordering", "vanilla", 2)]]
+    assert estimate_remaining([*left, st[("hallway", "vanilla", 1)], st[("counting", "vanilla", 1)]], 1) \
+        == pytest.approx(100 + 1000 + 550)  # its own row, its own row, the method's mean
+    assert estimate_remaining([*left, st[("hallway", "vanilla", 1)], st[("counting", "vanilla", 1)]], 2) \
+        == pytest.approx(1650 / 2)
+
+
 def test_a_plan_runs_its_steps_in_turn_and_refuses_a_bad_step_before_any(capsys, tmp_path):
     plan = tmp_path / "plan.yaml"
     plan.write_text("preset: small\nsteps:\n  - {table: cw10, seeds: [2], only: {strategy: [packnet, finetune]}}\n"
