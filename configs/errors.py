@@ -38,6 +38,23 @@ def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
     return value
 
 
+def int_at_least(low: int):
+    """An argparse ``type``: an integer >= ``low``, else an error naming the value and the bound."""
+    import argparse
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, got {value}")
+        return value
+
+    parse.__name__ = f"integer >= {low}"
+    return parse
+
+
 SEED_MAX = 2**32 - 1  # numpy's seed range, which every seed of a run reaches through Lightning's seed_everything
 
 

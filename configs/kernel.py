@@ -26,7 +26,7 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from configs.errors import NonFiniteLossError, UsageError
+from configs.errors import ConfigError, NonFiniteLossError, UsageError
 from configs.integrity import DamagedFileError
 from configs.run import RunFolder, make_loggers, quiet_library_notices
 
@@ -48,6 +48,30 @@ def native_bf16_cpu() -> bool:
     import torch
 
     return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+
+
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
+
+
+def check_accelerator(accelerator: str) -> None:
+    """Refuse an accelerator Lightning does not know, or one this machine does not have, naming what it has.
+
+    Raises:
+        ConfigError: e.g. ``config key 'trainer.accelerator' is 'gpu', but this machine has no CUDA device``.
+    """
+    import torch
+
+    if accelerator not in ACCELERATORS:
+        raise ConfigError(f"config key 'trainer.accelerator' must be one of {', '.join(ACCELERATORS)}, got "
+                          f"{accelerator!r}")
+    mps = getattr(torch.backends, "mps", None)
+    missing = {"gpu": not torch.cuda.is_available(), "cuda": not torch.cuda.is_available(),
+               "mps": mps is None or not mps.is_available()}
+    if missing.get(accelerator):
+        here = "auto, cpu" + (", gpu, cuda" if torch.cuda.is_available() else "") + (
+            ", mps" if mps is not None and mps.is_available() else "")
+        raise ConfigError(f"config key 'trainer.accelerator' is {accelerator!r}, but this machine has no "
+                          f"{'MPS' if accelerator == 'mps' else 'CUDA'} device (here: {here})")
 
 
 def on_cpu(accelerator: str) -> bool:
@@ -205,6 +229,11 @@ def run_command(prog: str, body: Callable[[], int | None],
     except KeyboardInterrupt:
         print(f"\n{prog}: {interrupted}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SystemExit as err:
+        if isinstance(err.__context__, KeyboardInterrupt):  # Lightning's Trainer turns Ctrl-C into sys.exit(1)
+            print(f"\n{prog}: {interrupted}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        raise
     except BrokenPipeError:  # the reader of the output went away (`| head`): stop quietly, as other tools do
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())

@@ -79,9 +79,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         q.add_argument("--run-root", default="runs/experiments",
                        help="where run folders live: RUN_ROOT/<chapter>/<run> (default runs/experiments; on a "
                             "cluster, a folder every node sees)")
-        q.add_argument("--records", default="docs/results",
+        q.add_argument("--records", default=None,
                        help="committed records: a run with RECORDS/<chapter>/<run>/metrics.json counts as done "
-                            "(default docs/results; 'none' to ignore them)")
+                            "(default docs/results where it exists; 'none' to ignore them)")
 
     def common(q: argparse.ArgumentParser) -> None:
         q.add_argument("table", help="a table name (see `list`) or a path to a table file")
@@ -135,7 +135,16 @@ def _specs(args: argparse.Namespace) -> tuple[Table, list]:
 
 
 def _records(args: argparse.Namespace) -> Path | None:
-    return None if str(args.records).lower() == "none" else Path(args.records)
+    """--records as a folder (None: ignore records); a folder given that does not exist is refused, as a misspelt
+    one would make every recorded run look not started."""
+    if args.records is None:
+        return Path("docs/results") if Path("docs/results").is_dir() else None
+    if str(args.records).lower() == "none":
+        return None
+    if not Path(args.records).is_dir():
+        raise UsageError(f"--records {args.records!r}: no such folder (give the records' folder, or 'none' to "
+                         "ignore records)")
+    return Path(args.records)
 
 
 def _out(args: argparse.Namespace, table: Table) -> Path:
@@ -331,10 +340,11 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
     check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     steps = plan_steps(args.plan)
+    records = str(_records(args) or "none")
     if args.status:
         seen: dict[str, Any] = {}
         for i, step in enumerate(steps, 1):
-            q = parse_args(["status", *step, "--run-root", args.run_root, "--records", args.records])
+            q = parse_args(["status", *step, "--run-root", args.run_root, "--records", records])
             _, specs = _specs(q)
             states = [state_of(spec, args.run_root, _records(q)) for spec in specs]
             for st in states:  # a run two tables share counts once, where it has more left to do
@@ -345,7 +355,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         print(_summary(f"plan ({len(seen)} runs, each counted once)", list(seen.values()), args.cpus_per_run,
                        args.parallel))
         return 0
-    options = ["--run-root", args.run_root, "--records", args.records, "--cpus-per-run", str(args.cpus_per_run),
+    options = ["--run-root", args.run_root, "--records", records, "--cpus-per-run", str(args.cpus_per_run),
                "--gpus-per-run", str(args.gpus_per_run)]
     options += ["--parallel", str(args.parallel)] if args.parallel is not None else []
     options += ["--address", args.address] if args.address else []

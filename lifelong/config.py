@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from configs import CONFIG_ROOT, ConfigError, check_choice, check_seeds, compose, deep_merge, load_yaml
-from configs.kernel import PRECISIONS, resolve_precision
+from configs.kernel import PRECISIONS, check_accelerator, resolve_precision
 from configs.run import check_loggers
 
 LIFELONG_CONFIGS = CONFIG_ROOT / "lifelong"
@@ -133,6 +133,7 @@ class LifelongConfig:
                 section, name = key.split(".")
                 raise ConfigError(f"config key {key!r} {why}, got {getattr(getattr(self, section), name)!r}")
         check_seeds(self)
+        check_accelerator(self.trainer.accelerator)
         try:
             check_loggers(self.trainer.loggers)
         except ConfigError as err:

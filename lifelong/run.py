@@ -106,7 +106,9 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
                               f"accepted: {', '.join(accepted) or 'none'}")
         try:
             out.append(klass(**kwargs))
-        except TypeError as err:
+        except UsageError:
+            raise
+        except (TypeError, ValueError) as err:  # a strategy's own check of its options' values
             raise ConfigError(f"config key 'strategy_options.{name}': {err}") from None
     try:
         check_composition(out)
@@ -320,12 +322,15 @@ def config_from_options(
     for s in strategies:
         check_choice(s, STRATEGIES, what="strategy")
     layer: dict[str, Any] = {}
-    if tasks:
+    if tasks is not None:
         names = tasks.split(",") if isinstance(tasks, str) else list(tasks)
         try:
             layer["tasks"] = [canonical_task(t) for t in names if t.strip()]
         except UnknownNameError as err:
             raise UsageError(str(err)) from None
+        if not layer["tasks"]:
+            raise UsageError(f"--tasks {tasks!r} names no task; give Meta-World tasks as a comma list, e.g. "
+                             "hammer,push-wall")
         layer["benchmark"] = "custom"
     elif benchmark:
         check_choice(benchmark.lower(), [b for b in BENCHMARK_NAMES if b != "custom"], what="benchmark")

@@ -33,6 +33,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
+from configs.errors import int_at_least
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.generative import (
     DynamicsModel,
@@ -201,9 +202,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="output folder (toy.png, toy.json, and ckpt/PRESET-seedN/: a rerun with the same preset "
                              "and seed resumes or reuses its generator training)")
     parser.add_argument("--preset", default="small", choices=sorted(PRESETS), help="sizes (default: small)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--trajectories", type=int, default=20, help="generated trajectories per method")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--seed", type=int_at_least(0), default=0)
+    parser.add_argument("--trajectories", type=int_at_least(1), default=20, help="generated trajectories per method")
+    parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
     args = parser.parse_args(argv)
     from configs import UsageError, make_dir, quiet_library_notices
 

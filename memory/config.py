@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 from configs import CONFIG_ROOT, check_choice, check_resume_overrides, check_seeds, compose, load_yaml
 from configs.errors import ConfigError
-from configs.kernel import PRECISIONS, RESUME_KEYS, resolve_precision
+from configs.kernel import PRECISIONS, RESUME_KEYS, check_accelerator, resolve_precision
 from configs.run import check_loggers
 
 MEMORY_CONFIGS = CONFIG_ROOT / "memory"
@@ -168,6 +168,7 @@ class MemoryConfig:
             if not ok:
                 raise ConfigError(f"config key {key!r} {why}, got {_get(self, key)!r}")
         check_seeds(self)
+        check_accelerator(self.trainer.accelerator)
         for layer in self.tuner.layers:
             if not 0 <= layer < self.model.n_layers:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is "

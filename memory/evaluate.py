@@ -18,7 +18,7 @@ import sys
 import time
 from typing import Any
 
-from configs.errors import UsageError
+from configs.errors import UsageError, int_at_least
 from configs.integrity import DamagedFileError, read_torch
 from configs.run import RunFolder, write_json_atomic
 
@@ -58,9 +58,11 @@ def parser() -> argparse.ArgumentParser:
                    help="eviction policies (default attention,recency)")
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
-    p.add_argument("--window", type=int, default=None, help="recent tokens always kept (default K // 2)")
-    p.add_argument("--trials", type=int, default=None, help="evaluation trials (default the run's eval.trials)")
-    p.add_argument("--workers", type=int, default=None, help="rollout processes (default every core; 0: in process)")
+    p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
+    p.add_argument("--trials", type=int_at_least(1), default=None,
+                   help="evaluation trials (default the run's eval.trials)")
+    p.add_argument("--workers", type=int_at_least(0), default=None,
+                   help="rollout processes (default every core; 0: in process)")
     p.add_argument("--force", action="store_true", help="recompute rows already in cache_budget.json")
     return p
 

@@ -112,6 +112,8 @@ def test_bad_input_is_named_with_what_is_accepted(capsys, tmp_path):
         load_table("cw10").runs("small", only=parse_only(["seed=9"]))
     with pytest.raises(UsageError, match="selects no run of table 'cw10'"):  # finetune has no GAN run
         load_table("cw10").runs("small", only=parse_only(["strategy=finetune", "generator=gan"]))
+    assert main(["status", "cw10", "--records", str(tmp_path / "reslts")]) == 2  # a misspelt records folder
+    assert "no such folder (give the records' folder, or 'none'" in capsys.readouterr().err
     assert main(["run", "cw10", "--cpus-per-run", "0", "--dry-run"]) == 2  # refused before a dry run prints
     assert "--cpus-per-run 0: must be at least 1" in capsys.readouterr().err
     assert main(["run", "cw10", "--parallel", "0", "--dry-run"]) == 2

@@ -59,6 +59,36 @@ def test_run_command_maps_each_failure_to_one_exit_code_and_one_line(error, code
     assert run_command("some.fit", lambda: None) == EXIT_OK
 
 
+def test_ctrl_c_inside_a_lightning_fit_exits_130_with_the_resume_line(capsys):
+    import lightning.pytorch as pl
+    import torch
+
+    class Interrupted(pl.LightningModule):  # Lightning catches the KeyboardInterrupt and calls sys.exit(1) itself
+        def __init__(self):
+            super().__init__()
+            self.layer = torch.nn.Linear(1, 1)
+
+        def training_step(self, batch, batch_idx):
+            raise KeyboardInterrupt
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    data = torch.utils.data.DataLoader(torch.utils.data.TensorDataset(torch.zeros(4, 1)), batch_size=2)
+    trainer = pl.Trainer(max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                         enable_progress_bar=False, enable_model_summary=False)
+    import signal
+
+    handler = signal.getsignal(signal.SIGINT)
+    try:
+        assert run_command("some.fit", lambda: trainer.fit(Interrupted(), data)) == EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGINT, handler)  # Lightning leaves Ctrl-C ignored for its shutdown
+    assert "some.fit: interrupted; continue with --resume RUN_DIR" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # any other exit passes through
+        run_command("some.fit", lambda: sys.exit(3))
+
+
 def test_run_command_lets_a_damaged_file_be_explained():
     seen = []
 

@@ -97,6 +97,8 @@ def test_presets_resolve_to_the_thesis_settings():
          "config key 'data.env_kwargs': make_env('hallway') got unknown keyword(s) ['lenght']; accepted: ['length',"),
         (["--task", "mortar-mayhem", "--method", "vanilla", "--set", "data.env_kwargs.frame_size=64"],
          "config key 'data.env_kwargs': frame_size must be one of (84, 42), got 64"),
+        (["--task", "hallway", "--method", "vanilla", "--accelerator", "tpu"],
+         "config key 'trainer.accelerator' must be one of auto, cpu, gpu, cuda, mps, got 'tpu'"),
         (["--method", "vanilla"], "--task and --method are required"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
@@ -340,7 +342,9 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--tokens", "1"], "integers >= 2"), (["--tokens", "8,x"], "got 'x'"), (["--policies", "lru"], "got 'lru'")])
+    (["--tokens", "1"], "integers >= 2"), (["--tokens", "8,x"], "got 'x'"), (["--policies", "lru"], "got 'lru'"),
+    (["--trials", "0"], "--trials: expected an integer >= 1, got 0"),
+    (["--workers", "-2"], "--workers: expected an integer >= 0, got -2")])
 def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_path, capsys):
     from memory.evaluate import main as evaluate_main
 
