@@ -249,6 +249,24 @@ class RunFolder:
         with atomic_file(self.config_path, "w") as f:
             f.write(seal_config_text(yaml.safe_dump(config, sort_keys=False)))
 
+    def check_chapter(self, chapter: str) -> RunFolder:
+        """Refuse a run folder of the other chapter, naming the command that made it.
+
+        Raises:
+            UsageError: e.g. ``'runs/m1' is a memory.fit run folder (python -m memory.fit --resume ...), not a
+                lifelong one``.
+        """
+        try:
+            keys = set(self.load_config())
+        except (DamagedFileError, OSError, ValueError):
+            return self  # a damaged config is reported where it is read
+        found = "memory" if {"task", "method"} <= keys else "lifelong" if {"benchmark", "strategies"} <= keys else None
+        if found is not None and found != chapter:
+            command = {"memory": "memory.fit", "lifelong": "lifelong.fit"}[found]
+            raise UsageError(f"{str(self.path)!r} is a {command} run folder (python -m {command} --resume "
+                             f"{self.path}), not a {chapter} one")
+        return self
+
     def load_config(self) -> dict[str, Any]:
         """Read the resolved config back.
 

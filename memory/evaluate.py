@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
         from memory.config import cache_budget, resume_config
         from memory.rollout import eval_seeds, evaluate
 
-        folder = RunFolder.existing(args.run_dir, action="evaluate")
+        folder = RunFolder.existing(args.run_dir, action="evaluate").check_chapter("memory")
         if not folder.metrics_path.is_file():
             raise UsageError(f"{folder.path} has no metrics.json: the run has not finished")
         metrics = json.loads(folder.metrics_path.read_text())

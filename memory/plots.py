@@ -194,9 +194,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(labels) != len(args.runs):
         print(f"memory.plots: error: {len(labels)} labels for {len(args.runs)} run folders", file=sys.stderr)
         return 2
+    from configs import RunFolder, UsageError
+
     try:
+        for run in args.runs:
+            if (Path(run) / RunFolder.CONFIG).is_file():
+                RunFolder(run).check_chapter("memory")
         out = plot_curves(dict(zip(labels, args.runs)), args.out, title=args.title)
-    except FileNotFoundError as err:
+    except (FileNotFoundError, UsageError) as err:
         print(f"memory.plots: error: {err}", file=sys.stderr)
         return 2
     print(out)

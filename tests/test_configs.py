@@ -86,6 +86,13 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
     assert auto.path.name.startswith("tdgr-") and auto.checkpoints.is_dir() and auto.logs.is_dir()
     group = RunFolder.create(tmp_path / "seeds", prefix="x", subfolders=False)
     assert group.path.is_dir() and not group.checkpoints.exists() and not group.logs.exists()
+    memory_run = tmp_path / "m"  # a run folder handed to the other chapter's command names the right one
+    memory_run.mkdir()
+    (memory_run / RunFolder.CONFIG).write_text("task: hallway\nmethod: vanilla\nseed: 1\n")
+    with pytest.raises(UsageError, match=r"is a memory.fit run folder \(python -m memory.fit --resume .*\), not a "
+                                         "lifelong one"):
+        RunFolder.existing(memory_run).check_chapter("lifelong")
+    assert RunFolder.existing(memory_run).check_chapter("memory").path == memory_run
     (tmp_path / "a-file").write_text("")  # a folder that cannot be made is named, with why
     with pytest.raises(UsageError, match=r"cannot make the run folder '.*a-file/run': Not a directory"):
         RunFolder.create(tmp_path / "a-file" / "run", prefix="x")
