@@ -53,6 +53,27 @@ whose runs fail does not stop the next. Running the plan again skips what is don
 """
 
 
+# Each subcommand's --help: what it does (its one-line help) and examples.
+EXAMPLES = {
+    "list": ["python -m experiments list"],
+    "run": ["python -m experiments run cw10 --preset small --only strategy=finetune,tdgr --seeds 1,2,3",
+            "python -m experiments run ltmb --preset smoke --dry-run          # every command it would run",
+            "python -m experiments run bb10 --preset small --parallel 1 --cpus-per-run 1 --run-root runs/exp",
+            "python -m experiments run cw10 --preset paper --gpus-per-run 1 --address auto   # a Ray cluster"],
+    "status": ["python -m experiments status cw10 --preset small",
+               "python -m experiments status ltmb --preset small --run-root runs/exp --parallel 1"],
+    "report": ["python -m experiments report cw10 --preset small     # docs/results/cw10-small/report.{md,json,png}",
+               "python -m experiments report ltmb --preset small --run-root runs/exp --out /tmp/ltmb"],
+    "record": ["python -m experiments record cw10 --preset small --run-root runs/exp --only strategy=tdgr --seeds 2"],
+    "plan": ["python -m experiments plan configs/experiments/plans/small-memory.yaml --parallel 1",
+             "python -m experiments plan configs/experiments/plans/small-lifelong.yaml --status"],
+}
+
+
+def _examples(name: str) -> str:
+    return "examples:\n" + "\n".join("  " + e for e in EXAMPLES[name])
+
+
 def _seeds(text: str | None) -> list[int] | None:
     if text is None:
         return None
@@ -73,7 +94,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                             "or a cluster), see where they stand, and report them as the thesis "
                                             "does.", epilog=EPILOG.replace("{tables}", ", ".join(table_names())))
     sub = p.add_subparsers(dest="command", required=True, metavar="{list,run,status,report,record,plan}")
-    sub.add_parser("list", help="the tables, their axes and run counts")
+    sub.add_parser("list", help="the tables, their axes and run counts", description="The tables, their axes and "
+                   "run counts.", epilog=_examples("list"), formatter_class=argparse.RawDescriptionHelpFormatter)
 
     def folders(q: argparse.ArgumentParser) -> None:
         q.add_argument("--run-root", default="runs/experiments",
@@ -105,12 +127,16 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                             "front doors' --resume RUN_DIR --from-previous)")
 
     q = sub.add_parser("run", help="run (or resume) every run of a table, then write its report",
+                       description="Run every run of a table not yet done, on Ray (embedded or a cluster), then write "
+                                   "its report. Running it again skips finished runs, resumes stopped ones and "
+                                   "starts the rest.", epilog=_examples("run"),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     common(q)
     running(q)
     q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
     q = sub.add_parser("plan", help="run the steps of a plan file in turn, each a `run` of a table's selection",
-                       description=PLAN_HELP, formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=PLAN_HELP, epilog=_examples("plan"),
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     q.add_argument("plan", help="a YAML file: preset and steps (as above)")
     q.add_argument("--status", action="store_true", help="where each step's runs stand and the time left; run nothing")
     folders(q)
@@ -118,7 +144,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     for name, text in (("status", "where every run of a table stands, and the time spent and left"),
                        ("report", "the table: markdown, JSON and a figure"),
                        ("record", "copy the table's finished runs (no checkpoints) into RECORDS/<chapter>/")):
-        q = sub.add_parser(name, help=text)
+        q = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".", epilog=_examples(name),
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
         common(q)
         if name == "report":
             q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")

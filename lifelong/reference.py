@@ -36,14 +36,22 @@ __all__ = ["load_reference", "main", "reference_key", "reference_path", "referen
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m lifelong.reference",
-                                description="Single-task reference runs for forward transfer (cached).")
+    p = argparse.ArgumentParser(
+        prog="python -m lifelong.reference", formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Single-task reference runs for forward transfer (cached): each task of the stream trained "
+                    "alone with the same preset and seed. Tasks already cached are skipped.",
+        epilog="examples:\n"
+               "  python -m lifelong.reference --benchmark cw10 --preset small --seed 1\n"
+               "  python -m lifelong.reference --tasks hammer,push-wall --preset smoke --run-root runs/ref\n"
+               "  python -m lifelong.reference --benchmark cw10 --preset small --set trainer.threads=1")
     p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10)")
     p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (custom stream)")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")
     p.add_argument("--seed", type=int, default=None, help="run seed (one)")
-    p.add_argument("--run-root", default="runs/reference", help="where the reference runs' folders go")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--run-root", default="runs/reference",
+                   help="where the reference runs' folders go (default runs/reference)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config key of every reference run, as lifelong.fit's --set (repeatable)")
     args = p.parse_args(argv)
 
     def body() -> int:

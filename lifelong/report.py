@@ -257,7 +257,7 @@ def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m lifelong.report",
-        description="Tables (mean ± 90%% CI over seeds) and a plot of finished lifelong.fit runs.",
+        description="Tables (mean ± 90% CI over seeds) and a plot of finished lifelong.fit runs.",
         epilog="example: python -m lifelong.report runs/tdgr-* runs/finetune-* --out runs/report",
     )
     p.add_argument("runs", nargs="+", help="run folders, or folders holding them at any depth")

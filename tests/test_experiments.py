@@ -77,6 +77,14 @@ def test_every_table_loads_and_names_runs_like_the_committed_records():
     assert load_table("memory-gym").runs("small")[0].run_id == "mortar-mayhem-small-vanilla-1"
 
 
+@pytest.mark.parametrize("command", ["list", "run", "status", "report", "record", "plan"])
+def test_every_subcommand_help_has_examples(command, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main([command, "--help"])
+    out = capsys.readouterr().out
+    assert exit_.value.code == 0 and "examples:" in out and f"python -m experiments {command}" in out
+
+
 def test_thesis_values_and_reference_rows():
     cw10 = load_table("cw10")
     assert cw10.thesis_value({"strategy": "tdgr", "generator": "diffusion", "benchmark": "cw10"},
