@@ -23,6 +23,7 @@ from typing import Any
 import yaml
 
 from configs import CONFIG_ROOT, UsageError
+from configs.compose import yaml_problem
 from experiments.claims import Claim, parse_claims
 
 TABLE_ROOT = CONFIG_ROOT / "experiments"
@@ -362,7 +363,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as err:
-        raise UsageError(f"{path}: not valid YAML ({err})") from None
+        raise UsageError(f"{path}: not valid YAML ({yaml_problem(err)})") from None
     if not isinstance(data, dict):
         raise UsageError(f"{path}: a table file holds a mapping")
     known = {"table", "chapter", "title", "axes", "metrics", "reference", "seeds", "thesis", "set", "after", "notes",

@@ -47,8 +47,9 @@ def test_bad_keys_and_values_are_named(override, named):
 def test_malformed_yaml_names_the_file(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("train: [unclosed\n")
-    with pytest.raises(ConfigError, match="bad.yaml"):
+    with pytest.raises(ConfigError, match="bad.yaml") as err:
         compose(Config, [bad])
+    assert "\n" not in str(err.value) and "at line 2, column 1" in str(err.value)  # one line, with where
     listy = tmp_path / "list.yaml"
     listy.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="mapping"):
