@@ -3,7 +3,7 @@
 A record is what ``docs/results/<chapter>/<run>/`` keeps of a run: its config, metrics, logs and plots, no
 checkpoints or strategy state, and no path of the machine it ran on (the run folder's own path becomes ``.``, the
 cache root ``$LONGHORIZON_CACHE``, the project's checkout the project-relative path, an installed package's folder
-``site-packages/...``, as in a warning's file name).
+``site-packages/...`` and the interpreter's standard library ``python3.X/...``, as in a warning's file name).
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from configs.run import atomic_folder
 # What a record leaves out: model weights and replay state (large, and rebuilt by resuming the run), the lock.
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 _SITE_PACKAGES = re.compile(r"(?<![\w.~$-])/[^\s'\"():]*/(site-packages|dist-packages)/")
+_STDLIB = re.compile(r"(?<![\w.~$-])/[^\s'\"():]*/lib/(python3\.\d+)/")
 SKIP_DIRS = {"checkpoints", "strategy_state", "__pycache__"}
 SKIP_FILES = {"harness.lock"}
 SKIP_SUFFIXES = {".ckpt", ".pt", ".pth", ".tmp"}
@@ -32,8 +33,9 @@ def cache_roots() -> list[str]:
 def scrub_text(text: str, folder: Path, extra: dict[str, str] | None = None) -> str:
     """``text`` with the run folder's absolute path written as ``.``, the cache root as ``$LONGHORIZON_CACHE`` and
     the project's checkout as ``.`` too (longest first, so a folder inside another is written relative to itself),
-    and any installed package's path from ``site-packages/`` on."""
+    and any installed package's path from ``site-packages/`` on, a standard-library path from ``python3.X/`` on."""
     text = _SITE_PACKAGES.sub(lambda m: m.group(1) + "/", text)
+    text = _STDLIB.sub(lambda m: m.group(1) + "/", text)
     pairs = {str(folder.resolve()): ".", str(folder.absolute()): ".", str(PROJECT_ROOT): "."}
     for root in cache_roots():
         pairs[root] = "$LONGHORIZON_CACHE"

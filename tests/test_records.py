@@ -19,7 +19,8 @@ def test_a_record_writes_every_machine_path_relative_and_leaves_checkpoints_out(
         f"attempt 1: -m memory.fit --run-dir {run} --set trainer.threads=1\n"
         f"{venv_file}:881: Checkpoint directory {run}/checkpoints exists and is not empty.\n"
         f"demonstrations from {cache}/hallway/abc\n"
-        f'  File "{PROJECT_ROOT}/memory/run.py", line 10, in main\n')
+        f'  File "{PROJECT_ROOT}/memory/run.py", line 10, in main\n'
+        "/usr/local/pyenv/versions/3.11.7/lib/python3.11/multiprocessing/resource_tracker.py:254: UserWarning\n")
     record = copy_record(run, tmp_path / "docs" / "results" / "memory" / run.name)
 
     assert not (record / "checkpoints").exists()
@@ -29,6 +30,7 @@ def test_a_record_writes_every_machine_path_relative_and_leaves_checkpoints_out(
     assert "site-packages/lightning/pytorch/callbacks/model_checkpoint.py:881: Checkpoint directory checkpoints " in log
     assert "demonstrations from $LONGHORIZON_CACHE/hallway/abc" in log
     assert 'File "memory/run.py", line 10' in log
+    assert "\npython3.11/multiprocessing/resource_tracker.py:254: UserWarning" in log and "/usr/" not in log
     assert json.loads((record / "metrics.json").read_text())["curves_plot"] == "curves.png"
 
 
