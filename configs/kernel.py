@@ -65,11 +65,10 @@ def check_accelerator(accelerator: str) -> None:
         raise ConfigError(f"config key 'trainer.accelerator' must be one of {', '.join(ACCELERATORS)}, got "
                           f"{accelerator!r}")
     mps = getattr(torch.backends, "mps", None)
-    missing = {"gpu": not torch.cuda.is_available(), "cuda": not torch.cuda.is_available(),
-               "mps": mps is None or not mps.is_available()}
-    if missing.get(accelerator):
-        here = "auto, cpu" + (", gpu, cuda" if torch.cuda.is_available() else "") + (
-            ", mps" if mps is not None and mps.is_available() else "")
+    devices = {"gpu": torch.cuda.is_available(), "cuda": torch.cuda.is_available(),
+               "mps": mps is not None and mps.is_available()}
+    if not devices.get(accelerator, True):
+        here = ", ".join(a for a in ACCELERATORS if devices.get(a, True))
         raise ConfigError(f"config key 'trainer.accelerator' is {accelerator!r}, but this machine has no "
                           f"{'MPS' if accelerator == 'mps' else 'CUDA'} device (here: {here})")
 

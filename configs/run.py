@@ -141,7 +141,6 @@ def link_atomic(path: str | Path, name: str | Path) -> None:
     os.replace(tmp, name)
 
 
-
 def make_dir(path: str | Path, *, what: str = "folder") -> Path:
     """``mkdir -p`` that names the folder and the reason when it cannot be made (a read-only or missing parent).
 
@@ -154,6 +153,7 @@ def make_dir(path: str | Path, *, what: str = "folder") -> Path:
     except OSError as err:
         raise UsageError(f"cannot make the {what} {str(path)!r}: {err.strerror or err}") from None
     return path
+
 
 class RunFolder:
     """A run folder on disk.
@@ -233,13 +233,16 @@ class RunFolder:
         return run
 
     @classmethod
-    def open(cls, path: str | Path) -> RunFolder:
-        """Reopen an existing run folder for ``--resume`` (its ``checkpoints/`` and ``logs/`` made if missing).
+    def open(cls, path: str | Path, *, chapter: str | None = None) -> RunFolder:
+        """Reopen an existing run folder for ``--resume`` (its ``checkpoints/`` and ``logs/`` made if missing);
+        with ``chapter``, refuse one of the other chapter first (:meth:`check_chapter`).
 
         Raises:
-            UsageError: the folder does not exist or holds no ``config.yaml``.
+            UsageError: the folder does not exist, holds no ``config.yaml`` or is the other chapter's.
         """
         run = cls.existing(path, action="resume")
+        if chapter is not None:
+            run.check_chapter(chapter)
         run.checkpoints.mkdir(exist_ok=True)
         run.logs.mkdir(exist_ok=True)
         return run

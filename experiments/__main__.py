@@ -223,11 +223,6 @@ def cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-# States from least to most work left (a run shared by two tables, e.g. trained for one and its after step left
-# for the other, counts in a plan's total with the state that leaves more to do).
-WORK_LEFT = ("done", "running", "failed", "trained", "stopped", "outdated", "not started")
-
-
 def _summary(name: str, states: Sequence, cpus_per_run: int, parallel: int | None = None) -> str:
     """One line: how many runs stand where, the time they took and an estimate of the time left."""
     from experiments.runner import estimate_remaining, format_seconds
@@ -376,7 +371,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
             states = [state_of(spec, args.run_root, _records(q)) for spec in specs]
             for st in states:  # a run two tables share counts once, where it has more left to do
                 before = seen.get(st.spec.run_id)
-                if before is None or WORK_LEFT.index(st.state) > WORK_LEFT.index(before.state):
+                if before is None or STATES.index(st.state) > STATES.index(before.state):
                     seen[st.spec.run_id] = st
             print(_summary(f"step {i}/{len(steps)} ({shlex.join(step)})", states, args.cpus_per_run, args.parallel))
         print(_summary(f"plan ({len(seen)} runs, each counted once)", list(seen.values()), args.cpus_per_run,

@@ -29,6 +29,8 @@ DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "pac
 METRIC_NAMES = {"average_success": "success", "forgetting": "forgetting", "forward_transfer": "FT",
                 "success": "success", "success_final": "success (final weights)",
                 "success_selected": "success (selected weights)"}
+# States whose metrics a report reads: finished runs, and outdated records (a record with part of the table's metrics).
+MEASURED = ("done", "outdated")
 
 
 def _lifelong_metrics(state: RunState, references: Path | None) -> dict[str, Any] | None:
@@ -188,7 +190,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         vals: dict[str, dict[str, float]] = {m: {} for m in wanted}
         curves = []
         for st in members:
-            if st.state not in ("done", "outdated"):  # outdated: a record with part of the table's metrics
+            if st.state not in MEASURED:
                 continue
             if metrics_of is not None and str(st.folder) in metrics_of:
                 metrics = metrics_of[str(st.folder)]
@@ -227,7 +229,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                                          **({"error": (st.error or "").splitlines()[-1:]}
                                             if st.state in ("failed", "outdated") else {}),
                                          "hours": round(st.seconds / 3600, 3)
-                                         if st.seconds and st.state in ("done", "outdated") else None}
+                                         if st.seconds and st.state in MEASURED else None}
                      for st in sorted(members, key=lambda s: s.spec.seed)},
             "metrics": {},
         }
@@ -294,7 +296,7 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "running"
     if "trained" in states:
         return "not evaluated"
-    if states <= {"done", "outdated"}:  # finished runs without this value: forward transfer without references,
+    if states <= set(MEASURED):  # finished runs without this value: forward transfer without references,
         # forgetting and forward transfer where boundaries are blurry (Multitask), the final weights of older records
         return "n/a" if metric in ("forward_transfer", "forgetting") else "not measured"
     return "not run"
@@ -341,7 +343,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
             t = s["thesis"]
             cells += [_cell(r, m), *([_pct(t["mean"], t["ci90"]) if t else ""] if thesis else []),
                       _p(s["p_vs_reference"])]
-        done = sum(1 for x in r["runs"].values() if x["state"] in ("done", "outdated"))
+        done = sum(1 for x in r["runs"].values() if x["state"] in MEASURED)
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "Per seed (percent; run folder names under `<chapter>/`):", ""]
@@ -352,15 +354,13 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
             vals = [_pct(r["metrics"][m]["values"].get(seed)) for m in table.metrics]
             lines.append("| " + " | ".join([r["label"], *[_axis_cell(table, r, n) for n in varying], seed, *vals,
                                              info["state"], info["run"]]) + " |")
-    failed = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i["state"] == "failed"]
-    if failed:
-        lines += ["", "Failed runs (last log line):", ""]
-        lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in failed]
-    stale = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i["state"] == "outdated"]
-    if stale:
-        lines += ["", "Outdated records (their cells show what they measured; `run` runs them again and `record` "
-                  "replaces them):", ""]
-        lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in stale]
+    for state, head in (("failed", "Failed runs (last log line):"),
+                        ("outdated", "Outdated records (their cells show what they measured; `run` runs them again "
+                                     "and `record` replaces them):")):
+        listed = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i["state"] == state]
+        if listed:
+            lines += ["", head, ""]
+            lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in listed]
     missing = [n for r in rows for n in r.get("notes", [])]
     if missing:
         lines += ["", "Forward transfer n/a where no single-task reference exists (`python -m lifelong.reference` "

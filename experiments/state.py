@@ -26,7 +26,8 @@ from filelock import FileLock, Timeout
 from configs import write_json_atomic
 from experiments.table import RunSpec
 
-# "trained": the run's front door finished but the table's ``after`` step has not run on it yet.
+# "trained": the run's front door finished but the table's ``after`` step has not run on it yet. In order from
+# least to most work left (a plan's total counts a run two tables share with the state that leaves more to do).
 STATES = ("done", "running", "failed", "trained", "stopped", "outdated", "not started")
 HARNESS_FILE = "harness.json"
 LOCK_FILE = "harness.lock"

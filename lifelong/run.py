@@ -421,8 +421,7 @@ def resume_jobs(path: str, overrides: Sequence[str] = (), *, from_previous: bool
         subs = sorted((p for p in root.iterdir() if (p / RunFolder.CONFIG).is_file()), key=natural_key)
         if subs:  # a multi-seed (or replay-ratio sweep) parent folder: resume every run in it
             return [job for s in subs for job in resume_jobs(str(s), overrides, from_previous=from_previous)]
-    run = RunFolder.existing(path, action="resume").check_chapter("lifelong")
-    run = RunFolder.open(path)
+    run = RunFolder.open(path, chapter="lifelong")
     saved, ckpt = resume_point(run, from_previous=from_previous, command=COMMAND, **resume_hooks(run))
     cfg = compose(LifelongConfig, [saved], overrides=list(overrides))
     cfg.validate()  # what --set changed at the resume

@@ -93,8 +93,7 @@ def main(argv: list[str] | None = None) -> int:
             if given:
                 raise UsageError(f"--resume takes the config saved in the run folder; drop "
                                  f"{', '.join('--' + g.replace('_', '-') for g in given)}")
-            RunFolder.existing(args.resume, action="resume").check_chapter("memory")
-            run_dir = RunFolder.open(args.resume)
+            run_dir = RunFolder.open(args.resume, chapter="memory")
             saved, _ = resume_point(run_dir, from_previous=args.from_previous, command=COMMAND,
                                     **resume_hooks(run_dir))
             cfg = resume_config(saved, args.overrides, accelerator=args.accelerator)
