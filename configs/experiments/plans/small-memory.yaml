@@ -3,6 +3,7 @@
 preset: small
 steps:
   - {table: ltmb}
+  - {table: memory-gym, seeds: 1, only: {task: [mystery-path, searing-spotlights]}}
   - {table: memory-gym, only: {task: mortar-mayhem}}
   - {table: bounded-cache}
   - {table: bounded-cache-window}
