@@ -353,9 +353,28 @@ def check_loggers(names: Sequence[str] | None) -> tuple[str, ...] | None:
         package = _LOGGER_PACKAGES.get(name)
         if package is not None and importlib.util.find_spec(package) is None:
             raise ConfigError(f"logger {name!r} needs the {package!r} package: pip install {package}")
+        if name == "wandb" and not _wandb_can_log():
+            raise ConfigError("logger 'wandb' needs a W&B login (`wandb login`, or WANDB_API_KEY), or "
+                              "WANDB_MODE=offline to log into the run folder only")
         if name not in out:
             out.append(name)
     return tuple(out)
+
+
+def _wandb_can_log() -> bool:
+    """Whether W&B can log without asking for a key: offline or disabled, a key in the environment, or a login
+    (``wandb login`` writes the key into ``~/.netrc``, or the file ``NETRC`` names, for the W&B host)."""
+    import netrc
+    from urllib.parse import urlparse
+
+    if os.environ.get("WANDB_MODE", "").lower() in {"offline", "disabled", "dryrun"} or os.environ.get(
+            "WANDB_API_KEY"):
+        return True
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname or "api.wandb.ai"
+    try:
+        return netrc.netrc(os.environ.get("NETRC")).authenticators(host) is not None
+    except (OSError, netrc.NetrcParseError):
+        return False
 
 
 def _run_key(run: RunFolder, name: str, make: Callable[[], str]) -> str:

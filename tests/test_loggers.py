@@ -26,6 +26,22 @@ def test_unknown_loggers_are_refused_naming_the_accepted_ones():
         load_config(preset="smoke", strategies=["finetune"], overrides=["trainer.loggers=[comet]"]).validate()
 
 
+def test_wandb_without_a_login_is_refused_before_the_run_and_accepted_offline_or_logged_in(tmp_path, monkeypatch):
+    pytest.importorskip("wandb")
+    for key in ("WANDB_MODE", "WANDB_API_KEY", "WANDB_BASE_URL"):
+        monkeypatch.delenv(key, raising=False)
+    netrc = tmp_path / "netrc"
+    netrc.write_text("machine example.org login someone password secret\n")
+    monkeypatch.setenv("NETRC", str(netrc))
+    with pytest.raises(ConfigError, match="logger 'wandb' needs a W&B login .* WANDB_MODE=offline"):
+        check_loggers(["csv", "wandb"])
+    netrc.write_text("machine api.wandb.ai login user password 0123456789abcdef\n")
+    assert check_loggers(["csv", "wandb"]) == ("csv", "wandb")
+    netrc.unlink()
+    monkeypatch.setenv("WANDB_MODE", "offline")
+    assert check_loggers(["wandb"]) == ("wandb",)
+
+
 def test_the_default_is_csv_and_tensorboard_where_installed(tmp_path):
     run = RunFolder.create(tmp_path / "run", prefix="run")
     kinds = [type(logger).__name__ for logger in make_loggers(run)]
