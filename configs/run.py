@@ -466,6 +466,43 @@ QUIET_LOG_LINES: dict[str, tuple[str, ...]] = {
 }
 
 
+class ProgressLines:
+    """A counter for a background log, in place of a progress bar: a plain line at every tenth of ``total``."""
+
+    def __init__(self, total: int, desc: str, *, prefix: str = "[memory]", stream: Any = None) -> None:
+        self.total, self.desc, self.prefix = total, desc, prefix
+        self.stream = stream
+        self.done, self.started = 0, time.time()
+        self._next = max(1, -(-total // 10))
+
+    def update(self, n: int = 1) -> None:
+        import sys
+
+        self.done += n
+        if self.done >= self._next or self.done >= self.total:
+            print(f"{self.prefix} {self.desc}: {self.done}/{self.total}, {time.time() - self.started:.0f} s",
+                  file=self.stream or sys.stderr, flush=True)
+            step = max(1, -(-self.total // 10))
+            self._next = (self.done // step + 1) * step
+
+    def close(self) -> None:
+        pass
+
+
+def progress_meter(total: int, desc: str, unit: str, progress: bool | str) -> Any:
+    """What counts a long loop: a tqdm bar (``progress`` True), plain lines at every tenth (``"lines"``, for a
+    background log) or nothing (False: None)."""
+    import sys
+
+    if progress == "lines":
+        return ProgressLines(total, desc)
+    if progress:
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, dynamic_ncols=True)
+    return None
+
+
 class _DropLines(logging.Filter):
     """Drops log records whose message contains one of ``fragments``."""
 

@@ -21,13 +21,13 @@ from __future__ import annotations
 
 import multiprocessing
 import os
-import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 import torch
 
+from configs.run import progress_meter
 from memory.cache import CacheBudget
 from memory.data.format import EVAL_SEED_BASE, SEED_STRIDE
 from memory.data.tasks import make_task_env
@@ -155,7 +155,7 @@ def evaluate(
     seeds: Sequence[int],
     workers: int | None = None,
     wave: int = 64,
-    progress: bool = False,
+    progress: bool | str = False,
     model: torch.nn.Module | None = None,
     envs: list[Any] | None = None,
     budget: CacheBudget | None = None,
@@ -170,7 +170,7 @@ def evaluate(
         seeds: one reset seed per trial (:func:`eval_seeds`).
         workers: worker processes (default: every core); ``0`` runs in this process, with ``model`` if given.
         wave: episodes stepped together per worker.
-        progress: show a tqdm bar over trials.
+        progress: True: a tqdm bar over trials; ``"lines"``: a plain line at every tenth (a background log).
         model: for ``workers=0``, the model to use as is (e.g. on a GPU).
         envs: for ``workers=0``, a list to take the envs from and to keep the ones built here in, for the next
             call (the caller closes them: :func:`close_envs`); None builds them here and closes them at the end.
@@ -189,11 +189,7 @@ def evaluate(
     # Enough chunks to balance the workers, each at most one wave.
     size = max(1, min(wave, -(-len(seeds) // max(1, 2 * workers))))
     chunks = [seeds[i : i + size] for i in range(0, len(seeds), size)]
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=len(seeds), desc=f"evaluating ({task})", unit="trial", file=sys.stderr, dynamic_ncols=True)
+    bar = progress_meter(len(seeds), f"evaluating ({task})", "trial", progress)
     results: list[tuple[int, bool, int]] = []
     try:
         if workers == 0:

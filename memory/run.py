@@ -95,7 +95,7 @@ def resume_hooks(run_dir: RunFolder) -> dict[str, Any]:
     return {"needs": needs, "scan": lambda config: [best] if selects_best(config) and best.exists() else []}
 
 
-def prepare_data(cfg: MemoryConfig, *, progress: bool = True):
+def prepare_data(cfg: MemoryConfig, *, progress: bool | str = True):
     """The dataset of a config, with its ablations applied, and a record of what was done."""
     from memory.data.ablations import keep_annotated_fraction, perturb_pairs
     from memory.data.generation import generate_dataset
@@ -150,7 +150,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)
     warn_emulated_bf16(precision, cfg.trainer.accelerator)
     interactive = sys.stderr.isatty() if cfg.trainer.progress_bar is None else cfg.trainer.progress_bar
-    ds, original, data_info = prepare_data(cfg, progress=interactive)
+    ds, original, data_info = prepare_data(cfg, progress=True if interactive else "lines")
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
     max_steps = cfg.model.max_steps or max(_env_max_steps(cfg), ds.max_length)
     spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "obs_shape": list(ds.obs_shape),
@@ -231,7 +231,8 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
 
     def rollouts(weights: dict[str, Any], model: Any = None) -> dict[str, Any]:  # the same trials for all weights
         return evaluate(spec, weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs, seeds=seeds,
-                        workers=cfg.eval.workers, wave=cfg.eval.wave, progress=interactive, model=model, budget=budget)
+                        workers=cfg.eval.workers, wave=cfg.eval.wave, progress=True if interactive else "lines",
+                        model=model, budget=budget)
 
     result = rollouts(model.state_dict(), model)
     final = None

@@ -207,6 +207,32 @@ def test_generate_caches_and_rebuilds_corrupt_cache(tmp_path, monkeypatch):
     assert other.root != root  # settings are part of the key
 
 
+def test_generation_for_a_background_log_writes_a_line_at_every_tenth(tmp_path, capsys):
+    generate_dataset("hallway", n=20, seed=1, env_kwargs={"length": 2}, cache_dir=tmp_path, workers=0,
+                     progress="lines")
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("[memory] expert")]
+    assert [ln.split(": ")[1].split(",")[0] for ln in lines] == [f"{i}/20" for i in range(2, 21, 2)]
+
+
+def test_progress_lines_come_at_each_tenth_of_uneven_steps_and_at_the_end():
+    import io
+
+    from configs.run import ProgressLines
+
+    out = io.StringIO()
+    meter = ProgressLines(100, "evaluating (hallway)", stream=out)
+    for n in [16] * 6 + [4]:  # waves of 16, the last one short
+        meter.update(n)
+    shown = [ln.split(": ")[1].split(",")[0] for ln in out.getvalue().splitlines()]
+    assert shown == ["16/100", "32/100", "48/100", "64/100", "80/100", "96/100", "100/100"]
+    out.truncate(0)
+    out.seek(0)
+    meter = ProgressLines(1000, "expert demonstrations (hallway)", stream=out)
+    for _ in range(1000):
+        meter.update(1)
+    assert len(out.getvalue().splitlines()) == 10
+
+
 def test_a_second_generation_of_the_same_dataset_waits_and_reuses_the_first(tmp_path, monkeypatch):
     """Runs started side by side on one uncached dataset generate it once: the second waits for the first's lock."""
     import fcntl

@@ -9,7 +9,6 @@ import importlib.util
 import json
 import multiprocessing
 import os
-import sys
 import warnings
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from configs.run import progress_meter
 from envs import cache_root
 from memory.data.annotations import file_lock
 from memory.data.format import SEED_STRIDE, VERSION, DatasetError
@@ -101,7 +101,7 @@ def generate_dataset(
     env_kwargs: Mapping[str, Any] | None = None,
     workers: int | None = None,
     cache_dir: str | Path | None = None,
-    progress: bool = True,
+    progress: bool | str = True,
     num_actions: int | None = None,
 ) -> DemoDataset:
     """Generate (or load from the cache) ``n`` annotated expert demonstrations of ``task``.
@@ -120,7 +120,7 @@ def generate_dataset(
         env_kwargs: environment settings, e.g. ``{"length": 5}``.
         workers: worker processes; ``0`` produces in this process.
         cache_dir: where datasets are cached; default :func:`default_cache_dir`.
-        progress: show a tqdm bar.
+        progress: True: a tqdm bar; ``"lines"``: a plain line at every tenth (a background log); False: nothing.
         num_actions: size of the action set; default read from the task's env.
 
     Returns:
@@ -144,7 +144,7 @@ def generate_dataset(
 
 
 def _load_or_generate(task: str, root: Path, key: str, what: dict, *, n: int, seed: int, env_kwargs: dict,
-                      workers: int | None, progress: bool, num_actions: int | None) -> DemoDataset:
+                      workers: int | None, progress: bool | str, num_actions: int | None) -> DemoDataset:
     """The cached dataset at ``root`` if it is valid and its key is ``key``, else a newly generated one."""
     if root.exists():
         try:
@@ -158,11 +158,7 @@ def _load_or_generate(task: str, root: Path, key: str, what: dict, *, n: int, se
     producer, producer_task = what["producer"], what["producer_task"]
     jobs = [(producer, producer_task, seed * SEED_STRIDE + i, env_kwargs) for i in range(n)]
     workers = os.cpu_count() or 1 if workers is None else workers
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=n, desc=f"expert demonstrations ({task})", unit="traj", file=sys.stderr, dynamic_ncols=True)
+    bar = progress_meter(n, f"expert demonstrations ({task})", "traj", progress)
     writer: DatasetWriter | None = None
     pool = None
     try:
