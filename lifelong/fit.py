@@ -18,7 +18,6 @@ from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.run import (
     CKPT_ENV,
     RUN_DIR_ENV,
-    STRATEGIES,
     STRATEGY_FLAGS,
     aggregate_runs,
     config_from_options,
@@ -27,6 +26,7 @@ from lifelong.run import (
     print_summary,
     resume_jobs,
     run_one,
+    strategy_registry,
 )
 
 # -- the command ---------------------------------------------------------------------------------------------------
@@ -56,7 +56,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--strategy", default=None, help=f"strategy or comma-separated composition "
-                                                    f"(accepted: {', '.join(STRATEGIES)}); default finetune")
+                                                    f"(accepted: {', '.join(strategy_registry())}; a package adds "
+                                                    "its own under the entry-point group longhorizon.strategies); "
+                                                    "default finetune")
     p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); ignored with --tasks")
     p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")

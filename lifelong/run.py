@@ -14,6 +14,7 @@ Examples:
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib
 import inspect
@@ -49,7 +50,8 @@ from lifelong.learner import Learner
 from lifelong.strategy import Strategy, StreamDispatcher, check_composition
 from lifelong.stream import Stream, StreamBucket
 
-# Strategy name -> "module:Class", imported only when named. Later issues add their strategies here.
+# Strategy name -> "module:Class", imported only when named. A package adds its own under the entry-point group
+# ENTRY_POINT_GROUP (see strategy_registry).
 STRATEGIES: dict[str, str] = {
     "finetune": "callbacks.finetune:FinetuneStrategy",
     "multitask": "callbacks.multitask:MultitaskStrategy",
@@ -60,6 +62,58 @@ STRATEGIES: dict[str, str] = {
     "packnet": "callbacks.packnet:PackNetStrategy",
     "l2": "callbacks.l2:L2Strategy",
 }
+
+ENTRY_POINT_GROUP = "longhorizon.strategies"
+
+
+def strategy_registry() -> dict[str, str]:
+    """Every strategy a run can name: :data:`STRATEGIES`, then those installed packages declare under the entry-point
+    group ``longhorizon.strategies`` (``name = "module:Class"``, the class a :class:`lifelong.strategy.Strategy`).
+
+    A package's strategy whose name is a built-in one, or an earlier package's, is left out with a warning. Read
+    once for each ``sys.path``.
+    """
+    return dict(_registry(tuple(sys.path)))
+
+
+@functools.lru_cache(maxsize=8)
+def _registry(path: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
+    import importlib.metadata
+    import warnings
+
+    out = dict(STRATEGIES)
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in out:
+            if out[ep.name] != ep.value:
+                warnings.warn(f"strategy {ep.name!r} of entry point {ep.value!r} left out: the name is taken by "
+                              f"{out[ep.name]!r}", stacklevel=4)
+            continue
+        out[ep.name] = ep.value
+    return tuple(out.items())
+
+
+def strategy_class(name: str, registry: Mapping[str, str] | None = None) -> type[Strategy]:
+    """The class a strategy name stands for.
+
+    Raises:
+        UsageError: an unknown name (listing the accepted ones), or a registered one that cannot be imported or is
+            not a :class:`lifelong.strategy.Strategy` (naming its "module:Class").
+    """
+    registry = strategy_registry() if registry is None else registry
+    check_choice(name, registry, what="strategy")
+    target = registry[name]
+    module, _, cls = target.partition(":")
+    try:
+        klass = getattr(importlib.import_module(module), cls)
+    except (ImportError, AttributeError, ValueError) as err:
+        raise UsageError(f"strategy {name!r}: cannot import {target!r} ({err})") from None
+    if not (isinstance(klass, type) and issubclass(klass, Strategy)):
+        raise UsageError(f"strategy {name!r}: {target!r} is not a subclass of lifelong.strategy.Strategy")
+    if klass.name != name:
+        raise UsageError(f"strategy {name!r}: {target!r} names itself {klass.name!r} (its class attribute name "
+                         "must be the name it is registered under)")
+    return klass
+
 
 # Method flags of the command line -> (strategies that take it, their option name). A flag goes into
 # ``strategy_options.<strategy>.<option>`` of every strategy of the composition that takes it.
@@ -94,11 +148,10 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
         UsageError: an unknown name (listing the accepted ones), or a conflicting or duplicated composition.
     """
     out = []
+    registry = strategy_registry()
     for name in names:
-        check_choice(name, STRATEGIES, what="strategy")
-        module, cls = STRATEGIES[name].split(":")
+        klass = strategy_class(name, registry)
         kwargs = dict(options.get(name) or {})
-        klass = getattr(importlib.import_module(module), cls)
         accepted = option_names(klass)
         unknown = sorted(set(kwargs) - set(accepted))
         if unknown:
@@ -316,11 +369,12 @@ def config_from_options(
     if unknown:
         raise UsageError(f"unknown method flag {unknown[0]!r}; accepted: {', '.join(STRATEGY_FLAGS)}")
     strategies = [s.strip() for s in (strategy or "finetune").split(",") if s.strip()]
+    registry = strategy_registry()
     if not strategies:
-        raise UsageError(f"--strategy names no strategy in {strategy!r}; choose from {', '.join(STRATEGIES)} "
+        raise UsageError(f"--strategy names no strategy in {strategy!r}; choose from {', '.join(registry)} "
                          "(a comma list composes them)")
     for s in strategies:
-        check_choice(s, STRATEGIES, what="strategy")
+        strategy_class(s, registry)
     layer: dict[str, Any] = {}
     if tasks is not None:
         names = tasks.split(",") if isinstance(tasks, str) else list(tasks)
