@@ -366,17 +366,23 @@ def test_ewc_lambda_flag_is_honoured():
     assert cfg.strategy_options["ewc"]["lam"] == 100.0 and cfg.strategy_options["packnet"]["retrain_epochs"] == 125
 
 
-def test_ewc_smoke_run_logs_its_penalty(tmp_path):
+def two_task_smoke_run(tmp_path, strategy: str, *extra: str):
+    """A hammer, push-wall run of ``strategy`` at smoke sizes (2 epochs a bucket, 1 episode), its folder."""
     from envs.metaworld import collect_demonstrations
 
     cache = tmp_path / "demos"
     for task in ("hammer", "push-wall"):
         collect_demonstrations(task, n=3, max_steps=200, seed=0, cache_dir=cache, progress=False)
-    run = tmp_path / "ewc"
-    assert main(["--strategy", "ewc", "--tasks", "hammer,push-wall", "--preset", "smoke", "--accelerator", "cpu",
+    run = tmp_path / strategy
+    assert main(["--strategy", strategy, "--tasks", "hammer,push-wall", "--preset", "smoke", "--accelerator", "cpu",
                  "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp_path / 'ref'}",
                  "--set", "trainer.progress_bar=false", "--set", "train.epochs_per_bucket=2",
-                 "--set", "eval.episodes=1", "--run-dir", str(run)]) == 0
+                 "--set", "eval.episodes=1", *extra, "--run-dir", str(run)]) == 0
+    return run
+
+
+def test_ewc_smoke_run_logs_its_penalty(tmp_path):
+    run = two_task_smoke_run(tmp_path, "ewc")
     with open(run / "logs" / "csv" / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     penalties = [float(r["loss/ewc"]) for r in rows if r.get("loss/ewc")]

@@ -9,6 +9,7 @@ import textwrap
 import warnings
 
 import pytest
+from test_lifelong_ewc_packnet import two_task_smoke_run  # tests/ is on sys.path under pytest
 
 from configs import UsageError
 from lifelong.fit import main
@@ -57,21 +58,11 @@ def install_plugin(root, entries: dict[str, str]) -> None:
 
 
 def test_a_packages_strategy_is_named_by_strategy_and_trains_in_a_run(tmp_path, monkeypatch):
-    from envs.metaworld import collect_demonstrations
-
     install_plugin(tmp_path, {"shrink": "shrink_plugin:ShrinkStrategy"})
     monkeypatch.syspath_prepend(str(tmp_path))
     assert strategy_registry()["shrink"] == "shrink_plugin:ShrinkStrategy"
     assert build_strategies(["finetune", "shrink"], {"shrink": {"lam": 0.5}})[1].lam == 0.5
-    cache = tmp_path / "demos"
-    for task in ("hammer", "push-wall"):
-        collect_demonstrations(task, n=3, max_steps=200, seed=0, cache_dir=cache, progress=False)
-    run = tmp_path / "run"
-    assert main(["--strategy", "shrink", "--tasks", "hammer,push-wall", "--preset", "smoke", "--accelerator", "cpu",
-                 "--set", f"data.cache_dir={cache}", "--set", f"eval.reference_dir={tmp_path / 'ref'}",
-                 "--set", "trainer.progress_bar=false", "--set", "train.epochs_per_bucket=2",
-                 "--set", "strategy_options.shrink.lam=0.01", "--set", "eval.episodes=1",
-                 "--run-dir", str(run)]) == 0
+    run = two_task_smoke_run(tmp_path, "shrink", "--set", "strategy_options.shrink.lam=0.01")
     with open(run / "logs" / "csv" / "metrics.csv") as f:
         terms = [float(r["loss/shrink"]) for r in csv.DictReader(f) if r.get("loss/shrink")]
     assert terms and min(terms) > 0  # bucket 2 trained with the plugin's term
