@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from configs import CONFIG_ROOT, check_choice, check_resume_overrides, check_seeds, compose, load_yaml
-from configs.errors import ConfigError
+from configs.errors import ConfigError, UsageError
 from configs.kernel import PRECISIONS, RESUME_KEYS, check_accelerator, resolve_precision
 from configs.run import check_loggers
 
@@ -229,9 +229,11 @@ def _names(folder: str) -> list[str]:
 
 
 def accepted_tasks() -> list[str]:
-    from memory.data.tasks import TASKS
+    """The built-in tasks, then those of installed packages (``longhorizon.memory_tasks``), those that cannot be
+    used included (:func:`build_config` says why)."""
+    from memory.data.tasks import BUILTIN_TASKS, PLUGIN_PROBLEMS, TASKS
 
-    return [t for t in _names("tasks") if t in TASKS]
+    return [t for t in _names("tasks") if t in TASKS] + sorted(set(TASKS) - BUILTIN_TASKS | set(PLUGIN_PROBLEMS))
 
 
 # Keys that moved from `train` to `trainer` (the lifelong chapter's name): configs saved before read the same.
@@ -292,7 +294,11 @@ def build_config(
         UsageError: an unknown task, method or preset (listing the accepted ones).
         ConfigError: a malformed config, naming the key.
     """
+    from memory.data.tasks import BUILTIN_TASKS, PLUGIN_PROBLEMS, TASKS
+
     check_choice(task, accepted_tasks(), what="task")
+    if task in PLUGIN_PROBLEMS:
+        raise UsageError(f"task {task!r}: {PLUGIN_PROBLEMS[task]}")
     check_choice(method, _names("methods"), what="method")
     check_choice(preset, _names("presets"), what="preset")
     _moved_hint(overrides)
@@ -302,7 +308,7 @@ def build_config(
         raise ConfigError(f"config key 'per_task' of preset {preset!r} must be a mapping")
     layers: list[Any] = [
         MEMORY_CONFIGS / "base.yaml",
-        MEMORY_CONFIGS / "tasks" / f"{task}.yaml",
+        MEMORY_CONFIGS / "tasks" / f"{task}.yaml" if task in BUILTIN_TASKS else dict(TASKS[task].config or {}),
         MEMORY_CONFIGS / "methods" / f"{method}.yaml",
         preset_layer,
         per_task.get(task, {}) or {},

@@ -2,12 +2,15 @@
 
 LTMB (Hallway, Ordering, Counting) and Memory Gym (Mortar Mayhem, Mystery Path, Searing Spotlights) are registered
 here; the producers and env builders are ``"module:function"`` references imported lazily, in the worker process.
+A package adds tasks of its own under the entry-point group ``longhorizon.memory_tasks`` (:func:`load_plugins`).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import importlib
+import importlib.metadata
+import warnings
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -31,6 +34,8 @@ class TaskSpec:
         recall: how the task's annotator means its pairs, ``"observations"`` (``o_p`` is recalled) or ``"tokens"``
             (``o_p`` and ``a_p``: every previous token, as the thesis' Searing Spotlights annotator); see
             :mod:`memory.tokens`. It maps stored pairs onto tokens, so changing it needs no new dataset.
+        config: the task's config layer, in place of ``configs/memory/tasks/<task>.yaml`` (a task of another
+            package has no file there), e.g. ``{"data": {"n": 2000, "env_kwargs": {"length": 8}}}``.
     """
 
     producer: str
@@ -39,10 +44,19 @@ class TaskSpec:
     embedder: str
     settings: str | None = None
     recall: str = "observations"
+    config: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.recall not in RECALL_MODES:
             raise ValueError(f"recall must be one of {', '.join(RECALL_MODES)}, got {self.recall!r}")
+        if self.embedder not in EMBEDDERS:
+            raise ValueError(f"embedder must be one of {', '.join(EMBEDDERS)}, got {self.embedder!r}")
+        if self.config is not None and not isinstance(self.config, Mapping):
+            raise ValueError(f"config must be a mapping of config keys, got {self.config!r}")
+
+
+# The observation embedders of memory.model.build_model: Minigrid's 7x7x3 view, or RGB frames (the Nature CNN).
+EMBEDDERS = ("minigrid", "nature")
 
 
 # The tasks ``memory.fit --task`` accepts. Memory Gym adds its own with :func:`register_task`.
@@ -79,6 +93,34 @@ for _task in ("mortar-mayhem", "mystery-path", "searing-spotlights"):
                                   recall="tokens" if _task == "searing-spotlights" else "observations"))
 
 
+BUILTIN_TASKS = frozenset(TASKS)
+ENTRY_POINT_GROUP = "longhorizon.memory_tasks"
+# Tasks a package declared that cannot be used, with why (``--task`` names it in its refusal).
+PLUGIN_PROBLEMS: dict[str, str] = {}
+
+
+def load_plugins() -> None:
+    """Register the tasks installed packages declare under ``longhorizon.memory_tasks``: ``name = "module:SPEC"``,
+    a :class:`TaskSpec` (or a function of no arguments returning one). Run on import, so that spawned generation and
+    rollout workers know them too. A name taken by a built-in task is left out with a warning; a declaration that
+    cannot be loaded is kept in :data:`PLUGIN_PROBLEMS`."""
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name in BUILTIN_TASKS:
+            warnings.warn(f"memory task {ep.name!r} of entry point {ep.value!r} left out: a built-in task has the "
+                          "name", stacklevel=2)
+            continue
+        try:
+            spec = ep.load()
+            if callable(spec) and not isinstance(spec, TaskSpec):
+                spec = spec()
+            if not isinstance(spec, TaskSpec):
+                raise TypeError(f"it is a {type(spec).__name__}, not a memory.data.tasks.TaskSpec")
+            register_task(ep.name, spec)
+            PLUGIN_PROBLEMS.pop(ep.name, None)
+        except Exception as err:  # noqa: BLE001 - any failure of another package's code is reported, not raised here
+            PLUGIN_PROBLEMS[ep.name] = f"entry point {ep.value!r} cannot be used: {err}"
+
+
 def resolve_ref(producer: str) -> Callable[..., Any]:
     module, _, name = producer.partition(":")
     return getattr(importlib.import_module(module), name)
@@ -96,3 +138,6 @@ def num_actions_of(task: str, env_kwargs: Mapping[str, Any]) -> int:
         return int(env.action_space.n)
     finally:
         env.close()
+
+
+load_plugins()
