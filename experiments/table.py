@@ -348,6 +348,45 @@ def table_names(root: Path = TABLE_ROOT) -> list[str]:
     return sorted(p.stem for p in root.glob("*.yaml"))
 
 
+def accepted_names(chapter: str) -> dict[str, list[str]]:
+    """What the front door of ``chapter`` accepts on each of its naming axes (packages' strategies and tasks too)."""
+    if chapter == "lifelong":
+        from envs.metaworld import BENCHMARK_NAMES
+        from lifelong.registry import strategy_registry
+
+        return {"strategy": list(strategy_registry()), "benchmark": [b for b in BENCHMARK_NAMES if b != "custom"]}
+    from memory.config import accepted_methods, accepted_tasks
+
+    return {"task": accepted_tasks(), "method": accepted_methods()}
+
+
+def check_names(path: Path, chapter: str, axes: Mapping[str, list[Any]]) -> None:
+    """Refuse a table whose runs would name an unknown strategy, benchmark, Meta-World task, memory task or method
+    (each run would fail its attempts one by one, after the cluster started).
+
+    Raises:
+        UsageError: naming the file, the axis, the value and what is accepted.
+    """
+    accepted = accepted_names(chapter)
+    for axis, values in axes.items():
+        for value in values:
+            if axis == "tasks":
+                from envs.metaworld import UnknownNameError, canonical_task
+
+                for task in str(value).split(","):
+                    try:
+                        canonical_task(task.strip())
+                    except UnknownNameError as err:
+                        raise UsageError(f"{path}: axis 'tasks': {err}") from None
+                continue
+            if axis not in accepted:
+                continue
+            for name in str(value).split(",") if axis == "strategy" else [str(value)]:
+                if name.strip() not in accepted[axis]:
+                    raise UsageError(f"{path}: axis {axis!r}: unknown {axis} {name.strip()!r}; accepted: "
+                                     f"{', '.join(accepted[axis])}")
+
+
 def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     """Load a table by name (``cw10``) or from a YAML file.
 
@@ -393,6 +432,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
         if not isinstance(values, list) or not values:
             raise UsageError(f"{path}: axis {name!r} needs a non-empty list of values")
         axes[name] = values
+    check_names(path, chapter, axes)
     method_axis = METHOD_AXIS[chapter]
     streams = ["benchmark", "tasks"] if chapter == "lifelong" else ["task"]
     if method_axis not in axes or not any(s in axes for s in streams):

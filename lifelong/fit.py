@@ -15,6 +15,7 @@ from pathlib import Path
 from configs import DamagedFileError, RunFolder, UsageError, from_dict, to_dict
 from configs.kernel import run_command
 from lifelong.config import PRESET_NAMES, LifelongConfig
+from lifelong.registry import strategy_registry
 from lifelong.run import (
     CKPT_ENV,
     RUN_DIR_ENV,
@@ -26,7 +27,6 @@ from lifelong.run import (
     print_summary,
     resume_jobs,
     run_one,
-    strategy_registry,
 )
 
 # -- the command ---------------------------------------------------------------------------------------------------

@@ -236,6 +236,11 @@ def accepted_tasks() -> list[str]:
     return [t for t in _names("tasks") if t in TASKS] + sorted(set(TASKS) - BUILTIN_TASKS | set(PLUGIN_PROBLEMS))
 
 
+def accepted_methods() -> list[str]:
+    """The methods ``--method`` takes: ``configs/memory/methods/<method>.yaml``."""
+    return _names("methods")
+
+
 # Keys that moved from `train` to `trainer` (the lifelong chapter's name): configs saved before read the same.
 MOVED_TO_TRAINER = ("accelerator", "precision", "threads", "progress_bar", "loggers")
 
@@ -299,7 +304,7 @@ def build_config(
     check_choice(task, accepted_tasks(), what="task")
     if task in PLUGIN_PROBLEMS:
         raise UsageError(f"task {task!r}: {PLUGIN_PROBLEMS[task]}")
-    check_choice(method, _names("methods"), what="method")
+    check_choice(method, accepted_methods(), what="method")
     check_choice(preset, _names("presets"), what="preset")
     _moved_hint(overrides)
     preset_layer = load_yaml(MEMORY_CONFIGS / "presets" / f"{preset}.yaml")

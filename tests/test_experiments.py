@@ -523,6 +523,23 @@ def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):
         load_table(path)
 
 
+@pytest.mark.parametrize("chapter, axes, why", [
+    ("lifelong", "strategy: [finetune, 'tdgr,ewc', tdrg]\n  benchmark: [cw10]",
+     "axis 'strategy': unknown strategy 'tdrg'; accepted: finetune, multitask, tdgr"),
+    ("lifelong", "strategy: [finetune]\n  benchmark: [cw30]",
+     "axis 'benchmark': unknown benchmark 'cw30'; accepted: cw10"),
+    ("lifelong", "strategy: [finetune]\n  tasks: ['hammer,push-wal']",
+     "axis 'tasks': unknown Meta-World task 'push-wal'; accepted: assembly-v3"),
+    ("memory", "method: [vanilla]\n  task: [hallway, halway]", "axis 'task': unknown task 'halway'; accepted: "),
+    ("memory", "method: [attention-tuner, rnn]\n  task: [hallway]",
+     "axis 'method': unknown method 'rnn'; accepted: attention-tuner, vanilla"),
+])
+def test_a_table_naming_what_its_front_door_does_not_know_is_refused_before_any_run(tmp_path, chapter, axes, why):
+    path = _write(tmp_path / "mine.yaml", f"table: mine\nchapter: {chapter}\naxes:\n  {axes}\nmetrics: [success]\n")
+    with pytest.raises(UsageError, match=re.escape(f"{path}: {why}")):
+        load_table(path)
+
+
 def _write(path: Path, text: str) -> Path:
     path.write_text(text)
     return path

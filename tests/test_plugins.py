@@ -14,7 +14,8 @@ from test_lifelong_ewc_packnet import two_task_smoke_run  # tests/ is on sys.pat
 
 from configs import UsageError
 from lifelong.fit import main
-from lifelong.run import build_strategies, strategy_registry
+from lifelong.registry import strategy_registry
+from lifelong.run import build_strategies
 
 PLUGIN = '''
 from lifelong.strategy import Strategy
