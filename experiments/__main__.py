@@ -374,8 +374,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
                 if before is None or STATES.index(st.state) > STATES.index(before.state):
                     seen[st.spec.run_id] = st
             print(_summary(f"step {i}/{len(steps)} ({shlex.join(step)})", states, args.cpus_per_run, args.parallel))
-        print(_summary(f"plan ({len(seen)} runs, each counted once)", list(seen.values()), args.cpus_per_run,
-                       args.parallel))
+        print(_summary(f"plan ({len(seen)} runs; one that steps share counted once, by the step with more left)",
+                       list(seen.values()), args.cpus_per_run, args.parallel))
         return 0
     options = ["--run-root", args.run_root, "--records", records, "--cpus-per-run", str(args.cpus_per_run),
                "--gpus-per-run", str(args.gpus_per_run)]

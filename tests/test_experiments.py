@@ -181,7 +181,8 @@ def test_a_plan_runs_its_steps_in_turn_and_refuses_a_bad_step_before_any(capsys,
     assert lines[0].startswith("step 1/2 (cw10 --preset small --seeds 2 --only strategy=packnet,finetune): "
                                "1 stopped, 1 not started;")
     assert lines[1].startswith("step 2/2 (ltmb") and "1 not started" in lines[1]
-    assert lines[2].startswith("plan (3 runs, each counted once): 1 stopped, 2 not started;")
+    assert lines[2].startswith("plan (3 runs; one that steps share counted once, by the step with more left): "
+                               "1 stopped, 2 not started;")
     plan.write_text("preset: small\nsteps:\n  - {table: cw10, seeds: [2]}\n  - {table: ltmb, only: {task: hall}}\n")
     assert main(["plan", str(plan), "--run-root", str(tmp_path / "runs"), "--dry-run"]) == 2
     err = capsys.readouterr()
