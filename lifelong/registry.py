@@ -44,7 +44,7 @@ def _registry(path: tuple[str, ...]) -> tuple[tuple[str, str], ...]:
         if ep.name in out:
             if out[ep.name] != ep.value:
                 warnings.warn(f"strategy {ep.name!r} of entry point {ep.value!r} left out: the name is taken by "
-                              f"{out[ep.name]!r}", stacklevel=4)
+                              f"{out[ep.name]!r}", stacklevel=3)
             continue
         out[ep.name] = ep.value
     return tuple(out.items())
