@@ -250,7 +250,12 @@ class RunFolder:
     def save_config(self, config: dict[str, Any]) -> None:
         """Write the resolved config (atomically), sealed with the SHA-256 of its text on the last line."""
         with atomic_file(self.config_path, "w") as f:
-            f.write(seal_config_text(yaml.safe_dump(config, sort_keys=False)))
+            f.write(seal_config_text(self.config_text(config)))
+
+    @staticmethod
+    def config_text(config: dict[str, Any]) -> str:
+        """The YAML ``config.yaml`` holds for ``config`` (without its seal): what ``--print-config`` shows."""
+        return yaml.safe_dump(config, sort_keys=False)
 
     def check_chapter(self, chapter: str) -> RunFolder:
         """Refuse a run folder of the other chapter, naming the command that made it.

@@ -36,6 +36,7 @@ EPILOG = """examples:
   python -m lifelong.fit --strategy tdgr --replay-ratio 0.5,0.7,0.9 --seed 1,2 --run-dir runs/ratio  # ablation
   python -m lifelong.fit --strategy multitask --benchmark cw10 --preset small --seed 1,2,3
   python -m lifelong.fit --strategy finetune --tasks hammer,push-wall --preset smoke --run-dir runs/try
+  python -m lifelong.fit --strategy tdgr --preset small --set train.lr=3e-4 --print-config   # what would run
   python -m lifelong.fit --resume runs/try                      # continue a killed run
   python -m lifelong.fit --resume runs/try --from-previous      # ... from an earlier point when a file is damaged
   python -m lifelong.fit --preset smoke --tasks hammer,push --devices 2 --accelerator cpu   # DDP (gloo)
@@ -85,6 +86,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                    help="ewc: the Fisher penalty multiplier (thesis 1e2)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override, e.g. train.lr=1e-3 (repeatable)")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved config of the run (of each run, for several --seed or --replay-ratio "
+                        "values), as its config.yaml will hold it, after every check a run makes before it starts; "
+                        "then exit without running")
     return p.parse_args(argv)
 
 
@@ -146,6 +151,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             cfg = from_dict(LifelongConfig, run.load_config())
             run_one(cfg, run, ckpt_path=os.environ.get(CKPT_ENV) or None)
             return 0
+        if args.resume and args.print_config:
+            raise UsageError("--print-config shows a new run's config; a run folder's is its config.yaml")
         if args.resume:
             ignored = [f for f, v in (("--strategy", args.strategy), ("--benchmark", args.benchmark),
                                       ("--tasks", args.tasks), ("--preset", args.preset), ("--seed", args.seed),
@@ -169,6 +176,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             if len(cfgs) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
                 raise UsageError("several --seed or --replay-ratio values with DDP: launch one command per run "
                                  "instead")
+            if args.print_config:
+                print("---\n".join((f"# {name}\n" if name else "") + RunFolder.config_text(to_dict(c))
+                                   for name, c in sweep), end="")
+                return 0
             prefix = f"{'+'.join(cfgs[0].strategies)}-{cfgs[0].benchmark}-{cfgs[0].preset}"
             if len(cfgs) == 1:
                 runs = [RunFolder.create(args.run_dir, prefix=prefix)]

@@ -31,6 +31,7 @@ EXAMPLES = """\
 examples:
   python -m memory.fit --task hallway --method attention-tuner --preset smoke
   python -m memory.fit --task hallway --method vanilla --preset small --seed 2 --run-dir runs/hallway-vanilla-2
+  python -m memory.fit --task ordering --method vanilla --preset small --set train.epochs=60 --print-config
   python -m memory.fit --task hallway --method attention-tuner --preset small --annotated-fraction 0.01
   python -m memory.fit --task hallway --method attention-tuner --preset paper --annotation-noise 1.0 --accelerator gpu
   python -m memory.fit --task counting --method attention-tuner --preset small --set train.lr=3e-4 --set data.n=2000
@@ -77,6 +78,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--accelerator", default=None, help="Lightning accelerator: auto | cpu | gpu | mps (default auto)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, e.g. --set train.lr=1e-3 --set data.env_kwargs.length=5")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved config of the run, as its config.yaml will hold it, after every check a "
+                        "run makes before it starts; then exit without running")
     return p
 
 
@@ -87,6 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     def body() -> int:
         if args.from_previous and not args.resume:
             raise UsageError("--from-previous goes with --resume RUN_DIR (it picks an earlier resume point)")
+        if args.resume and args.print_config:
+            raise UsageError("--print-config shows a new run's config; a run folder's is its config.yaml")
         if args.resume:
             given = [f for f in ("task", "method", "preset", "seed", "run_dir", "annotated_fraction",
                                  "annotation_noise") if getattr(args, f) is not None]
@@ -110,6 +116,9 @@ def main(argv: list[str] | None = None) -> int:
                 extra.setdefault("trainer", {})["accelerator"] = args.accelerator
             cfg = build_config(task=args.task, method=args.method, preset=args.preset or DEFAULT_PRESET,
                                seed=1 if args.seed is None else args.seed, overrides=args.overrides, extra=extra)
+            if args.print_config:
+                print(RunFolder.config_text(to_dict(cfg)), end="")
+                return 0
             run_dir = RunFolder.create(args.run_dir, prefix=f"{cfg.task}-{cfg.method}-{cfg.preset}-{cfg.seed}")
             run_dir.save_config(to_dict(cfg))
             resume = False

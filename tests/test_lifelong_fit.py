@@ -206,3 +206,24 @@ def test_reference_command_caches_both_tasks_and_a_later_run_reports_forward_tra
     m = json.loads((run / "metrics.json").read_text())
     success = sorted(json.loads(p.read_text())["success"] for p in cached)
     assert isinstance(m["forward_transfer"], float) and sorted(m["forward_transfer_reference"].values()) == success
+
+
+def test_print_config_shows_each_runs_config_and_makes_no_run_folder(tmp_path, capsys, monkeypatch):
+    import yaml
+
+    from configs import to_dict
+    from lifelong.run import config_from_options
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["--strategy", "tdgr,ewc", "--preset", "small", "--seed", "1,2", "--ewc-lambda", "7",
+                 "--set", "train.lr=3e-4", "--print-config"]) == 0
+    out = capsys.readouterr().out
+    docs = list(yaml.safe_load_all(out))
+    assert [line for line in out.splitlines() if line.startswith("#")] == ["# seed-1", "# seed-2"]
+    for seed, shown in zip((1, 2), docs):
+        expected = config_from_options(strategy="tdgr,ewc", preset="small", seed=seed, overrides=["train.lr=3e-4"],
+                                       ewc_lambda=7.0)
+        assert shown == to_dict(expected) and shown["strategy_options"]["ewc"]["lam"] == 7.0
+    assert list(tmp_path.iterdir()) == []
+    assert main(["--strategy", "tdgr", "--set", "strategy_options.tdgr.replay_lenght=global", "--print-config"]) == 2
+    assert "replay_lenght" in capsys.readouterr().err  # the checks of a run come first

@@ -353,3 +353,18 @@ def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_pa
     assert exc.value.code == 2 and message in capsys.readouterr().err
     assert evaluate_main([str(tmp_path / "missing")]) == 2
     assert "memory.evaluate: error:" in capsys.readouterr().err
+
+
+def test_print_config_shows_the_resolved_config_and_makes_no_run_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["--task", "ordering", "--method", "vanilla", "--preset", "small", "--seed", "3",
+                 "--set", "train.epochs=60", "--print-config"]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    expected = to_dict(build_config(task="ordering", method="vanilla", preset="small", seed=3,
+                                    overrides=["train.epochs=60"]))
+    assert shown == expected and shown["train"]["epochs"] == 60 and shown["tuner"]["lam"] == 0.0
+    assert list(tmp_path.iterdir()) == []
+    assert main(["--task", "ordering", "--method", "vanilla", "--set", "train.lr=-1", "--print-config"]) == 2
+    assert "train.lr" in capsys.readouterr().err  # the checks of a run come first
+    assert main(["--resume", str(tmp_path), "--print-config"]) == 2
+    assert "--print-config shows a new run's config" in capsys.readouterr().err
