@@ -72,6 +72,12 @@ def test_a_packages_strategy_is_named_by_strategy_and_trains_in_a_run(tmp_path, 
     install_plugin(tmp_path, {"shrink": "shrink_plugin:ShrinkStrategy"})
     monkeypatch.syspath_prepend(str(tmp_path))
     assert strategy_registry()["shrink"] == "shrink_plugin:ShrinkStrategy"
+    from experiments.table import load_table
+
+    table = tmp_path / "mine.yaml"
+    table.write_text("table: mine\nchapter: lifelong\naxes:\n  strategy: [finetune, shrink]\n  benchmark: [cw10]\n"
+                     "metrics: [average_success]\n")
+    assert load_table(table).axes["strategy"] == ["finetune", "shrink"]  # a table may name it too
     assert build_strategies(["finetune", "shrink"], {"shrink": {"lam": 0.5}})[1].lam == 0.5
     run = two_task_smoke_run(tmp_path, "shrink", "--set", "strategy_options.shrink.lam=0.01")
     with open(run / "logs" / "csv" / "metrics.csv") as f:
