@@ -114,7 +114,8 @@ def main(argv: list[str] | None = None) -> int:
         started = time.time()
         result = evaluate(metrics["settings"]["model"], model.state_dict(), task=cfg.task,
                           env_kwargs=cfg.data.env_kwargs, seeds=seeds, workers=args.workers, wave=cfg.eval.wave,
-                          model=model, budget=budget)
+                          model=model, budget=budget, progress=True if sys.stderr.isatty() else "lines",
+                          label=budget.label if budget else "full cache")
         rows.append({**key, "success_rate": result["success_rate"], "mean_steps": result["mean_steps"],
                      "seconds": time.time() - started})
         write_json_atomic(out, {"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": rows})

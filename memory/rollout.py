@@ -159,6 +159,7 @@ def evaluate(
     model: torch.nn.Module | None = None,
     envs: list[Any] | None = None,
     budget: CacheBudget | None = None,
+    label: str | None = None,
 ) -> dict[str, Any]:
     """Success rate over ``len(seeds)`` trials.
 
@@ -176,6 +177,7 @@ def evaluate(
             call (the caller closes them: :func:`close_envs`); None builds them here and closes them at the end.
             A Memory Gym env is a process of its own, whose start costs far more than its episode.
         budget: bound the rollouts' key-value cache (:class:`memory.cache.CacheBudget`); None keeps every token.
+        label: what the progress bar or lines say beside the task (e.g. the budget).
 
     Returns:
         ``{"success_rate", "trials", "successes", "mean_steps", "failed_seeds" (first 20)}``.
@@ -189,7 +191,7 @@ def evaluate(
     # Enough chunks to balance the workers, each at most one wave.
     size = max(1, min(wave, -(-len(seeds) // max(1, 2 * workers))))
     chunks = [seeds[i : i + size] for i in range(0, len(seeds), size)]
-    bar = progress_meter(len(seeds), f"evaluating ({task})", "trial", progress)
+    bar = progress_meter(len(seeds), f"evaluating ({task}{', ' + label if label else ''})", "trial", progress)
     results: list[tuple[int, bool, int]] = []
     try:
         if workers == 0:

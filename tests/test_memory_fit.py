@@ -335,7 +335,9 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     # the full cache reproduces the run's own evaluation, and so does any budget that covers the episode
     assert rows[0]["success_rate"] == metrics["success_rate"] and rows[0]["trials"] == metrics["eval"]["trials"]
     assert rows[2]["success_rate"] == rows[4]["success_rate"] == metrics["success_rate"]
-    capsys.readouterr()
+    ends = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("[memory] evaluating (")
+            and ln.split(": ")[1].startswith(f"{rows[0]['trials']}/")]  # each row's progress, ended, in a log
+    assert len(ends) == 5 and ", full cache)" in ends[0]
     assert evaluate_main(argv) == 0  # every row is there: nothing is evaluated again
     assert "success" not in capsys.readouterr().err
     assert json.loads((run / "cache_budget.json").read_text())["rows"] == rows
