@@ -23,7 +23,7 @@ from typing import Any
 from configs import UsageError
 from configs.errors import SEED_MAX
 from configs.kernel import run_command
-from experiments.state import STATES, run_dir, state_of
+from experiments.state import STATES, progress_of, run_dir, state_of
 from experiments.table import PRESETS, Table, load_table, parse_only, table_names
 
 EPILOG = """\
@@ -215,8 +215,9 @@ def cmd_status(args: argparse.Namespace) -> int:
     width = max(len(s.spec.run_id) for s in states)
     for st in states:
         secs = f"  {format_seconds(st.seconds)}" if st.seconds else ""
+        at = progress_of(st.folder) if st.state in ("running", "stopped") else None
         where = f"  ({st.folder})" if st.state != "not started" else ""
-        print(f"{st.spec.run_id:{width}s}  {st.state:11s}{secs}{where}")
+        print(f"{st.spec.run_id:{width}s}  {st.state:11s}{secs}{f'  at {at}' if at else ''}{where}")
         if st.state == "failed" and st.error:
             print("\n".join("    " + ln for ln in st.error.splitlines()[-5:]))
     print(_summary(f"{table.name} {args.preset}", states, args.cpus_per_run, args.parallel))

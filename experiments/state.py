@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -99,6 +100,26 @@ def log_tail(folder: Path, lines: int = 20) -> str:
         return ""
     text = text.replace("\r", "\n")
     return "\n".join([ln for ln in text.splitlines() if ln.strip()][-lines:])
+
+
+# What a front door's background log says of where the run stands: its last epoch or bucket, or its rollouts.
+_PROGRESS = (
+    (re.compile(r"^\[memory\] evaluating \(([^)]*)\): (\d+)/(\d+)"), "evaluating {1}/{2} ({0})"),
+    (re.compile(r"^\[memory\] epoch (\d+)/(\d+)"), "epoch {0}/{1}"),
+    (re.compile(r"^\[lifelong\] bucket (\d+)/(\d+)"), "bucket {0}/{1}"),
+    (re.compile(r"^\[memory\] expert demonstrations \(([^)]*)\): (\d+)/(\d+)"), "demonstrations {1}/{2}"),
+)
+
+
+def progress_of(folder: Path) -> str | None:
+    """Where a run stands by its ``harness.log`` (``epoch 16/100``, ``bucket 8/10``, ``evaluating 300/1000 (...)``);
+    None when the log says nothing of it yet."""
+    for line in reversed(log_tail(folder, lines=200).splitlines()):
+        for pattern, text in _PROGRESS:
+            m = pattern.match(line)
+            if m:
+                return text.format(*m.groups())
+    return None
 
 
 @dataclass

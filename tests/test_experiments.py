@@ -578,3 +578,21 @@ def test_a_killed_attempt_counts_up_to_its_last_heartbeat_and_an_after_step_is_k
     assert seconds_before({**killed, "heartbeat": None}, trained=False) == 40.0  # killed before its first beat
     assert seconds_before({"state": "done", "seconds": 50.0}, trained=False) == 0.0  # run anew
     assert seconds_before({"state": "done", "seconds": 50.0}, trained=True) == 50.0  # only its after step left
+
+
+def test_status_reads_where_a_run_stands_from_its_log(tmp_path):
+    from experiments.state import LOG_FILE, progress_of
+
+    log = tmp_path / LOG_FILE
+    assert progress_of(tmp_path) is None
+    log.write_text("[experiments] attempt 1 on host: -m memory.fit ...\n"
+                   "[memory] expert demonstrations (mystery-path): 400/4000, 31 s\n")
+    assert progress_of(tmp_path) == "demonstrations 400/4000"
+    with log.open("a") as f:
+        f.write("[memory] epoch 15/50: loss 0.5, success 0.8350 (2 h in all)\nGPU available: False\n")
+    assert progress_of(tmp_path) == "epoch 15/50"
+    with log.open("a") as f:
+        f.write("[memory] evaluating (mystery-path): 300/1000, 80 s\n")
+    assert progress_of(tmp_path) == "evaluating 300/1000 (mystery-path)"
+    log.write_text("[lifelong] bucket 8/10 (shelf-place-v3): start (epoch 210)\n[tdgr] bucket 8: replayed 173700\n")
+    assert progress_of(tmp_path) == "bucket 8/10"
