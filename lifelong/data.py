@@ -344,13 +344,22 @@ def load_demonstrations(
     cache_dir: str | None = None,
     progress: bool = True,
 ) -> dict[int, TensorDict]:
-    """Scripted demonstrations of every task (cached on disk by ``envs.metaworld``), keyed by task id."""
+    """Scripted demonstrations of every task (cached on disk by ``envs.metaworld``), keyed by task id.
+
+    Without progress bars (a background log), a task whose demonstrations took more than a second (collected, not
+    read from the cache) gets a line.
+    """
+    import sys
+    import time
+
     from envs.metaworld import collect_demonstrations
 
-    return {
-        k: collect_demonstrations(
-            name, n=demos_per_task, max_steps=max_steps, seed=seed, workers=workers, cache_dir=cache_dir,
-            progress=progress,
-        )
-        for k, name in enumerate(task_names)
-    }
+    out = {}
+    for k, name in enumerate(task_names):
+        started = time.time()
+        out[k] = collect_demonstrations(name, n=demos_per_task, max_steps=max_steps, seed=seed, workers=workers,
+                                        cache_dir=cache_dir, progress=progress)
+        if not progress and time.time() - started > 1.0:
+            print(f"[lifelong] demonstrations of {name}: {demos_per_task} collected in {time.time() - started:.0f} s "
+                  f"(task {k + 1} of {len(task_names)})", file=sys.stderr, flush=True)
+    return out
