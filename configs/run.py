@@ -17,6 +17,7 @@ import json
 import logging
 import os
 import shutil
+import sys
 import tempfile
 import time
 import warnings
@@ -478,17 +479,15 @@ class ProgressLines:
         self.total, self.desc, self.prefix = total, desc, prefix
         self.stream = stream
         self.done, self.started = 0, time.time()
-        self._next = max(1, -(-total // 10))
+        self._step = max(1, -(-total // 10))  # a tenth, rounded up
+        self._next = self._step
 
     def update(self, n: int = 1) -> None:
-        import sys
-
         self.done += n
         if self.done >= self._next or self.done >= self.total:
             print(f"{self.prefix} {self.desc}: {self.done}/{self.total}, {time.time() - self.started:.0f} s",
                   file=self.stream or sys.stderr, flush=True)
-            step = max(1, -(-self.total // 10))
-            self._next = (self.done // step + 1) * step
+            self._next = (self.done // self._step + 1) * self._step
 
     def close(self) -> None:
         pass
@@ -497,8 +496,6 @@ class ProgressLines:
 def progress_meter(total: int, desc: str, unit: str, progress: bool | str) -> Any:
     """What counts a long loop: a tqdm bar (``progress`` True), plain lines at every tenth (``"lines"``, for a
     background log) or nothing (False: None)."""
-    import sys
-
     if progress == "lines":
         return ProgressLines(total, desc)
     if progress:

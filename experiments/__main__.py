@@ -369,7 +369,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
         for i, step in enumerate(steps, 1):
             q = parse_args(["status", *step, "--run-root", args.run_root, "--records", records])
             _, specs = _specs(q)
-            states = [state_of(spec, args.run_root, _records(q)) for spec in specs]
+            step_records = _records(q)
+            states = [state_of(spec, args.run_root, step_records) for spec in specs]
             for st in states:  # a run two tables share counts once, where it has more left to do
                 before = seen.get(st.spec.run_id)
                 if before is None or STATES.index(st.state) > STATES.index(before.state):

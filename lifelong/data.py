@@ -359,7 +359,8 @@ def load_demonstrations(
         started = time.time()
         out[k] = collect_demonstrations(name, n=demos_per_task, max_steps=max_steps, seed=seed, workers=workers,
                                         cache_dir=cache_dir, progress=progress)
-        if not progress and time.time() - started > 1.0:
-            print(f"[lifelong] demonstrations of {name}: {demos_per_task} collected in {time.time() - started:.0f} s "
+        seconds = time.time() - started
+        if not progress and seconds > 1.0:
+            print(f"[lifelong] demonstrations of {name}: {demos_per_task} collected in {seconds:.0f} s "
                   f"(task {k + 1} of {len(task_names)})", file=sys.stderr, flush=True)
     return out
