@@ -6,7 +6,8 @@ library functions; what they have in common lives here, once:
 * the seeds a run derives from its own: :func:`derive_seed` (FNV-1a over named parts: replay chunks, generator
   steps, evaluation episodes, the same in every process) and :func:`epoch_seed` (an epoch's reseeding and its
   batch order, a linear formula kept so that earlier runs' random streams stay what they were);
-* :func:`prepare_process`: flush denormals, the thread count, and the library notices quietened;
+* :func:`prepare_process`: flush denormals, the thread count, freed memory kept for reuse
+  (:func:`keep_freed_memory`), and the library notices quietened;
 * :func:`make_trainer`: a Lightning Trainer writing into a run folder, with what every run needs (the atomic
   checkpoint IO, ``last.ckpt`` every epoch, :class:`callbacks.guards.EpochSeed`, :class:`callbacks.guards.NaNGuard`,
   the config saved in every checkpoint, loggers chosen by config);
@@ -137,7 +138,7 @@ def epoch_seed(seed: int, epoch: int, stream: str = "epoch") -> int:
 
 def prepare_process(threads: int | None) -> None:
     """What every run does first: flush denormal floats, set torch's threads (None: torch's default, one per
-    physical core), quieten notices.
+    physical core), keep freed memory for reuse (:func:`keep_freed_memory`), quieten notices.
 
     Adam's second moments of weights that stop getting gradient (dead ReLUs, unused one-hot columns) decay into
     denormal floats, which made each CPU optimizer step 10-15x slower after a few thousand steps; flushing them to
@@ -148,7 +149,48 @@ def prepare_process(threads: int | None) -> None:
     torch.set_flush_denormal(True)
     if threads:
         torch.set_num_threads(int(threads))
+    keep_freed_memory()
     quiet_library_notices()
+
+
+# The environment variable that leaves the C allocator as it is (``default``); ``keep`` (or unset) applies
+# :func:`keep_freed_memory`.
+MALLOC_ENV = "LONGHORIZON_MALLOC"
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
+
+
+def keep_freed_memory() -> bool:
+    """Make glibc's malloc keep freed memory in the process for the next allocation instead of returning it.
+
+    By default glibc serves every allocation above its mmap threshold (at most 32 MB) with a fresh ``mmap`` and
+    unmaps it when freed, so a CPU training step whose activations are hundreds of MB (the Nature CNN on a batch of
+    84x84 frames) page-faults its whole working set in again at every step: a Mystery Path ``small`` step spent
+    about as much time in the kernel as in its arithmetic. Serving them from the heap, and not trimming its top
+    below 2 GB, makes the second step reuse the first one's pages. Only where memory comes from changes, never
+    what is computed; the process keeps its peak heap (up to 2 GB above it) until it exits.
+    ``benchmarks/malloc_speed.py`` measures it.
+
+    Returns:
+        Whether it was applied: not with ``LONGHORIZON_MALLOC=default``, nor where the C library is not glibc.
+
+    Raises:
+        ConfigError: ``LONGHORIZON_MALLOC`` set to something else than ``keep`` or ``default``.
+    """
+    choice = os.environ.get(MALLOC_ENV, "keep").strip().lower() or "keep"
+    if choice not in ("keep", "default"):
+        raise ConfigError(f"environment variable {MALLOC_ENV} is {os.environ[MALLOC_ENV]!r}; accepted: keep "
+                          "(the default: freed memory reused), default (the C library's own behaviour)")
+    if choice == "default" or not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL(None)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):  # not glibc (musl has no mallopt)
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
 
 
 def make_trainer(

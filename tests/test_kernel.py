@@ -4,6 +4,7 @@ doors with no import circle."""
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -158,3 +159,43 @@ def test_precision_auto_takes_bf16_only_where_it_is_native(monkeypatch):
     assert kernel.resolve_precision("auto", accelerator="cuda") == "32-true"
     monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
     assert kernel.resolve_precision("auto", accelerator="auto") == "bf16-mixed"
+
+
+_MMAP_BLOCKS_AFTER_A_BIG_TENSOR = """
+import ctypes, sys
+import torch
+from configs.kernel import prepare_process
+prepare_process(1)
+
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(name, ctypes.c_size_t) for name in
+                ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks", "fordblks",
+                 "keepcost")]
+
+mallinfo2 = ctypes.CDLL(None).mallinfo2
+mallinfo2.restype = MallInfo2
+before = mallinfo2().hblks
+x = torch.ones(64 * 2**20 // 4)  # 64 MB, above glibc's largest mmap threshold
+print(mallinfo2().hblks - before, float(x.sum()))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's allocator")
+@pytest.mark.parametrize("setting, mapped", [(None, False), ("default", True)])
+def test_runs_keep_freed_memory_in_the_heap_unless_told_otherwise(setting, mapped):
+    env = {k: v for k, v in os.environ.items() if k != "LONGHORIZON_MALLOC"}
+    if setting:
+        env["LONGHORIZON_MALLOC"] = setting
+    out = subprocess.run([sys.executable, "-c", _MMAP_BLOCKS_AFTER_A_BIG_TENSOR], cwd=ROOT, env=env,
+                         capture_output=True, text=True, check=True).stdout.split()
+    # a 64 MB tensor is its own mmap block under glibc's default, a heap chunk once freed memory is kept
+    assert (int(out[0]) > 0) is mapped
+    assert float(out[1]) == 64 * 2**20 // 4
+
+
+def test_an_unknown_malloc_setting_is_refused_naming_it(monkeypatch):
+    from configs.kernel import keep_freed_memory
+
+    monkeypatch.setenv("LONGHORIZON_MALLOC", "jemalloc")
+    with pytest.raises(ConfigError, match="LONGHORIZON_MALLOC is 'jemalloc'; accepted: keep"):
+        keep_freed_memory()
