@@ -159,6 +159,19 @@ MALLOC_ENV = "LONGHORIZON_MALLOC"
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
 
 
+def malloc_choice() -> str:
+    """``LONGHORIZON_MALLOC`` checked: ``keep`` (also when unset) or ``default``.
+
+    Raises:
+        ConfigError: any other value, naming it and the accepted ones.
+    """
+    choice = os.environ.get(MALLOC_ENV, "keep").strip().lower() or "keep"
+    if choice not in ("keep", "default"):
+        raise ConfigError(f"environment variable {MALLOC_ENV} is {os.environ[MALLOC_ENV]!r}; accepted: keep "
+                          "(the default: freed memory reused), default (the C library's own behaviour)")
+    return choice
+
+
 def keep_freed_memory() -> bool:
     """Make glibc's malloc keep freed memory in the process for the next allocation instead of returning it.
 
@@ -176,11 +189,7 @@ def keep_freed_memory() -> bool:
     Raises:
         ConfigError: ``LONGHORIZON_MALLOC`` set to something else than ``keep`` or ``default``.
     """
-    choice = os.environ.get(MALLOC_ENV, "keep").strip().lower() or "keep"
-    if choice not in ("keep", "default"):
-        raise ConfigError(f"environment variable {MALLOC_ENV} is {os.environ[MALLOC_ENV]!r}; accepted: keep "
-                          "(the default: freed memory reused), default (the C library's own behaviour)")
-    if choice == "default" or not sys.platform.startswith("linux"):
+    if malloc_choice() == "default" or not sys.platform.startswith("linux"):
         return False
     import ctypes
 
@@ -256,6 +265,7 @@ def run_command(prog: str, body: Callable[[], int | None],
     """
     quiet_library_notices()
     try:
+        malloc_choice()  # a bad LONGHORIZON_MALLOC is refused before a run folder is made
         code = body()
         sys.stdout.flush()  # a closed pipe shows here, inside the policy, not in the interpreter's exit
     except DamagedFileError as err:

@@ -193,9 +193,13 @@ def test_runs_keep_freed_memory_in_the_heap_unless_told_otherwise(setting, mappe
     assert float(out[1]) == 64 * 2**20 // 4
 
 
-def test_an_unknown_malloc_setting_is_refused_naming_it(monkeypatch):
+def test_an_unknown_malloc_setting_is_refused_naming_it_before_the_command_runs(monkeypatch, capsys):
     from configs.kernel import keep_freed_memory
 
     monkeypatch.setenv("LONGHORIZON_MALLOC", "jemalloc")
     with pytest.raises(ConfigError, match="LONGHORIZON_MALLOC is 'jemalloc'; accepted: keep"):
         keep_freed_memory()
+    ran = []
+    assert run_command("memory.fit", lambda: ran.append(1)) == EXIT_USAGE
+    assert ran == []  # refused before the body (which would make the run folder)
+    assert "memory.fit: error: environment variable LONGHORIZON_MALLOC is 'jemalloc'" in capsys.readouterr().err
