@@ -329,7 +329,9 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
     thesis = bool(table.thesis)  # a table beyond the thesis has no published values: no thesis columns
     lines += [f"Mean ± 90% confidence interval over seeds (Student t), in percent; p: Welch's t-test against "
               f"the reference row ({ref}) with the same other axes"
-              + ("; thesis: the published value." if thesis else " (no published values: not a thesis table)."), ""]
+              + ("; thesis: the published value." if thesis else
+                 " (no published values: not a thesis table)." if table.beyond_thesis else
+                 " (the thesis publishes no number for this table)."), ""]
     head = ["method", *varying]
     for m in table.metrics:
         head += [metric_label(m), *(["thesis"] if thesis else []), "p"]

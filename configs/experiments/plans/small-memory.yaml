@@ -10,4 +10,5 @@ steps:
   - {table: annotation-fraction}
   - {table: annotation-noise}
   - {table: placement}
+  - {table: split-heads}
   - {table: memory-gym, only: {task: [mystery-path, searing-spotlights]}}
