@@ -21,6 +21,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -334,6 +335,10 @@ def run_order(specs: Sequence[RunSpec], states: dict[str, RunState]) -> list[Run
     return sorted(todo, key=lambda s: states[s.run_id].state not in ("stopped", "trained"))
 
 
+def _stop_on_sigterm(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
             gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
             on_event: Callable[[str], None] | None = None, from_previous: bool = False,
@@ -387,45 +392,53 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
         if progress:
             progress.update(counts(), estimate_remaining(list(states.values()), slots), event=event)
 
-    # At most `slots` runs are handed to Ray at once; the rest wait here, in table order.
-    while queue and len(pending) < slots:
-        submit(queue.pop(0))
-    report(f"[experiments] {len(todo)} to run ({sum(1 for s in todo if states[s.run_id].state == 'stopped')} "
-           f"to resume), {len(specs) - len(todo)} done or running elsewhere; {slots} at a time")
-    while pending:
-        ready, _ = ray.wait(list(pending), num_returns=1, timeout=2.0)
-        for ref in ready:
-            run_id = pending.pop(ref)
-            spec = by_id[run_id]
-            try:
-                result = ray.get(ref)
-            except Exception as err:  # noqa: BLE001 - a Ray worker that died: counted as a failed attempt
-                result = {"run_id": run_id, "rc": -1, "seconds": 0.0, "error": repr(err)}
-            if result.get("busy"):
-                states[run_id] = state_of(spec, run_root, records)
-                report(f"[experiments] {run_id}: held by another process, left to it")
-                continue
-            if result["rc"] == 0:
-                states[run_id] = state_of(spec, run_root, records)
-                report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
-            elif attempts[run_id] < ATTEMPTS:
-                report(f"[experiments] {run_id}: exited with {result['rc']}; retrying (resumes where it stopped)")
-                queue.insert(0, spec)
-            else:
-                states[run_id] = state_of(spec, run_root, records)
-                tail = states[run_id].error or ""
-                report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
-                       + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
+    # SIGTERM (a scheduler's or `kill`'s stop) ends the harness as Ctrl-C does: one line, exit 130, its runs stopped
+    # with it (they resume when the command runs again). Set after Ray starts: Ray's own handler aborts with a dump.
+    previous = (signal.signal(signal.SIGTERM, _stop_on_sigterm)
+                if threading.current_thread() is threading.main_thread() else None)
+    try:
+        # At most `slots` runs are handed to Ray at once; the rest wait here, in table order.
         while queue and len(pending) < slots:
             submit(queue.pop(0))
-        # refresh the running/left counts of runs Ray has started
-        for run_id in pending.values():
-            st, before = state_of(by_id[run_id], run_root, records), states[run_id].state
-            states[run_id] = st
-            if st.state == "running" and before != "running":
-                report(f"[experiments] {run_id}: running (attempt {attempts[run_id]}), its output in "
-                       f"{run_dir(run_root, by_id[run_id]) / LOG_FILE}")
-        report()
+        report(f"[experiments] {len(todo)} to run ({sum(1 for s in todo if states[s.run_id].state == 'stopped')} "
+               f"to resume), {len(specs) - len(todo)} done or running elsewhere; {slots} at a time")
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1, timeout=2.0)
+            for ref in ready:
+                run_id = pending.pop(ref)
+                spec = by_id[run_id]
+                try:
+                    result = ray.get(ref)
+                except Exception as err:  # noqa: BLE001 - a Ray worker that died: counted as a failed attempt
+                    result = {"run_id": run_id, "rc": -1, "seconds": 0.0, "error": repr(err)}
+                if result.get("busy"):
+                    states[run_id] = state_of(spec, run_root, records)
+                    report(f"[experiments] {run_id}: held by another process, left to it")
+                    continue
+                if result["rc"] == 0:
+                    states[run_id] = state_of(spec, run_root, records)
+                    report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
+                elif attempts[run_id] < ATTEMPTS:
+                    report(f"[experiments] {run_id}: exited with {result['rc']}; retrying (resumes where it stopped)")
+                    queue.insert(0, spec)
+                else:
+                    states[run_id] = state_of(spec, run_root, records)
+                    tail = states[run_id].error or ""
+                    report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
+                           + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
+            while queue and len(pending) < slots:
+                submit(queue.pop(0))
+            # refresh the running/left counts of runs Ray has started
+            for run_id in pending.values():
+                st, before = state_of(by_id[run_id], run_root, records), states[run_id].state
+                states[run_id] = st
+                if st.state == "running" and before != "running":
+                    report(f"[experiments] {run_id}: running (attempt {attempts[run_id]}), its output in "
+                           f"{run_dir(run_root, by_id[run_id]) / LOG_FILE}")
+            report()
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     if progress:
         progress.close()
     return [states[s.run_id] for s in specs]

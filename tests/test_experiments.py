@@ -333,6 +333,32 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
 
 
 @pytest.mark.slow
+def test_sigterm_stops_the_harness_in_one_line_and_its_run_with_it(tmp_path, lifelong_cache):
+    table = tmp_path / "one-run.yaml"
+    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}")
+                     .replace("[finetune, tdgr]", "[finetune]").replace("{strategy: tdgr}", "{strategy: finetune}"))
+    root = tmp_path / "runs"
+    harness = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root", str(root),
+                       cache=lifelong_cache)
+    deadline = time.time() + 300
+    while time.time() < deadline and not list(root.glob("lifelong/*/config.yaml")):  # its run has begun
+        time.sleep(0.2)
+    harness.send_signal(signal.SIGTERM)
+    out = _wait(harness, 120)
+    assert harness.returncode == 130, out
+    assert "experiments: stopped; run the same command again to go on" in out, out
+    assert "SIGTERM received" not in out, out  # Ray's abort with a stack dump, before
+    from experiments.state import is_locked
+
+    folders = list(root.glob("lifelong/*"))
+    deadline = time.time() + 120
+    while any(is_locked(f) for f in folders) and time.time() < deadline:
+        time.sleep(1)
+    assert folders and not any(is_locked(f) for f in folders), "the run outlived the stopped harness"
+    assert not (folders[0] / "metrics.json").exists(), "stopped too late to test anything"
+
+
+@pytest.mark.slow
 def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
     table = tmp_path / "bad.yaml"
     table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=-1"]')
