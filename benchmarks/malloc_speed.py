@@ -6,8 +6,8 @@ serving each allocation above 32 MB with a fresh ``mmap`` that is unmapped when 
 its real expert demonstrations, in child processes that alternate between the two settings ``--rounds`` times, and
 reports each setting's best seconds per step (in the precision a run takes on this machine, ``precision: auto``),
 the CPU seconds it spent in the kernel (``sys``) and in user space, and the ratio default / keep (above 1: keeping
-is faster). Every child trains the same steps from the same weights,
-and prints the last step's loss: it is the same under both settings (only where memory comes from changes).
+is faster). Every child trains the same steps from the same weights, and prints the last step's loss: it is the
+same under both settings (only where memory comes from changes).
 
 Usage::
 
@@ -18,7 +18,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import resource
@@ -45,21 +44,14 @@ def child(args: argparse.Namespace) -> dict:
 
     from configs.kernel import prepare_process
     from configs.keys import LENGTH
-    from memory.data.tasks import TASKS
-    from memory.module import MemoryImitation
-    from memory.run import prepare_data
+    from memory.run import build_module, prepare_data
 
     prepare_process(args.threads)  # applies LONGHORIZON_MALLOC as a run does
     cfg = _config(args.task, args.n, args.cache)
     bf16 = cfg.trainer.precision == "bf16-mixed"  # precision auto, resolved for this machine as a run resolves it
     ds, _, _ = prepare_data(cfg, progress=False)
-    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "obs_shape": list(ds.obs_shape),
-            "d_model": cfg.model.d_model, "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads,
-            "d_ff": cfg.model.d_ff, "dropout": cfg.model.dropout, "max_steps": max(ds.max_length, 1)}
-    tuner = dataclasses.asdict(cfg.tuner)
-    tuner["layers"] = tuple(tuner["layers"])
     torch.manual_seed(0)
-    module = MemoryImitation(model=spec, tuner=tuner, lr=cfg.train.lr)
+    module = build_module(cfg, ds, max_steps=max(ds.max_length, 1))  # the model and loss a run trains
     optimiser = torch.optim.Adam(module.parameters(), lr=cfg.train.lr)
     order = torch.randperm(len(ds), generator=torch.Generator().manual_seed(0))
     batches = [order.roll(-i * cfg.train.batch_size)[:cfg.train.batch_size] for i in range(args.steps + 1)]

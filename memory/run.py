@@ -133,6 +133,21 @@ def _env_max_steps(cfg: MemoryConfig) -> int:
         env.close()
 
 
+def build_module(cfg: MemoryConfig, ds: Any, *, max_steps: int):
+    """The LightningModule a run of ``cfg`` trains on dataset ``ds`` (its model sized by the config, its embedder by
+    the task, its positional table ``max_steps`` long); its weights are drawn from torch's global RNG."""
+    from memory.data.tasks import TASKS
+    from memory.module import MemoryImitation
+
+    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "obs_shape": list(ds.obs_shape),
+            "d_model": cfg.model.d_model, "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads,
+            "d_ff": cfg.model.d_ff, "dropout": cfg.model.dropout, "max_steps": max_steps}
+    tuner = dataclasses.asdict(cfg.tuner)
+    tuner["layers"] = tuple(tuner["layers"])
+    return MemoryImitation(model=spec, tuner=tuner, lr=cfg.train.lr, betas=tuple(cfg.train.betas),
+                           eps=cfg.train.eps, weight_decay=cfg.train.weight_decay, lr_schedule=cfg.train.lr_schedule)
+
+
 def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[str, Any]:
     """Train, evaluate, plot and write ``metrics.json``; returns the metrics."""
     import lightning.pytorch as pl
@@ -140,8 +155,6 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     from torch.utils.data import DataLoader
 
     from callbacks.checkpoint import best_checkpoint_callback
-    from memory.data.tasks import TASKS
-    from memory.module import MemoryImitation
     from memory.rollout import eval_seeds, evaluate
 
     prepare_process(cfg.trainer.threads)
@@ -153,14 +166,9 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     ds, original, data_info = prepare_data(cfg, progress=True if interactive else "lines")
     train_idx, val_idx = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
     max_steps = cfg.model.max_steps or max(_env_max_steps(cfg), ds.max_length)
-    spec = {"kind": TASKS[cfg.task].embedder, "num_actions": ds.num_actions, "obs_shape": list(ds.obs_shape),
-            "d_model": cfg.model.d_model, "n_layers": cfg.model.n_layers, "n_heads": cfg.model.n_heads,
-            "d_ff": cfg.model.d_ff, "dropout": cfg.model.dropout, "max_steps": max_steps}
     pl.seed_everything(cfg.seed, workers=False, verbose=False)
-    tuner = dataclasses.asdict(cfg.tuner)
-    tuner["layers"] = tuple(tuner["layers"])
-    module = MemoryImitation(model=spec, tuner=tuner, lr=cfg.train.lr, betas=tuple(cfg.train.betas),
-                             eps=cfg.train.eps, weight_decay=cfg.train.weight_decay, lr_schedule=cfg.train.lr_schedule)
+    module = build_module(cfg, ds, max_steps=max_steps)
+    spec = module.model_spec
     ckpt = run_dir.last_checkpoint() if resume else None
     start_epoch = _ckpt_next_epoch(ckpt) if ckpt is not None else 0
     sampler = SeededBatchSampler(train_idx, batch_size=cfg.train.batch_size, seed=cfg.seed, start_epoch=start_epoch)
