@@ -162,8 +162,8 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("training step", fontsize=8)
         ax.tick_params(which="both", labelsize=7)
-        if column.startswith("loss/") and ax.lines:
-            ax.set_yscale("log")
+        if column.startswith("loss/") and any(v > 0 for line in ax.lines for v in line.get_ydata()):
+            ax.set_yscale("log")  # not where every value is 0 (the memory loss of a run without pairs)
         if column in ("eval/success", "val/acc"):
             ax.set_ylim(-0.02, 1.02)
     with_lines = [ax for ax in axes[0] if ax.lines]

@@ -308,6 +308,35 @@ def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_
     assert plots_main([str(uninterrupted), "--labels", "a,b"]) == 2
 
 
+def test_curves_of_a_run_without_pairs_keep_a_linear_memory_loss_axis(tmp_path, recwarn):
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    from memory.plots import plot_curves
+
+    run = tmp_path / "no-pairs"
+    (run / "logs" / "csv").mkdir(parents=True)
+    (run / "logs" / "csv" / "metrics.csv").write_text(
+        "step,loss/il_step,loss/memory_step,val/acc\n0,1.5,0.0,\n1,1.2,0.0,\n1,,,0.6\n")
+    captured = {}
+    original = plt.Figure.savefig
+
+    def keep(fig, *args, **kwargs):
+        captured["scales"] = [ax.get_yscale() for ax in fig.axes]
+        return original(fig, *args, **kwargs)
+
+    plt.Figure.savefig = keep
+    try:
+        plot_curves({"vanilla": run}, tmp_path / "curves.png")
+    finally:
+        plt.Figure.savefig = original
+    # success, imitation loss, memory loss, accuracy: the all-zero memory loss stays linear, the positive one is log
+    assert captured["scales"] == ["linear", "log", "linear", "linear"]
+    assert not [w for w in recwarn if "log-scaled" in str(w.message)]
+
+
 def test_no_annotated_held_out_trajectory_logs_no_memory_loss(env, tmp_path):
     run = tmp_path / "run"
     out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
