@@ -13,7 +13,8 @@ library functions; what they have in common lives here, once:
   the config saved in every checkpoint, loggers chosen by config);
 * :func:`run_command`: one exit-code policy: 0 done; 2 a usage or config error or a damaged run folder, refused
   before or while running with one line that says what to do; 1 a run that stopped on a non-finite loss;
-  130 interrupted (Ctrl-C; the run resumes from its last checkpoint).
+  130 interrupted (Ctrl-C, or SIGTERM: a scheduler's stop, ``kill``, ``timeout``; the run resumes from its last
+  checkpoint).
 
 The resume key set is the same for both chapters (:data:`RESUME_KEYS`, checked by
 :func:`configs.errors.check_resume_overrides`): what may change across a ``--resume`` is where and how fast a run
@@ -23,7 +24,9 @@ runs, never what it computes.
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
@@ -251,6 +254,16 @@ def _saved_config(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
     return run.load_config() if run.config_path.is_file() else dict(config)
 
 
+def interrupt_on_sigterm(signum: int, frame: Any) -> None:
+    """A SIGTERM handler that stops the command as Ctrl-C does (raises KeyboardInterrupt)."""
+    raise KeyboardInterrupt
+
+
+def _is_lightning_sigterm(err: SystemExit) -> bool:
+    """Lightning's loops end a fit on SIGTERM with ``SIGTERMException``, a SystemExit of code 0."""
+    return type(err).__name__ == "SIGTERMException"
+
+
 def run_command(prog: str, body: Callable[[], int | None],
                 explain: Callable[[DamagedFileError], str] | None = None,
                 interrupted: str = "interrupted; continue with --resume RUN_DIR") -> int:
@@ -264,6 +277,10 @@ def run_command(prog: str, body: Callable[[], int | None],
         interrupted: the line printed on Ctrl-C (how to go on).
     """
     quiet_library_notices()
+    # SIGTERM stops a command as Ctrl-C does (one line, exit 130), not silently (its default) or with exit 0 (what
+    # Lightning's loops make of it during a fit). Lightning's own handler, set during a fit, calls this one too.
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, interrupt_on_sigterm) if main else None
     try:
         malloc_choice()  # a bad LONGHORIZON_MALLOC is refused before a run folder is made
         code = body()
@@ -281,7 +298,8 @@ def run_command(prog: str, body: Callable[[], int | None],
         print(f"\n{prog}: {interrupted}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except SystemExit as err:
-        if isinstance(err.__context__, KeyboardInterrupt):  # Lightning's Trainer turns Ctrl-C into sys.exit(1)
+        # Lightning's Trainer turns Ctrl-C into sys.exit(1), and a SIGTERM it saw alone into SIGTERMException
+        if isinstance(err.__context__, KeyboardInterrupt) or _is_lightning_sigterm(err):
             print(f"\n{prog}: {interrupted}", file=sys.stderr)
             return EXIT_INTERRUPTED
         raise
@@ -289,6 +307,9 @@ def run_command(prog: str, body: Callable[[], int | None],
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_OK
+    finally:
+        if main:
+            signal.signal(signal.SIGTERM, previous)
     return EXIT_OK if code is None else int(code)
 
 

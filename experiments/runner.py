@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError
+from configs.kernel import interrupt_on_sigterm
 from experiments.state import (
     LOG_FILE,
     RunLock,
@@ -335,10 +336,6 @@ def run_order(specs: Sequence[RunSpec], states: dict[str, RunState]) -> list[Run
     return sorted(todo, key=lambda s: states[s.run_id].state not in ("stopped", "trained"))
 
 
-def _stop_on_sigterm(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Path | None, cpus_per_run: int,
             gpus_per_run: float = 0.0, address: str | None = None, progress: Progress | None = None,
             on_event: Callable[[str], None] | None = None, from_previous: bool = False,
@@ -394,7 +391,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
 
     # SIGTERM (a scheduler's or `kill`'s stop) ends the harness as Ctrl-C does: one line, exit 130, its runs stopped
     # with it (they resume when the command runs again). Set after Ray starts: Ray's own handler aborts with a dump.
-    previous = (signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    previous = (signal.signal(signal.SIGTERM, interrupt_on_sigterm)
                 if threading.current_thread() is threading.main_thread() else None)
     try:
         # At most `slots` runs are handed to Ray at once; the rest wait here, in table order.

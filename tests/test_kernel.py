@@ -90,6 +90,52 @@ def test_ctrl_c_inside_a_lightning_fit_exits_130_with_the_resume_line(capsys):
         run_command("some.fit", lambda: sys.exit(3))
 
 
+@pytest.mark.parametrize("where", ["outside a fit", "inside a lightning fit"])
+def test_sigterm_stops_a_command_as_ctrl_c_does_with_exit_130(where, capsys):
+    import signal
+
+    import lightning.pytorch as pl
+    import torch
+
+    class Terminated(pl.LightningModule):  # the signal arrives during a training step, as a scheduler's stop does
+        def __init__(self):
+            super().__init__()
+            self.layer = torch.nn.Linear(1, 1)
+
+        def training_step(self, batch, batch_idx):
+            os.kill(os.getpid(), signal.SIGTERM)
+            return self.layer(batch[0]).sum()
+
+        def configure_optimizers(self):
+            return torch.optim.SGD(self.parameters(), lr=0.1)
+
+    def body():
+        if where == "outside a fit":
+            os.kill(os.getpid(), signal.SIGTERM)
+            return None
+        data = torch.utils.data.DataLoader(torch.utils.data.TensorDataset(torch.zeros(8, 1)), batch_size=2)
+        trainer = pl.Trainer(max_epochs=3, accelerator="cpu", logger=False, enable_checkpointing=False,
+                             enable_progress_bar=False, enable_model_summary=False)
+        trainer.fit(Terminated(), data)
+        return None
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        assert run_command("some.fit", body) == EXIT_INTERRUPTED  # not 0 (Lightning's SIGTERMException), not killed
+    finally:
+        signal.signal(signal.SIGINT, before[signal.SIGINT])  # Lightning leaves Ctrl-C ignored for its shutdown
+    assert capsys.readouterr().err.strip().endswith("some.fit: interrupted; continue with --resume RUN_DIR")
+    assert signal.getsignal(signal.SIGTERM) is before[signal.SIGTERM]  # the command's handler is put back
+
+
+def test_a_sigtermed_front_door_exits_130_naming_how_to_resume(tmp_path):
+    code = ("import os, signal, sys; from configs.kernel import run_command; "
+            "sys.exit(run_command('some.fit', lambda: os.kill(os.getpid(), signal.SIGTERM)))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == EXIT_INTERRUPTED, done.stderr
+    assert done.stderr.strip() == "some.fit: interrupted; continue with --resume RUN_DIR"
+
+
 def test_run_command_lets_a_damaged_file_be_explained():
     seen = []
 
