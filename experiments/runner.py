@@ -329,6 +329,29 @@ def check_resources(cpus_per_run: int, gpus_per_run: float, parallel: int | None
         raise UsageError(f"--parallel {parallel}: must be at least 1")
 
 
+def worker_failure(err: BaseException) -> str:
+    """One line for a run whose Ray worker died under it (Ray's message without its stack or memory table).
+
+    Examples:
+        >>> import ray.exceptions
+        >>> worker_failure(ray.exceptions.OutOfMemoryError("1 worker(s) were killed due to the node running low on "
+        ...     "memory. Memory on the node (IP: 10.0.0.1, ID: ab) was 22.52GB used / 23.54GB limit (0.956757)"))
+        'Ray stopped it: the node ran low on memory (22.52GB used of 23.54GB; Ray stops work above 95%)'
+    """
+    import re
+
+    import ray.exceptions
+
+    text = str(err)
+    if isinstance(err, ray.exceptions.OutOfMemoryError):
+        used = re.search(r"was ([\d.]+\s*GB) used / ([\d.]+\s*GB) limit", text)
+        where = f"{used[1]} used of {used[2]}; " if used else ""
+        return f"Ray stopped it: the node ran low on memory ({where}Ray stops work above 95%)"
+    first = next((ln.strip() for ln in text.splitlines() if ln.strip()), "")
+    return f"its Ray worker died ({type(err).__name__}: {first[:200]})" if first else \
+        f"its Ray worker died ({type(err).__name__})"
+
+
 def run_order(specs: Sequence[RunSpec], states: dict[str, RunState]) -> list[RunSpec]:
     """The runs left to run, in the order to run them: those begun before (stopped, or trained with only their after
     step left) first, so that what was started ends first; then the rest, each group in table order."""
@@ -407,7 +430,11 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                 try:
                     result = ray.get(ref)
                 except Exception as err:  # noqa: BLE001 - a Ray worker that died: counted as a failed attempt
-                    result = {"run_id": run_id, "rc": -1, "seconds": 0.0, "error": repr(err)}
+                    result = {"run_id": run_id, "rc": -1, "seconds": 0.0, "error": worker_failure(err)}
+                    folder = run_dir(run_root, spec)
+                    if folder.is_dir():  # the run's log says why it ended
+                        with open(folder / LOG_FILE, "a") as log:
+                            log.write(f"\n[experiments] attempt {attempts[run_id]} ended: {result['error']}\n")
                 if result.get("busy"):
                     states[run_id] = state_of(spec, run_root, records)
                     report(f"[experiments] {run_id}: held by another process, left to it")
@@ -416,12 +443,14 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                     states[run_id] = state_of(spec, run_root, records)
                     report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
                 elif attempts[run_id] < ATTEMPTS:
-                    report(f"[experiments] {run_id}: exited with {result['rc']}; retrying (resumes where it stopped)")
+                    why = result.get("error") or f"exited with {result['rc']}"
+                    report(f"[experiments] {run_id}: {why}; retrying (resumes where it stopped)")
                     queue.insert(0, spec)
                 else:
                     states[run_id] = state_of(spec, run_root, records)
                     tail = states[run_id].error or ""
-                    report(f"[experiments] {run_id}: failed (exit {result['rc']}); log tail:\n"
+                    why = result.get("error") or f"exit {result['rc']}"
+                    report(f"[experiments] {run_id}: failed ({why}); log tail:\n"
                            + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
             while queue and len(pending) < slots:
                 submit(queue.pop(0))

@@ -308,7 +308,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
         time.sleep(1)
     assert folders and not any(is_locked(f) for f in folders), "a run outlived the killed harness"
     time.sleep(2)
-    assert not [ln for ln in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert not [ln for ln in subprocess.run(["ps", "-ww", "-eo", "args"], capture_output=True, text=True).stdout
                 .splitlines() if "lifelong.fit" in ln and str(root) in ln], "a front door outlived the harness"
     unfinished = sorted(f.name for f in folders if not (f / "metrics.json").exists())
     assert unfinished, "killed too late to test anything"
@@ -356,6 +356,43 @@ def test_sigterm_stops_the_harness_in_one_line_and_its_run_with_it(tmp_path, lif
         time.sleep(1)
     assert folders and not any(is_locked(f) for f in folders), "the run outlived the stopped harness"
     assert not (folders[0] / "metrics.json").exists(), "stopped too late to test anything"
+
+
+def test_a_dead_ray_worker_is_named_in_one_line():
+    import ray.exceptions
+
+    from experiments.runner import worker_failure
+
+    oom = ray.exceptions.OutOfMemoryError(
+        "1 worker(s) were killed due to the node running low on memory. Memory on the node (IP: 10.0.0.1, ID: ab) "
+        "was 22.52GB used / 23.54GB limit (0.956757)\nOOM kill reason: ...\nObject store memory usage: ...")
+    assert worker_failure(oom) == ("Ray stopped it: the node ran low on memory (22.52GB used of 23.54GB; Ray stops "
+                                   "work above 95%)")
+    crashed = worker_failure(ray.exceptions.WorkerCrashedError())
+    assert crashed.startswith("its Ray worker died (WorkerCrashedError: ") and "\n" not in crashed
+
+
+@pytest.mark.slow
+def test_a_run_whose_ray_worker_dies_is_retried_saying_why(tmp_path, lifelong_cache):
+    table = tmp_path / "one-run.yaml"
+    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}")
+                     .replace("[finetune, tdgr]", "[finetune]").replace("{strategy: tdgr}", "{strategy: finetune}"))
+    root = tmp_path / "runs"
+    harness = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root", str(root),
+                       "--out", str(tmp_path / "report"), cache=lifelong_cache)
+    deadline, front_door = time.time() + 300, None
+    while time.time() < deadline and front_door is None:  # the run's front door, started by a Ray worker
+        rows = subprocess.run(["ps", "-ww", "-eo", "pid,ppid,args"],  # -ww: whole lines, not the 80 columns of a pipe
+                              capture_output=True, text=True).stdout.splitlines()
+        front_door = next((r.split() for r in rows if "lifelong.fit" in r and str(root) in r), None)
+        time.sleep(0.2)
+    assert front_door is not None, "the run never started"
+    os.kill(int(front_door[1]), signal.SIGKILL)  # its Ray worker, as Ray's memory monitor or a crash would end it
+    out = _wait(harness, 600)
+    assert harness.returncode == 0 and "1/1 done" in out, out
+    assert re.search(r"finetune-\S+: its Ray worker died \(\w+Error: [^\n]+\); retrying", out), out
+    log = next(root.glob("lifelong/*/harness.log")).read_text()
+    assert "[experiments] attempt 1 ended: its Ray worker died (" in log, log[-2000:]
 
 
 @pytest.mark.slow
