@@ -5,9 +5,10 @@ serving each allocation above 32 MB with a fresh ``mmap`` that is unmapped when 
 ``small`` preset's model of a memory task (Mystery Path by default: the Nature CNN on 84x84 frames) on batches of
 its real expert demonstrations, in child processes that alternate between the two settings ``--rounds`` times, and
 reports each setting's best seconds per step (in the precision a run takes on this machine, ``precision: auto``),
-the CPU seconds it spent in the kernel (``sys``) and in user space, and the ratio default / keep (above 1: keeping
-is faster). Every child trains the same steps from the same weights, and prints the last step's loss: it is the
-same under both settings (only where memory comes from changes).
+the CPU seconds it spent in the kernel (``sys``) and in user space, the child's peak resident memory (what keeping
+costs in memory), and the ratio default / keep (above 1: keeping is faster). Every child trains the same steps
+from the same weights, and prints the last step's loss: it is the same under both settings (only where memory comes
+from changes).
 
 Usage::
 
@@ -71,6 +72,7 @@ def child(args: argparse.Namespace) -> dict:
     wall = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_SELF)
     return {"seconds_per_step": wall / args.steps, "sys_per_step": (after.ru_stime - usage.ru_stime) / args.steps,
+            "peak_resident_mb": after.ru_maxrss / 1024,  # kilobytes on Linux
             "user_per_step": (after.ru_utime - usage.ru_utime) / args.steps, "frames_per_step": frames / args.steps,
             "last_loss": float(loss), "precision": cfg.trainer.precision}
 
@@ -108,11 +110,13 @@ def main(argv: list[str] | None = None) -> int:
               "steps": args.steps, "rounds": args.rounds,
               "frames_per_step": best["keep"]["frames_per_step"], "best": best,
               "default_over_keep": best["default"]["seconds_per_step"] / best["keep"]["seconds_per_step"],
+              "peak_resident_mb": {s: max(r["peak_resident_mb"] for r in runs[s]) for s in SETTINGS},
               "same_loss": len({r["last_loss"] for rs in runs.values() for r in rs}) == 1}
     for s in SETTINGS:
         b = best[s]
         print(f"{s:>8}: {b['seconds_per_step']:.3f} s a step (user {b['user_per_step']:.3f} s, "
-              f"sys {b['sys_per_step']:.3f} s), {b['frames_per_step']:.0f} frames a step")
+              f"sys {b['sys_per_step']:.3f} s), {b['frames_per_step']:.0f} frames a step, "
+              f"peak resident {result['peak_resident_mb'][s]:.0f} MB")
     print(f"{args.task}, precision {result['precision']}, {args.threads} thread(s), best of {args.rounds} rounds")
     print(f"default / keep: {result['default_over_keep']:.2f}x; the same loss in every child: {result['same_loss']}")
     if args.json:
