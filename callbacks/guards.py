@@ -14,6 +14,18 @@ from configs.errors import NonFiniteLossError  # noqa: F401 - raised here, and i
 from configs.kernel import epoch_seed
 
 
+class ReleaseFreedMemory(pl.Callback):
+    """At every epoch's start, give the kept heap's free pages back (:func:`configs.kernel.release_freed_memory`).
+
+    Only where memory comes from changes, never what is computed; it holds no state, so resume is unaffected.
+    """
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from configs.kernel import release_freed_memory
+
+        release_freed_memory()
+
+
 class EpochSeed(pl.Callback):
     """Reseed torch, numpy and random at the start of every training epoch from ``(seed, epoch)``.
 

@@ -202,7 +202,30 @@ def keep_freed_memory() -> bool:
     except (OSError, AttributeError):  # not glibc (musl has no mallopt)
         return False
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    return bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    global _KEPT
+    _KEPT = bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
+    return _KEPT
+
+
+_KEPT = False  # whether keep_freed_memory applied in this process
+
+
+def release_freed_memory() -> bool:
+    """Return the free pages of a heap that :func:`keep_freed_memory` holds to the system (glibc ``malloc_trim``).
+
+    Kept memory makes a training step reuse the pages of the step before; with no trim, a heap that grew once (a
+    long batch, validation, a rollout check) stays resident at that size to the end of the run. Runs call this once
+    an epoch (:class:`callbacks.guards.ReleaseFreedMemory`): the pages free at that moment, anywhere in the heap, go
+    back, and the next step faults in what it uses, once an epoch instead of at every step.
+
+    Returns:
+        Whether pages were released (False where memory is not kept, or nothing was free).
+    """
+    if not _KEPT:
+        return False
+    import ctypes
+
+    return bool(ctypes.CDLL(None).malloc_trim(ctypes.c_size_t(0)))
 
 
 def make_trainer(
@@ -234,14 +257,14 @@ def make_trainer(
     import lightning.pytorch as pl
 
     from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, last_checkpoint_callback
-    from callbacks.guards import EpochSeed, NaNGuard
+    from callbacks.guards import EpochSeed, NaNGuard, ReleaseFreedMemory
 
     trainer_kwargs.setdefault("num_sanity_val_steps", 0)
     trainer_kwargs.setdefault("enable_model_summary", False)
     return pl.Trainer(
         logger=make_loggers(run, loggers),
-        callbacks=[EpochSeed(seed), NaNGuard(describe=describe), *callbacks, SavedConfig(_saved_config(run, config)),
-                   *checkpoints, last_checkpoint_callback(run.checkpoints)],
+        callbacks=[EpochSeed(seed), NaNGuard(describe=describe), ReleaseFreedMemory(), *callbacks,
+                   SavedConfig(_saved_config(run, config)), *checkpoints, last_checkpoint_callback(run.checkpoints)],
         plugins=[AtomicCheckpointIO()],
         enable_progress_bar=progress,
         default_root_dir=str(run.path),

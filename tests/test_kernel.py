@@ -239,6 +239,34 @@ def test_runs_keep_freed_memory_in_the_heap_unless_told_otherwise(setting, mappe
     assert float(out[1]) == 64 * 2**20 // 4
 
 
+_RESIDENT_AFTER_A_FREED_TENSOR = """
+import torch
+from configs.kernel import prepare_process, release_freed_memory
+def anon():
+    return int(next(l for l in open("/proc/self/status") if l.startswith("RssAnon")).split()[1]) // 1024
+prepare_process(1)
+x = torch.ones(512 * 2**20 // 4)  # 512 MB, touched
+del x
+kept = anon()
+released = release_freed_memory()
+print(kept, anon(), released)
+"""
+
+
+@pytest.mark.parametrize("setting", [None, "default"])
+def test_freed_memory_kept_in_the_heap_goes_back_when_released(setting):
+    env = {k: v for k, v in os.environ.items() if k != "LONGHORIZON_MALLOC"}
+    if setting:
+        env["LONGHORIZON_MALLOC"] = setting
+    out = subprocess.run([sys.executable, "-c", _RESIDENT_AFTER_A_FREED_TENSOR], cwd=ROOT, env=env,
+                         capture_output=True, text=True, check=True).stdout.split()
+    kept, after, released = int(out[0]), int(out[1]), out[2] == "True"
+    if setting is None:  # kept: the freed 512 MB stay resident until released
+        assert released and kept - after > 400, out
+    else:  # glibc's default unmapped it when freed; there is nothing to release
+        assert not released and kept < 400, out
+
+
 def test_an_unknown_malloc_setting_is_refused_naming_it_before_the_command_runs(monkeypatch, capsys):
     from configs.kernel import keep_freed_memory
 
