@@ -18,9 +18,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
 
 def anonymous_mb() -> int:
     """This process' anonymous resident memory in MB (Linux)."""

@@ -23,11 +23,12 @@ runs, never what it computes.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import sys
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import Any
 
 from configs.errors import ConfigError, NonFiniteLossError, UsageError
@@ -160,6 +161,7 @@ def prepare_process(threads: int | None) -> None:
 # :func:`keep_freed_memory`.
 MALLOC_ENV = "LONGHORIZON_MALLOC"
 _M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
+_KEPT = False  # whether keep_freed_memory applied in this process
 
 
 def malloc_choice() -> str:
@@ -205,9 +207,6 @@ def keep_freed_memory() -> bool:
     global _KEPT
     _KEPT = bool(mallopt(_M_MMAP_MAX, 0)) and bool(mallopt(_M_TRIM_THRESHOLD, 2**31 - 1))
     return _KEPT
-
-
-_KEPT = False  # whether keep_freed_memory applied in this process
 
 
 def release_freed_memory() -> bool:
@@ -277,9 +276,22 @@ def _saved_config(run: RunFolder, config: Mapping[str, Any]) -> dict[str, Any]:
     return run.load_config() if run.config_path.is_file() else dict(config)
 
 
-def interrupt_on_sigterm(signum: int, frame: Any) -> None:
-    """A SIGTERM handler that stops the command as Ctrl-C does (raises KeyboardInterrupt)."""
+def _interrupt_on_sigterm(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_interrupts() -> Iterator[None]:
+    """While inside, SIGTERM stops the command as Ctrl-C does (raises KeyboardInterrupt); the handler before comes
+    back on the way out. Only the main thread may set signal handlers: in any other it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _interrupt_on_sigterm)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _is_lightning_sigterm(err: SystemExit) -> bool:
@@ -302,37 +314,33 @@ def run_command(prog: str, body: Callable[[], int | None],
     quiet_library_notices()
     # SIGTERM stops a command as Ctrl-C does (one line, exit 130), not silently (its default) or with exit 0 (what
     # Lightning's loops make of it during a fit). Lightning's own handler, set during a fit, calls this one too.
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, interrupt_on_sigterm) if main else None
-    try:
-        malloc_choice()  # a bad LONGHORIZON_MALLOC is refused before a run folder is made
-        code = body()
-        sys.stdout.flush()  # a closed pipe shows here, inside the policy, not in the interpreter's exit
-    except DamagedFileError as err:
-        print(f"{prog}: error: {explain(err) if explain is not None else err}", file=sys.stderr)
-        return EXIT_USAGE
-    except UsageError as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return EXIT_USAGE
-    except NonFiniteLossError as err:
-        print(f"{prog}: error: {err}", file=sys.stderr)
-        return EXIT_FAILED
-    except KeyboardInterrupt:
-        print(f"\n{prog}: {interrupted}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except SystemExit as err:
-        # Lightning's Trainer turns Ctrl-C into sys.exit(1), and a SIGTERM it saw alone into SIGTERMException
-        if isinstance(err.__context__, KeyboardInterrupt) or _is_lightning_sigterm(err):
+    with sigterm_interrupts():
+        try:
+            malloc_choice()  # a bad LONGHORIZON_MALLOC is refused before a run folder is made
+            code = body()
+            sys.stdout.flush()  # a closed pipe shows here, inside the policy, not in the interpreter's exit
+        except DamagedFileError as err:
+            print(f"{prog}: error: {explain(err) if explain is not None else err}", file=sys.stderr)
+            return EXIT_USAGE
+        except UsageError as err:
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            return EXIT_USAGE
+        except NonFiniteLossError as err:
+            print(f"{prog}: error: {err}", file=sys.stderr)
+            return EXIT_FAILED
+        except KeyboardInterrupt:
             print(f"\n{prog}: {interrupted}", file=sys.stderr)
             return EXIT_INTERRUPTED
-        raise
-    except BrokenPipeError:  # the reader of the output went away (`| head`): stop quietly, as other tools do
-        devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
-        return EXIT_OK
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, previous)
+        except SystemExit as err:
+            # Lightning's Trainer turns Ctrl-C into sys.exit(1), and a SIGTERM it saw alone into SIGTERMException
+            if isinstance(err.__context__, KeyboardInterrupt) or _is_lightning_sigterm(err):
+                print(f"\n{prog}: {interrupted}", file=sys.stderr)
+                return EXIT_INTERRUPTED
+            raise
+        except BrokenPipeError:  # the reader of the output went away (`| head`): stop quietly, as other tools do
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            return EXIT_OK
     return EXIT_OK if code is None else int(code)
 
 

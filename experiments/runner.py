@@ -21,7 +21,6 @@ import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -29,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError
-from configs.kernel import interrupt_on_sigterm
+from configs.kernel import sigterm_interrupts
 from experiments.state import (
     LOG_FILE,
     RunLock,
@@ -414,9 +413,7 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
 
     # SIGTERM (a scheduler's or `kill`'s stop) ends the harness as Ctrl-C does: one line, exit 130, its runs stopped
     # with it (they resume when the command runs again). Set after Ray starts: Ray's own handler aborts with a dump.
-    previous = (signal.signal(signal.SIGTERM, interrupt_on_sigterm)
-                if threading.current_thread() is threading.main_thread() else None)
-    try:
+    with sigterm_interrupts():
         # At most `slots` runs are handed to Ray at once; the rest wait here, in table order.
         while queue and len(pending) < slots:
             submit(queue.pop(0))
@@ -462,9 +459,6 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                     report(f"[experiments] {run_id}: running (attempt {attempts[run_id]}), its output in "
                            f"{run_dir(run_root, by_id[run_id]) / LOG_FILE}")
             report()
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
     if progress:
         progress.close()
     return [states[s.run_id] for s in specs]

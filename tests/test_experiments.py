@@ -277,6 +277,14 @@ def _wait(proc: subprocess.Popen, timeout: float) -> str:
     return out
 
 
+def _one_run_table(tmp_path: Path) -> Path:
+    """TWO_TASK_TABLE cut to one run: Finetune, seed 1."""
+    table = tmp_path / "one-run.yaml"
+    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}")
+                     .replace("[finetune, tdgr]", "[finetune]").replace("{strategy: tdgr}", "{strategy: finetune}"))
+    return table
+
+
 @pytest.mark.slow
 def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
     table = tmp_path / "two-task.yaml"
@@ -334,9 +342,7 @@ def test_killed_harness_goes_on_to_the_same_report(tmp_path, lifelong_cache):
 
 @pytest.mark.slow
 def test_sigterm_stops_the_harness_in_one_line_and_its_run_with_it(tmp_path, lifelong_cache):
-    table = tmp_path / "one-run.yaml"
-    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}")
-                     .replace("[finetune, tdgr]", "[finetune]").replace("{strategy: tdgr}", "{strategy: finetune}"))
+    table = _one_run_table(tmp_path)
     root = tmp_path / "runs"
     harness = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root", str(root),
                        cache=lifelong_cache)
@@ -374,9 +380,7 @@ def test_a_dead_ray_worker_is_named_in_one_line():
 
 @pytest.mark.slow
 def test_a_run_whose_ray_worker_dies_is_retried_saying_why(tmp_path, lifelong_cache):
-    table = tmp_path / "one-run.yaml"
-    table.write_text(TWO_TASK_TABLE.replace("seeds: {smoke: [1, 2]}", "seeds: {smoke: [1]}")
-                     .replace("[finetune, tdgr]", "[finetune]").replace("{strategy: tdgr}", "{strategy: finetune}"))
+    table = _one_run_table(tmp_path)
     root = tmp_path / "runs"
     harness = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root", str(root),
                        "--out", str(tmp_path / "report"), cache=lifelong_cache)
