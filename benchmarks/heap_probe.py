@@ -3,12 +3,14 @@
 Runs ``memory.run.run`` on a task's ``small`` config (rollout checks off) in a temporary run folder and prints this
 process' anonymous resident memory (``RssAnon``) after every ``--every``-th training step, with the batch's
 length, until ``--steps`` steps. Run it once as is (freed memory kept, released at every epoch's start) and once with
-``LONGHORIZON_MALLOC=default`` to compare. Memory only: it times nothing.
+``LONGHORIZON_MALLOC=default`` to compare; ``--release-every N`` also gives the kept heap's free pages back after
+every N-th step (``configs.kernel.release_freed_memory``), read before the release. Memory only: it times nothing.
 
 Usage::
 
     python benchmarks/heap_probe.py --task mystery-path --steps 90 --every 10
     LONGHORIZON_MALLOC=default python benchmarks/heap_probe.py --steps 30 --every 5
+    python benchmarks/heap_probe.py --steps 90 --every 10 --release-every 5
 """
 
 from __future__ import annotations
@@ -36,11 +38,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="attention-tuner", choices=("attention-tuner", "vanilla"))
     p.add_argument("--steps", type=int, default=90, help="training steps to watch")
     p.add_argument("--every", type=int, default=10, help="print every this many steps")
+    p.add_argument("--release-every", type=int, default=0,
+                   help="also release the kept heap's free pages after every this many steps (0: as runs do)")
     args = p.parse_args(argv)
 
     import lightning.pytorch as pl
 
     import memory.run
+    from configs.kernel import release_freed_memory
     from configs.run import RunFolder
     from memory.config import build_config
 
@@ -52,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"  anonymous memory {anonymous_mb()} MB", flush=True)
             if step >= args.steps:
                 raise _Stop
+            if args.release_every and step % args.release_every == 0:
+                release_freed_memory()
 
     make_trainer = memory.run.make_trainer
 
