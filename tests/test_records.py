@@ -89,3 +89,32 @@ def test_every_number_in_the_readme_results_tables_is_in_the_report_its_section_
                 assert value in reports, f"{title}: {value} in the row {row!r} is in none of {links}"
                 checked += 1
     assert checked > 30
+
+
+def _slug(heading: str) -> str:
+    """A Markdown heading's anchor as GitHub makes it: lower case, punctuation dropped, spaces to hyphens."""
+    import re
+
+    return re.sub(r"[^\w\- ]", "", heading.strip().lower()).replace(" ", "-")
+
+
+def test_every_relative_link_of_the_readme_and_docs_reaches_its_file_and_heading():
+    import re
+
+    pages = [PROJECT_ROOT / "README.md", *sorted((PROJECT_ROOT / "docs").rglob("*.md"))]
+    link = re.compile(r"\]\(([^)\s]+)\)")
+    checked = 0
+    for page in pages:
+        text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # code blocks hold no links
+        for target in link.findall(text):
+            if re.match(r"[a-z]+:", target):  # https:, mailto:
+                continue
+            path, _, anchor = target.partition("#")
+            file = (page.parent / path).resolve() if path else page
+            where = f"{page.relative_to(PROJECT_ROOT)}: ({target})"
+            assert file.exists(), f"{where} names no file"
+            if anchor and file.suffix == ".md":
+                headings = re.findall(r"^#+ (.+)$", re.sub(r"```.*?```", "", file.read_text(), flags=re.S), re.M)
+                assert anchor in {_slug(h) for h in headings}, f"{where}: no heading has the anchor #{anchor}"
+            checked += 1
+    assert checked > 50
