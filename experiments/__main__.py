@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import shlex
 import sys
@@ -261,8 +262,17 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+def _read_metrics(path: Path) -> dict | None:
+    """A ``metrics.json`` as a dict; None where there is none (or it cannot be read as one)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
 def cmd_record(args: argparse.Namespace) -> int:
-    from experiments.records import copy_record
+    from experiments.records import changed_results, copy_record
     from experiments.state import record_dir
 
     table, specs = _specs(args)
@@ -275,8 +285,15 @@ def cmd_record(args: argparse.Namespace) -> int:
     for spec in specs:
         src = run_dir(args.run_root, spec)
         if (src / "metrics.json").is_file():
-            dst = copy_record(src, record_dir(records, spec))
-            print(f"[experiments] recorded {spec.run_id} -> {dst}")
+            dst = record_dir(records, spec)
+            before = _read_metrics(dst / "metrics.json")
+            copy_record(src, dst)
+            change = ""
+            if before is not None:  # say what a replaced record's numbers were, so no change goes unseen
+                changed = changed_results(before, _read_metrics(dst / "metrics.json") or {})
+                shown = ", ".join(changed[:4]) + (f", {len(changed) - 4} more" if len(changed) > 4 else "")
+                change = f" (replaces a record: {shown or 'the same results'})"
+            print(f"[experiments] recorded {spec.run_id} -> {dst}{change}")
             n += 1
     print(f"[experiments] {n} runs recorded under {records}")
     return 0

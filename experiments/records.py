@@ -48,6 +48,30 @@ def scrub_text(text: str, folder: Path, extra: dict[str, str] | None = None) -> 
     return text
 
 
+def _results(metrics: dict, prefix: str = "") -> dict[str, float]:
+    """The numeric results of a ``metrics.json`` (nested keys joined by dots), its clock and counters left out."""
+    out: dict[str, float] = {}
+    for key, value in metrics.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_results(value, name + "."))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and not any(
+                word in key for word in ("seconds", "step", "epoch", "trials", "time")):
+            out[name] = float(value)
+    return out
+
+
+def changed_results(old: dict, new: dict) -> list[str]:
+    """What a new record changes in an older one's results, as ``key old -> new`` (``none`` where one side has no
+    such result); empty when the two give the same numbers."""
+    a, b = _results(old), _results(new)
+
+    def shown(x: float | None) -> str:
+        return "none" if x is None else f"{x:.4g}"
+
+    return [f"{k} {shown(a.get(k))} -> {shown(b.get(k))}" for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
+
+
 def copy_record(src: str | Path, dst: str | Path, *, extra: dict[str, str] | None = None) -> Path:
     """Copy the finished run ``src`` to the record folder ``dst`` (replacing it).
 

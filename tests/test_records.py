@@ -118,3 +118,32 @@ def test_every_relative_link_of_the_readme_and_docs_reaches_its_file_and_heading
                 assert anchor in {_slug(h) for h in headings}, f"{where}: no heading has the anchor #{anchor}"
             checked += 1
     assert checked > 50
+
+
+def test_record_says_what_a_replaced_record_changes(tmp_path, capsys):
+    from experiments.__main__ import main
+    from experiments.records import changed_results
+    from experiments.state import record_dir, run_dir
+    from experiments.table import load_table, parse_only
+
+    assert changed_results({"success_rate": 0.25, "selected": {"step": 30}, "total_seconds": 9.0},
+                           {"success_rate": 0.5, "selected": {"step": 60}, "total_seconds": 7.0}) == \
+        ["success_rate 0.25 -> 0.5"]  # results only: the clock and the step counters are not results
+    assert changed_results({"eval": {"success_rate": 0.5}}, {"success_rate": 0.5}) == \
+        ["eval.success_rate 0.5 -> none", "success_rate none -> 0.5"]
+    records, root = tmp_path / "records", tmp_path / "runs"
+    records.mkdir()
+    args = ["record", "ltmb", "--preset", "small", "--seeds", "1", "--only", "task=hallway", "--only",
+            "method=vanilla", "--run-root", str(root), "--records", str(records)]
+    (spec,) = load_table("ltmb").runs("small", seeds=[1], only=parse_only(["task=hallway", "method=vanilla"]))
+    run = run_dir(root, spec)
+    run.mkdir(parents=True)
+    (run / "metrics.json").write_text(json.dumps({"success_rate": 0.039}))
+    assert main(args) == 0
+    assert "(replaces" not in capsys.readouterr().out  # a first record replaces nothing
+    assert main(args) == 0
+    assert "(replaces a record: the same results)" in capsys.readouterr().out
+    (run / "metrics.json").write_text(json.dumps({"success_rate": 0.87}))
+    assert main(args) == 0
+    assert "(replaces a record: success_rate 0.039 -> 0.87)" in capsys.readouterr().out
+    assert json.loads((record_dir(records, spec) / "metrics.json").read_text()) == {"success_rate": 0.87}
