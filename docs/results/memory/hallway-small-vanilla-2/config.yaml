@@ -62,9 +62,9 @@ eval:
   cache_score: max
 trainer:
   accelerator: cpu
-  precision: 32-true
+  precision: bf16-mixed
   threads: 1
   progress_bar: null
   loggers: null
 plots: true
-# sha256 of the lines above: 0aa6921eda230ed5569373467e08721fb214a3dce608670259c1f92c157cc3b3
+# sha256 of the lines above: ce7264e9060d3ec8a0a4484a16ae183f86801f651925dfd2218c84579e746a43
