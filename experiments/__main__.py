@@ -292,7 +292,7 @@ def cmd_record(args: argparse.Namespace) -> int:
             if before is not None:  # say what a replaced record's numbers were, so no change goes unseen
                 changed = changed_results(before, _read_metrics(dst / "metrics.json") or {})
                 shown = ", ".join(changed[:4]) + (f", {len(changed) - 4} more" if len(changed) > 4 else "")
-                change = f" (replaces a record: {shown or 'the same results'})"
+                change = f" (replaces a record; its metrics.json: {shown or 'the same results'})"
             print(f"[experiments] recorded {spec.run_id} -> {dst}{change}")
             n += 1
     print(f"[experiments] {n} runs recorded under {records}")

@@ -142,8 +142,8 @@ def test_record_says_what_a_replaced_record_changes(tmp_path, capsys):
     assert main(args) == 0
     assert "(replaces" not in capsys.readouterr().out  # a first record replaces nothing
     assert main(args) == 0
-    assert "(replaces a record: the same results)" in capsys.readouterr().out
+    assert "(replaces a record; its metrics.json: the same results)" in capsys.readouterr().out
     (run / "metrics.json").write_text(json.dumps({"success_rate": 0.87}))
     assert main(args) == 0
-    assert "(replaces a record: success_rate 0.039 -> 0.87)" in capsys.readouterr().out
+    assert "(replaces a record; its metrics.json: success_rate 0.039 -> 0.87)" in capsys.readouterr().out
     assert json.loads((record_dir(records, spec) / "metrics.json").read_text()) == {"success_rate": 0.87}
