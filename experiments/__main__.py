@@ -13,7 +13,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shlex
 import sys
@@ -262,18 +261,9 @@ def cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
-def _read_metrics(path: Path) -> dict | None:
-    """A ``metrics.json`` as a dict; None where there is none (or it cannot be read as one)."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
 def cmd_record(args: argparse.Namespace) -> int:
     from experiments.records import changed_results, copy_record
-    from experiments.state import record_dir
+    from experiments.state import read_metrics, record_dir
 
     table, specs = _specs(args)
     records = _records(args)
@@ -286,11 +276,11 @@ def cmd_record(args: argparse.Namespace) -> int:
         src = run_dir(args.run_root, spec)
         if (src / "metrics.json").is_file():
             dst = record_dir(records, spec)
-            before = _read_metrics(dst / "metrics.json")
+            before = read_metrics(dst)
             copy_record(src, dst)
             change = ""
             if before is not None:  # say what a replaced record's numbers were, so no change goes unseen
-                changed = changed_results(before, _read_metrics(dst / "metrics.json") or {})
+                changed = changed_results(before, read_metrics(dst) or {})
                 shown = ", ".join(changed[:4]) + (f", {len(changed) - 4} more" if len(changed) > 4 else "")
                 change = f" (replaces a record; its metrics.json: {shown or 'the same results'})"
             print(f"[experiments] recorded {spec.run_id} -> {dst}{change}")

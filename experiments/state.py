@@ -192,12 +192,12 @@ def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) ->
     folder = run_dir(run_root, spec)
     trained = (folder / "metrics.json").is_file()
     if trained and after_done(folder, spec):
-        return RunState(spec, "done", folder, folder / "metrics.json", run_seconds(folder, _json(folder)))
+        return RunState(spec, "done", folder, folder / "metrics.json", run_seconds(folder, read_metrics(folder)))
     stale: RunState | None = None
     if records is not None:
         rec = record_dir(records, spec)
         if (rec / "metrics.json").is_file() and after_done(rec, spec):
-            metrics = _json(rec)
+            metrics = read_metrics(rec)
             why = outdated(spec.chapter, metrics)
             if why is None:
                 return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, metrics))
@@ -217,7 +217,8 @@ def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) ->
     return stale or RunState(spec, "not started", folder, None, None)
 
 
-def _json(folder: Path) -> dict[str, Any] | None:
+def read_metrics(folder: str | Path) -> dict[str, Any] | None:
+    """A run or record folder's ``metrics.json``; None where there is none, or it cannot be read."""
     try:
         return json.loads((Path(folder) / "metrics.json").read_text())
     except (OSError, ValueError):

@@ -103,9 +103,14 @@ def test_every_relative_link_of_the_readme_and_docs_reaches_its_file_and_heading
 
     pages = [PROJECT_ROOT / "README.md", *sorted((PROJECT_ROOT / "docs").rglob("*.md"))]
     link = re.compile(r"\]\(([^)\s]+)\)")
+
+    def prose(file):  # code blocks hold no links and no headings
+        return re.sub(r"```.*?```", "", file.read_text(), flags=re.S)
+
+    anchors: dict = {}  # each linked page's heading anchors, read once
     checked = 0
     for page in pages:
-        text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)  # code blocks hold no links
+        text = prose(page)
         for target in link.findall(text):
             if re.match(r"[a-z]+:", target):  # https:, mailto:
                 continue
@@ -114,8 +119,9 @@ def test_every_relative_link_of_the_readme_and_docs_reaches_its_file_and_heading
             where = f"{page.relative_to(PROJECT_ROOT)}: ({target})"
             assert file.exists(), f"{where} names no file"
             if anchor and file.suffix == ".md":
-                headings = re.findall(r"^#+ (.+)$", re.sub(r"```.*?```", "", file.read_text(), flags=re.S), re.M)
-                assert anchor in {_slug(h) for h in headings}, f"{where}: no heading has the anchor #{anchor}"
+                if file not in anchors:
+                    anchors[file] = {_slug(h) for h in re.findall(r"^#+ (.+)$", prose(file), re.M)}
+                assert anchor in anchors[file], f"{where}: no heading has the anchor #{anchor}"
             checked += 1
     assert checked > 50
 
