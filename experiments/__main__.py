@@ -249,10 +249,14 @@ def _other_runs(args: argparse.Namespace):
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from experiments.report import write_report
+    from experiments.report import MEASURED, write_report
 
     table, specs = _specs(args)
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
+    if not any(s.state in MEASURED for s in states):  # an empty report would replace one worth keeping
+        raise UsageError(f"report {table.name} --preset {args.preset}: none of its {len(states)} runs has results "
+                         f"under --run-root {args.run_root} or recorded under --records {_records(args) or 'none'}; "
+                         f"`python -m experiments run {table.name} --preset {args.preset}` trains them")
     out = _out(args, table)
     text, _ = write_report(table, args.preset, states, out, references=_references(args, table),
                            other_runs=_other_runs(args))

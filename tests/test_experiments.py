@@ -220,6 +220,15 @@ def test_dry_run_prints_every_command_and_skips_committed_records(capsys, tmp_pa
 
 
 # ------------------------------------------------------------------------------------------------------ report
+def test_report_of_a_table_with_nothing_done_is_refused_and_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "report"
+    assert main(["report", "cw20", "--preset", "paper", "--out", str(out), "--run-root", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "none of its" in err and "has results" in err
+    assert "cw20 --preset paper" in err and "experiments run cw20" in err
+    assert not out.exists()
+
+
 def test_report_regenerates_the_cw10_small_table_from_the_committed_records(tmp_path, capsys):
     assert main(["report", "cw10", "--preset", "small", "--out", str(tmp_path), "--only",
                  "strategy=finetune,dgr,tdgr", "--only", "generator=diffusion",
