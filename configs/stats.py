@@ -4,6 +4,7 @@ t-test between two methods (both from ``scipy.stats``)."""
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -44,4 +45,6 @@ def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
         return None
     if np.std(a) == 0 and np.std(b) == 0:
         return None if float(np.mean(a)) == float(np.mean(b)) else 0.0
-    return float(stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False).pvalue)
+    with warnings.catch_warnings():  # scipy warns of precision loss on sides whose values agree to ~1e-16
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False).pvalue)

@@ -6,6 +6,7 @@
     python -m experiments run cw10 --preset small [--seeds 1,2,3] [--only strategy=finetune,tdgr] [--dry-run]
     python -m experiments status cw10 --preset small
     python -m experiments report cw10 --preset small [--out DIR]
+    python -m experiments report all --preset small  # every table with results
     python -m experiments record cw10 --preset small
     python -m experiments plan PLAN.yaml            # several tables' runs in turn (a queue kept in a file)
 """
@@ -63,7 +64,8 @@ EXAMPLES = {
     "status": ["python -m experiments status cw10 --preset small",
                "python -m experiments status ltmb --preset small --run-root runs/exp --parallel 1"],
     "report": ["python -m experiments report cw10 --preset small     # docs/results/cw10-small/report.{md,json,png}",
-               "python -m experiments report ltmb --preset small --run-root runs/exp --out /tmp/ltmb"],
+               "python -m experiments report ltmb --preset small --run-root runs/exp --out /tmp/ltmb",
+               "python -m experiments report all --preset small      # every table with results, after a record"],
     "record": ["python -m experiments record cw10 --preset small --run-root runs/exp --only strategy=tdgr --seeds 2"],
     "plan": ["python -m experiments plan configs/experiments/plans/small-memory.yaml --parallel 1",
              "python -m experiments plan configs/experiments/plans/small-lifelong.yaml --status"],
@@ -105,8 +107,10 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                        help="committed records: a run with RECORDS/<chapter>/<run>/metrics.json counts as done "
                             "(default docs/results where it exists; 'none' to ignore them)")
 
-    def common(q: argparse.ArgumentParser) -> None:
-        q.add_argument("table", help="a table name (see `list`) or a path to a table file")
+    def common(q: argparse.ArgumentParser, *, all_tables: bool = False) -> None:
+        q.add_argument("table", help="a table name (see `list`) or a path to a table file" + (
+            "; 'all': every table with results, each into OUT/<table>-<preset> (OUT default docs/results)"
+            if all_tables else ""))
         q.add_argument("--preset", default="small", help=f"size preset: {', '.join(PRESETS)} (default small)")
         q.add_argument("--seeds", default=None, help="comma-separated seeds (default: the table's for the preset)")
         q.add_argument("--only", action="append", default=[], metavar="KEY=VALUE[,VALUE]",
@@ -146,7 +150,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                        ("record", "copy the table's finished runs (no checkpoints) into RECORDS/<chapter>/")):
         q = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".", epilog=_examples(name),
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-        common(q)
+        common(q, all_tables=name == "report")
         if name == "report":
             q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
         if name == "status":
@@ -176,7 +180,10 @@ def _records(args: argparse.Namespace) -> Path | None:
 
 def _out(args: argparse.Namespace, table: Table) -> Path:
     """The report folder, made now, so that a folder that cannot be written fails before any run, not after."""
-    out = Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}"
+    return _make_folder(Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}")
+
+
+def _make_folder(out: Path) -> Path:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
@@ -248,13 +255,39 @@ def _other_runs(args: argparse.Namespace):
     return runs
 
 
-def cmd_report(args: argparse.Namespace) -> int:
-    from experiments.report import MEASURED, write_report
+def measured_states(table: Table, args: argparse.Namespace) -> list | None:
+    """Where the table's selected runs at ``args.preset`` stand (run root, then records); None when none of them has
+    results, as a report of nothing would replace one worth keeping."""
+    from experiments.report import MEASURED
 
-    table, specs = _specs(args)
+    specs = table.runs(args.preset, seeds=_seeds(args.seeds), only=parse_only(args.only))
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
-    if not any(s.state in MEASURED for s in states):  # an empty report would replace one worth keeping
-        raise UsageError(f"report {table.name} --preset {args.preset}: none of its {len(states)} runs has results "
+    return states if any(s.state in MEASURED for s in states) else None
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from experiments.report import write_report
+
+    if args.table == "all":  # every table with results at this preset, each into its own folder
+        if args.seeds or args.only:
+            raise UsageError("report all: takes no --seeds or --only (each table's report covers its own runs)")
+        root = Path(args.out) if args.out else Path("docs/results")
+        written = []
+        for name in table_names():
+            table = load_table(name)
+            states = measured_states(table, args)
+            if states is None:
+                print(f"[experiments] {name}: no run has results at {args.preset}, no report", file=sys.stderr)
+                continue
+            write_report(table, args.preset, states, _make_folder(root / f"{name}-{args.preset}"),
+                         references=_references(args, table), other_runs=_other_runs(args))
+            written.append(name)
+        print(f"[experiments] wrote {len(written)} reports under {root}: {', '.join(written) or 'none'}")
+        return 0
+    table = load_table(args.table)
+    states = measured_states(table, args)
+    if states is None:
+        raise UsageError(f"report {table.name} --preset {args.preset}: none of its selected runs has results "
                          f"under --run-root {args.run_root} or recorded under --records {_records(args) or 'none'}; "
                          f"`python -m experiments run {table.name} --preset {args.preset}` trains them")
     out = _out(args, table)

@@ -461,9 +461,9 @@ def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *,
     return evaluate(table.claims, table.name, cells)
 
 
-def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
-                 references: Path | None = None, other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any]]:
-    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON.
+def build_report(table: Table, preset: str, states: Sequence[RunState], *, references: Path | None = None,
+                 other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any], list[dict[str, Any]]]:
+    """The report's markdown, its JSON (as written) and its rows (for the figure); nothing written.
 
     ``other_runs(table)``: another table's runs at this preset and its references, for claims on its cells."""
     rows = build_rows(table, states, references=references,
@@ -477,10 +477,18 @@ def write_report(table: Table, preset: str, states: Sequence[RunState], out: str
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
             "reference": table.reference, "metrics": table.metrics, "claims": claims,
             "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}
+    return text, _finite(json.loads(json.dumps(data, default=_jsonable))), rows
+
+
+def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
+                 references: Path | None = None, other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any]]:
+    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out`` (:func:`build_report`); return the
+    markdown and the JSON."""
+    text, data, rows = build_report(table, preset, states, references=references, other_runs=other_runs)
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "report.md").write_text(text)
-    write_json_atomic(folder / "report.json", _finite(json.loads(json.dumps(data, default=_jsonable))))
+    write_json_atomic(folder / "report.json", data)
     plot(table, preset, rows, folder / "report.png")
     return text, data
 

@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 
 from experiments.records import PROJECT_ROOT, copy_record
+from experiments.table import PRESETS
+
+RESULTS = PROJECT_ROOT / "docs" / "results"
 
 
 def test_a_record_writes_every_machine_path_relative_and_leaves_checkpoints_out(tmp_path, monkeypatch):
@@ -153,3 +156,22 @@ def test_record_says_what_a_replaced_record_changes(tmp_path, capsys):
     assert main(args) == 0
     assert "(replaces a record; its metrics.json: success_rate 0.039 -> 0.87)" in capsys.readouterr().out
     assert json.loads((record_dir(records, spec) / "metrics.json").read_text()) == {"success_rate": 0.87}
+
+
+def test_every_committed_report_is_what_report_all_regenerates_from_the_committed_records(tmp_path, capsys):
+    """A record recorded (or replaced) without its tables' reports regenerated, another table's claims included,
+    fails here; so does a committed report of a table that has no results."""
+    from experiments.__main__ import main
+
+    for preset in PRESETS:
+        committed = {p.parent.name for p in RESULTS.glob(f"*-{preset}/report.md")}
+        out = tmp_path / preset
+        assert main(["report", "all", "--preset", preset, "--run-root", str(tmp_path / "none"),
+                     "--records", str(RESULTS), "--out", str(out)]) == 0
+        written = {p.parent.name for p in out.glob("*/report.md")}
+        assert written == committed, f"at {preset}: regenerated {sorted(written)}, committed {sorted(committed)}"
+        for name in sorted(committed):
+            for file in ("report.md", "report.json"):
+                assert (out / name / file).read_text() == (RESULTS / name / file).read_text(), (
+                    f"{RESULTS / name / file} is not what `python -m experiments report all --preset {preset}` "
+                    f"writes from the records")
