@@ -265,6 +265,14 @@ def measured_states(table: Table, args: argparse.Namespace) -> list | None:
     return states if any(s.state in MEASURED for s in states) else None
 
 
+def _looked_in(args: argparse.Namespace) -> str:
+    records = _records(args)
+    where = f"under --run-root {args.run_root} or recorded under --records {records or 'none'}"
+    if records is None and args.records is None:  # the default, docs/results, is relative to the project's root
+        where += " (no docs/results here: run it from the project's root, or give --records DIR)"
+    return where
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from experiments.report import write_report
 
@@ -282,14 +290,16 @@ def cmd_report(args: argparse.Namespace) -> int:
             write_report(table, args.preset, states, _make_folder(root / f"{name}-{args.preset}"),
                          references=_references(args, table), other_runs=_other_runs(args))
             written.append(name)
-        print(f"[experiments] wrote {len(written)} reports under {root}: {', '.join(written) or 'none'}")
+        if not written:
+            raise UsageError(f"report all --preset {args.preset}: no table has results {_looked_in(args)}")
+        print(f"[experiments] wrote {len(written)} reports under {root}: {', '.join(written)}")
         return 0
     table = load_table(args.table)
     states = measured_states(table, args)
     if states is None:
         raise UsageError(f"report {table.name} --preset {args.preset}: none of its selected runs has results "
-                         f"under --run-root {args.run_root} or recorded under --records {_records(args) or 'none'}; "
-                         f"`python -m experiments run {table.name} --preset {args.preset}` trains them")
+                         f"{_looked_in(args)}; `python -m experiments run {table.name} --preset {args.preset}` "
+                         "trains them")
     out = _out(args, table)
     text, _ = write_report(table, args.preset, states, out, references=_references(args, table),
                            other_runs=_other_runs(args))

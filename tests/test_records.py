@@ -167,7 +167,7 @@ def test_every_committed_report_is_what_report_all_regenerates_from_the_committe
         committed = {p.parent.name for p in RESULTS.glob(f"*-{preset}/report.md")}
         out = tmp_path / preset
         assert main(["report", "all", "--preset", preset, "--run-root", str(tmp_path / "none"),
-                     "--records", str(RESULTS), "--out", str(out)]) == 0
+                     "--records", str(RESULTS), "--out", str(out)]) == (0 if committed else 2)
         written = {p.parent.name for p in out.glob("*/report.md")}
         assert written == committed, f"at {preset}: regenerated {sorted(written)}, committed {sorted(committed)}"
         for name in sorted(committed):
