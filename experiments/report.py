@@ -186,6 +186,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
     values_by_group: dict[tuple, dict[str, dict[str, float]]] = {}
     curves_by_group: dict[tuple, list[tuple[list[float], list[float]]]] = {}
     notes: dict[tuple, list[str]] = {}
+    unselected: dict[tuple, int] = {}  # memory runs whose preset selects no weights (the final ones are the result)
     for key, members in groups.items():
         vals: dict[str, dict[str, float]] = {m: {} for m in wanted}
         curves = []
@@ -198,6 +199,8 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                 metrics = _lifelong_metrics(st, references) if table.chapter == "lifelong" else st.metrics()
             if metrics is None:
                 continue
+            if table.chapter == "memory" and (metrics.get("selected") or {}).get("by", "last") == "last":
+                unselected[key] = unselected.get(key, 0) + 1
             note = metrics.get("forward_transfer_reference")
             if "forward_transfer" in table.metrics and isinstance(note, str) and not isinstance(
                     metrics.get("forward_transfer"), (int, float)) and "forgetting" in metrics:
@@ -243,6 +246,9 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
             thesis = table.thesis_value(spec.axes, m)
             stat["thesis"] = None if thesis is None else {"mean": thesis[0] / 100,
                                                           "ci90": None if math.isnan(thesis[1]) else thesis[1] / 100}
+            if m == "success_selected" and not values:
+                measured = sum(1 for st in members if st.state in MEASURED)
+                stat["no_selection"] = bool(measured) and unselected.get(key, 0) == measured
             row["metrics"][m] = stat
         row["curves"] = _median_iqr(curves_by_group[key])
         row["notes"] = notes.get(key, [])
@@ -289,6 +295,8 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
     stat = row["metrics"][metric]
     if stat["n"]:
         return _pct(stat["mean"], stat["ci90"])
+    if stat.get("no_selection"):
+        return "(no selection)"
     states = {r["state"] for r in row["runs"].values()}
     if "failed" in states:
         return "failed"

@@ -515,6 +515,22 @@ def test_a_record_without_the_final_weights_is_run_again_reported_meanwhile_and_
     (run / "metrics.json").write_text(json.dumps({"success_rate": 0.3, "selected": {"by": "last"}}))
     assert state_of(spec, root, records).folder == run
 
+def test_a_memory_preset_that_selects_no_weights_says_so_in_the_selected_column(capsys, tmp_path):
+    records = tmp_path / "records"
+    for method, by in (("vanilla", "last"), ("attention-tuner", "val-loss")):
+        spec = load_table("memory-gym").runs("small", seeds=[1], only=parse_only(["task=mystery-path",
+                                                                                  f"method={method}"]))[0]
+        (records / "memory" / spec.run_id).mkdir(parents=True)
+        (records / "memory" / spec.run_id / "metrics.json").write_text(json.dumps(
+            {"success_rate": 0.5, "selected": {"by": by}, "final": {"success_rate": 0.25}}))
+    assert main(["report", "memory-gym", "--seeds", "1", "--only", "task=mystery-path", "--run-root",
+                 str(tmp_path / "runs"), "--records", str(records), "--out", str(tmp_path / "report")]) == 0
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "| Vanilla Transformer (ref) | mystery-path | 50.0 |" in report and "| (no selection) |" in report
+    assert "| AttentionTuner | mystery-path | 25.0 |" in report  # selected by held-out loss: both columns measured
+    assert _rows(tmp_path / "report")["AttentionTuner"]["success_selected"] == {"1": 0.5}
+
+
 def test_cache_metrics_tell_the_attention_policys_windows_apart():
     from experiments.report import metric_label, metric_value
 
