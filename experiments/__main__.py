@@ -160,8 +160,9 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def _specs(args: argparse.Namespace) -> tuple[Table, list]:
-    table = load_table(args.table)
+def _specs(args: argparse.Namespace, table: Table | None = None) -> tuple[Table, list]:
+    """The table (``args.table`` unless given) and its runs selected by --preset, --seeds and --only."""
+    table = table or load_table(args.table)
     return table, table.runs(args.preset, seeds=_seeds(args.seeds), only=parse_only(args.only))
 
 
@@ -260,7 +261,7 @@ def measured_states(table: Table, args: argparse.Namespace) -> list | None:
     results, as a report of nothing would replace one worth keeping."""
     from experiments.report import MEASURED
 
-    specs = table.runs(args.preset, seeds=_seeds(args.seeds), only=parse_only(args.only))
+    _, specs = _specs(args, table)
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
     return states if any(s.state in MEASURED for s in states) else None
 

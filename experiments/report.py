@@ -109,6 +109,11 @@ def learned_value(metrics: Mapping[str, Any], name: str) -> float | None:
     return float(np.mean([matrix[b + 1][tasks[b]] for b in span]))
 
 
+def selects_weights(metrics: Mapping[str, Any]) -> bool:
+    """Whether a memory run's preset selected weights (by held-out loss) rather than keeping its final ones."""
+    return (metrics.get("selected") or {}).get("by", "last") != "last"
+
+
 def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float | None:
     if chapter == "lifelong" and name.startswith("learned:"):
         return learned_value(metrics, name)
@@ -119,7 +124,7 @@ def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float |
             v = metrics.get("success_rate")
         elif name in ("success_final", "success_selected"):
             # final: the thesis' protocol, evaluated beside the selected weights where a preset selects by held-out loss
-            selected = (metrics.get("selected") or {}).get("by", "last") != "last"
+            selected = selects_weights(metrics)
             if name == "success_selected":
                 v = metrics.get("success_rate") if selected else None
             else:
@@ -199,7 +204,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                 metrics = _lifelong_metrics(st, references) if table.chapter == "lifelong" else st.metrics()
             if metrics is None:
                 continue
-            if table.chapter == "memory" and (metrics.get("selected") or {}).get("by", "last") == "last":
+            if table.chapter == "memory" and not selects_weights(metrics):
                 unselected[key] = unselected.get(key, 0) + 1
             note = metrics.get("forward_transfer_reference")
             if "forward_transfer" in table.metrics and isinstance(note, str) and not isinstance(
@@ -469,9 +474,9 @@ def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *,
     return evaluate(table.claims, table.name, cells)
 
 
-def build_report(table: Table, preset: str, states: Sequence[RunState], *, references: Path | None = None,
-                 other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any], list[dict[str, Any]]]:
-    """The report's markdown, its JSON (as written) and its rows (for the figure); nothing written.
+def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
+                 references: Path | None = None, other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any]]:
+    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out``; return the markdown and the JSON.
 
     ``other_runs(table)``: another table's runs at this preset and its references, for claims on its cells."""
     rows = build_rows(table, states, references=references,
@@ -485,14 +490,7 @@ def build_report(table: Table, preset: str, states: Sequence[RunState], *, refer
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
             "reference": table.reference, "metrics": table.metrics, "claims": claims,
             "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}
-    return text, _finite(json.loads(json.dumps(data, default=_jsonable))), rows
-
-
-def write_report(table: Table, preset: str, states: Sequence[RunState], out: str | Path, *,
-                 references: Path | None = None, other_runs: OtherRuns | None = None) -> tuple[str, dict[str, Any]]:
-    """Write ``report.md``, ``report.json`` and ``report.png`` into ``out`` (:func:`build_report`); return the
-    markdown and the JSON."""
-    text, data, rows = build_report(table, preset, states, references=references, other_runs=other_runs)
+    data = _finite(json.loads(json.dumps(data, default=_jsonable)))
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "report.md").write_text(text)

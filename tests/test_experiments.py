@@ -515,6 +515,7 @@ def test_a_record_without_the_final_weights_is_run_again_reported_meanwhile_and_
     (run / "metrics.json").write_text(json.dumps({"success_rate": 0.3, "selected": {"by": "last"}}))
     assert state_of(spec, root, records).folder == run
 
+
 def test_a_memory_preset_that_selects_no_weights_says_so_in_the_selected_column(capsys, tmp_path):
     records = tmp_path / "records"
     for method, by in (("vanilla", "last"), ("attention-tuner", "val-loss")):
