@@ -13,7 +13,15 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 """
 
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
-from configs.errors import ConfigError, UsageError, check_choice, check_resume_overrides, check_seeds
+from configs.errors import (
+    ConfigError,
+    UsageError,
+    check_choice,
+    check_owned_overrides,
+    check_resume_overrides,
+    check_seeds,
+    comma_items,
+)
 from configs.integrity import DamagedFileError
 from configs.resume import resume_point
 from configs.run import RunFolder, make_dir, make_loggers, quiet_library_notices, write_json_atomic
@@ -25,8 +33,10 @@ __all__ = [
     "RunFolder",
     "UsageError",
     "check_choice",
+    "check_owned_overrides",
     "check_resume_overrides",
     "check_seeds",
+    "comma_items",
     "compose",
     "deep_merge",
     "from_dict",

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 
 class UsageError(ValueError):
@@ -36,6 +36,22 @@ def check_choice(value: str, accepted: Iterable[str], *, what: str) -> str:
     if value not in accepted:
         raise UsageError(f"unknown {what} {value!r}; accepted: {', '.join(accepted)}")
     return value
+
+
+def comma_items(text: str, *, flag: str, example: str) -> list[str]:
+    """The items of a comma list given to ``flag``, stripped; refused when one is empty (``1,,2``, ``tdgr,``).
+
+    Raises:
+        UsageError: naming the flag, its value and an example of what it takes.
+
+    Examples:
+        >>> comma_items("hammer, push-wall", flag="--tasks", example="hammer,push-wall")
+        ['hammer', 'push-wall']
+    """
+    items = [item.strip() for item in str(text).split(",")]
+    if not all(items):
+        raise UsageError(f"{flag} {text!r} has an empty item; give a comma list such as {example}")
+    return items
 
 
 def int_at_least(low: int):
@@ -83,3 +99,24 @@ def check_resume_overrides(overrides: Sequence[str], accepted: Iterable[str]) ->
         if key not in accepted:
             raise UsageError(f"--resume continues the run with its saved config; --set {key} would change what it "
                              f"computes (a resumed run accepts only {', '.join(accepted)})")
+
+
+def check_owned_overrides(overrides: Sequence[str], owned: Mapping[str, str]) -> None:
+    """Refuse ``--set key=value`` items that reach a key another flag owns (the key itself, a key under it or a
+    section holding it).
+
+    Args:
+        overrides: the ``--set`` items.
+        owned: dotted key -> what to do instead (``"the run's task is --task"``).
+
+    Raises:
+        UsageError: naming the item's key and what to do instead.
+
+    Examples:
+        >>> check_owned_overrides(["train.lr=1e-3"], {"task": "the run's task is --task"})
+    """
+    for item in overrides:
+        key = item.split("=", 1)[0].strip()
+        for owner, instead in owned.items():
+            if key == owner or key.startswith(owner + ".") or owner.startswith(key + "."):
+                raise UsageError(f"--set {key}: {instead}")

@@ -21,11 +21,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from configs import UsageError
+from configs import UsageError, comma_items
 from configs.errors import SEED_MAX
 from configs.kernel import run_command
 from experiments.state import STATES, progress_of, run_dir, state_of
-from experiments.table import PRESETS, Table, load_table, parse_only, table_names
+from experiments.table import PRESETS, Table, check_commands, load_table, parse_only, table_names
 
 EPILOG = """\
 examples:
@@ -80,7 +80,9 @@ def _seeds(text: str | None) -> list[int] | None:
     if text is None:
         return None
     try:
-        seeds = [int(s) for s in text.split(",") if s.strip()]
+        seeds = [int(s) for s in comma_items(text, flag="--seeds", example="1,2,3")]
+    except UsageError:
+        raise
     except ValueError:
         raise UsageError(f"--seeds {text!r}: expected comma-separated integers, e.g. 1,2,3") from None
     if not seeds or len(set(seeds)) != len(seeds):
@@ -343,6 +345,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     table, specs = _specs(args)
     records = _records(args)
+    check_commands([s for s in specs if state_of(s, args.run_root, records).state not in ("done", "running")])
     if args.dry_run:
         for spec in specs:
             st = state_of(spec, args.run_root, records)
@@ -373,8 +376,9 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0 if all(s.state == "done" for s in states) else 1
 
 
-def plan_steps(path: str | Path) -> list[list[str]]:
-    """The ``run`` arguments of every step of a plan file, each checked (table, preset, seeds, axes).
+def plan_steps(path: str | Path, *, check: bool = True) -> list[list[str]]:
+    """The ``run`` arguments of every step of a plan file, each checked (table, preset, seeds, axes; with ``check``
+    every run's command too, by its front door: :func:`experiments.table.check_commands`).
 
     Raises:
         UsageError: an unreadable plan or a bad step, named by its number.
@@ -405,7 +409,9 @@ def plan_steps(path: str | Path) -> list[list[str]]:
         items = [f"{key}=" + ",".join(str(v) for v in (values if isinstance(values, list) else [values]))
                  for key, values in only.items()]
         try:
-            load_table(str(step["table"])).runs(preset, seeds=_seeds(seeds), only=parse_only(items))
+            specs = load_table(str(step["table"])).runs(preset, seeds=_seeds(seeds), only=parse_only(items))
+            if check:
+                check_commands(specs)
         except UsageError as err:
             raise UsageError(f"plan {str(path)!r}, step {i}: {err}") from None
         argv = [str(step["table"]), "--preset", preset, *(["--seeds", seeds] if seeds is not None else [])]
@@ -417,7 +423,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
     from experiments.runner import check_resources
 
     check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
-    steps = plan_steps(args.plan)
+    steps = plan_steps(args.plan, check=not args.status)
     records = str(_records(args) or "none")
     if args.status:
         seen: dict[str, Any] = {}

@@ -10,7 +10,8 @@ much longer): killing the harness loses at most the runs' own last epochs. (A ru
 the front door holds no lock: do not run the harness on a folder that is in use by hand.)
 
 Running a table again skips its finished runs, resumes the stopped ones with ``--resume`` and starts the rest. A
-run whose command fails is retried once (resumed where it left off), then marked ``failed`` with its log's tail.
+run whose command fails is retried once (resumed where it left off), then marked ``failed`` with its log's tail;
+one that exits 2 (a usage error or a damaged run folder, which a retry cannot mend) is marked ``failed`` at once.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ from experiments.state import (
 from experiments.table import RunSpec
 
 ATTEMPTS = 2  # the first try and one retry
+USAGE_EXIT = 2  # the front doors' exit code for a usage error or a damaged run folder: a retry cannot succeed
 HEARTBEAT_SECONDS = 30.0
 WATCH_SECONDS = 0.5  # how often a task looks whether its harness is still alive
 
@@ -439,14 +441,15 @@ def run_all(specs: Sequence[RunSpec], *, run_root: str | Path, records: str | Pa
                 if result["rc"] == 0:
                     states[run_id] = state_of(spec, run_root, records)
                     report(f"[experiments] {run_id}: done in {format_seconds(result['seconds'])}")
-                elif attempts[run_id] < ATTEMPTS:
+                elif attempts[run_id] < ATTEMPTS and result["rc"] != USAGE_EXIT:
                     why = result.get("error") or f"exited with {result['rc']}"
                     report(f"[experiments] {run_id}: {why}; retrying (resumes where it stopped)")
                     queue.insert(0, spec)
                 else:
                     states[run_id] = state_of(spec, run_root, records)
                     tail = states[run_id].error or ""
-                    why = result.get("error") or f"exit {result['rc']}"
+                    why = result.get("error") or f"exit {result['rc']}" + (
+                        ", a usage error or a damaged run folder: not retried" if result["rc"] == USAGE_EXIT else "")
                     report(f"[experiments] {run_id}: failed ({why}); log tail:\n"
                            + "\n".join("    " + ln for ln in tail.splitlines()[-10:]))
             while queue and len(pending) < slots:

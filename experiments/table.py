@@ -445,6 +445,8 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     metrics = list(data.get("metrics") or [])
     if not metrics:
         raise UsageError(f"{path}: metrics: name at least one metric column")
+    for name in metrics:
+        check_metric(chapter, str(name), where=f"{path}: metrics")
     seeds = {str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {"small": [1, 2, 3]}).items()}
     after: tuple[str, ...] = ()
     if data.get("after") is not None:
@@ -463,6 +465,59 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
                  beyond_thesis=_flag(data.get("beyond_thesis", False), key="beyond_thesis", path=path))
 
 
+# The metric columns a table may name: the run's own metrics.json numbers, and the derived ones (experiments.report).
+METRICS = {"lifelong": ("average_success", "forward_transfer", "forgetting"),
+           "memory": ("success", "success_final", "success_selected")}
+DERIVED_METRICS = {"lifelong": "learned:K/P (the K-th of P passes)",
+                   "memory": "cache:full, cache:K/POLICY[/wN] (memory.evaluate's rows)"}
+
+
+def check_metric(chapter: str, name: str, *, where: str) -> None:
+    """Refuse a metric name no run of ``chapter`` has, naming it and the accepted ones.
+
+    Raises:
+        UsageError: ``where`` names the table file.
+    """
+    ok = name in METRICS[chapter]
+    if chapter == "lifelong" and name.startswith("learned:"):
+        part, _, parts = name.removeprefix("learned:").partition("/")
+        ok = part.isdigit() and parts.isdigit() and 1 <= int(part) <= int(parts)
+    if chapter == "memory" and name.startswith("cache:"):
+        from memory.cache import POLICIES
+
+        tokens, _, rest = name.removeprefix("cache:").partition("/")
+        policy, _, window = rest.partition("/")
+        ok = name == "cache:full" or (tokens.isdigit() and int(tokens) >= 2 and policy in POLICIES
+                                      and (not window or (window[:1] == "w" and window[1:].isdigit())))
+    if not ok:
+        raise UsageError(f"{where}: unknown metric {name!r} (accepted: {', '.join(METRICS[chapter])}, "
+                         f"{DERIVED_METRICS[chapter]})")
+
+
+def check_commands(specs: Sequence[RunSpec]) -> None:
+    """Each distinct new-run command of ``specs`` (seeds aside) checked in this process by its front door's own
+    ``check_arguments``, as the front door would check it: a table whose axis sets a key no config has, or a value
+    of the wrong type, is refused before any run starts, naming the run.
+
+    Raises:
+        UsageError: the run and what its front door refuses.
+    """
+    import importlib
+
+    seen: set[tuple[str, ...]] = set()
+    for spec in specs:
+        args = list(spec.arguments)
+        at = args.index("--seed") if "--seed" in args else len(args)
+        key = (spec.module, *args[:at], *args[at + 2:])
+        if key in seen:
+            continue
+        seen.add(key)
+        try:
+            importlib.import_module(spec.module).check_arguments(args)
+        except UsageError as err:
+            raise UsageError(f"run {spec.run_id} of the table: {err}") from None
+
+
 def _flag(value: Any, *, key: str, path: Path) -> bool:
     if not isinstance(value, bool):
         raise UsageError(f"{path}: {key} takes true or false, got {value!r}")
@@ -478,8 +533,9 @@ def parse_only(items: Sequence[str]) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
     for item in items:
         key, sep, values = item.partition("=")
-        vals = [v.strip() for v in values.split(",") if v.strip()]
-        if not sep or not key.strip() or not vals:
-            raise UsageError(f"--only {item!r}: expected KEY=VALUE[,VALUE...], e.g. --only strategy=finetune,tdgr")
+        vals = [v.strip() for v in values.split(",")]
+        if not sep or not key.strip() or not all(vals):
+            raise UsageError(f"--only {item!r}: expected KEY=VALUE[,VALUE...] with no empty value, e.g. --only "
+                             "strategy=finetune,tdgr")
         out.setdefault(key.strip(), []).extend(vals)
     return out

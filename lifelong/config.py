@@ -181,6 +181,12 @@ def load_config(
             merged = deep_merge(merged, over)
     merged["preset"] = preset
     merged["strategies"] = list(strategies)
+    for item in overrides:  # options of a strategy the run does not have would be saved, and never read
+        key = item.split("=", 1)[0].strip()
+        parts = key.split(".")
+        if parts[0] == "strategy_options" and (len(parts) < 2 or parts[1] not in strategies):
+            raise ConfigError(f"config key {key!r}: {parts[1] if len(parts) > 1 else 'it'} is not a strategy of "
+                              f"this run; its strategies: {', '.join(strategies)}")
     cfg = compose(LifelongConfig, [merged], overrides=list(overrides))
     cfg.validate()
     cfg.trainer.precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)

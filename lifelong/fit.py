@@ -12,7 +12,7 @@ import os
 from collections.abc import Sequence
 from pathlib import Path
 
-from configs import DamagedFileError, RunFolder, UsageError, from_dict, to_dict
+from configs import DamagedFileError, RunFolder, UsageError, comma_items, from_dict, to_dict
 from configs.kernel import run_command
 from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.registry import strategy_registry
@@ -94,24 +94,25 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def _seeds(text: str | None) -> list[int | None]:
-    return _distinct_list(text, int, "--seed", "an integer or comma-separated integers")
+    return _distinct_list(text, int, "--seed", "an integer or comma-separated integers", example="1,2,3")
 
 
 def _ratios(text: str | None) -> list[float | None]:
-    return _distinct_list(text, float, "--replay-ratio", "a number in [0, 1) or comma-separated numbers")
+    return _distinct_list(text, float, "--replay-ratio", "a number in [0, 1) or comma-separated numbers",
+                          example="0.5,0.7,0.9")
 
 
-def _distinct_list(text: str | None, parse, flag: str, accepted: str) -> list:
+def _distinct_list(text: str | None, parse, flag: str, accepted: str, *, example: str) -> list:
     """``flag``'s comma list parsed item by item (``[None]`` when the flag is absent); refused when an item does not
     parse, when it names nothing, or when it repeats a value (two runs would share a folder)."""
     if text is None:
         return [None]
     try:
-        values = [parse(v) for v in str(text).split(",") if v.strip()]
+        values = [parse(v) for v in comma_items(text, flag=flag, example=example)]
+    except UsageError:
+        raise
     except ValueError:
         raise UsageError(f"{flag} must be {accepted}, got {text!r}") from None
-    if not values:
-        raise UsageError(f"{flag} must be {accepted}, got {text!r}")
     repeated = sorted({v for v in values if values.count(v) > 1})
     if repeated:
         raise UsageError(f"{flag} names {repeated[0]:g} twice in {text!r}; give each value once")
@@ -136,6 +137,21 @@ def _sweep(args: argparse.Namespace) -> list[tuple[str, LifelongConfig]]:
             parts = ([f"r{r:g}"] if len(ratios) > 1 else []) + ([f"seed-{s}"] if len(seeds) > 1 else [])
             out.append(("-".join(parts), options_config(args, seed=s, replay_ratio=r)))
     return out
+
+
+def check_arguments(argv: Sequence[str]) -> None:
+    """Refuse a new run's command line as ``python -m lifelong.fit`` would, without running it (the experiments
+    harness checks a table's runs with it before any starts).
+
+    Raises:
+        UsageError: what the command would refuse, in its words.
+    """
+    try:
+        args = parse_args(argv)
+    except SystemExit:
+        raise UsageError(f"lifelong.fit does not take {' '.join(argv)!r} (see python -m lifelong.fit --help)") from None
+    for _, cfg in _sweep(args):
+        config_strategies(cfg)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -34,7 +34,9 @@ from configs import (
     RunFolder,
     UsageError,
     check_choice,
+    check_owned_overrides,
     check_resume_overrides,
+    comma_items,
     compose,
     resume_point,
     to_dict,
@@ -327,18 +329,16 @@ def config_from_options(
     unknown = sorted(set(flags) - set(STRATEGY_FLAGS))
     if unknown:
         raise UsageError(f"unknown method flag {unknown[0]!r}; accepted: {', '.join(STRATEGY_FLAGS)}")
-    strategies = [s.strip() for s in (strategy or "finetune").split(",") if s.strip()]
     registry = strategy_registry()
-    if not strategies:
-        raise UsageError(f"--strategy names no strategy in {strategy!r}; choose from {', '.join(registry)} "
-                         "(a comma list composes them)")
+    strategies = comma_items("finetune" if strategy is None else strategy, flag="--strategy", example="tdgr,ewc")
     for s in strategies:
         strategy_class(s, registry)
+    check_owned_overrides(overrides, IDENTITY_KEYS)
     layer: dict[str, Any] = {}
     if tasks is not None:
-        names = tasks.split(",") if isinstance(tasks, str) else list(tasks)
+        names = comma_items(tasks, flag="--tasks", example="hammer,push-wall") if isinstance(tasks, str) else tasks
         try:
-            layer["tasks"] = [canonical_task(t) for t in names if t.strip()]
+            layer["tasks"] = [canonical_task(t) for t in names]
         except UnknownNameError as err:
             raise UsageError(str(err)) from None
         if not layer["tasks"]:
@@ -351,6 +351,7 @@ def config_from_options(
     if seed is not None:
         layer["seed"] = seed
     options: dict[str, dict[str, Any]] = {}
+    by_flag: dict[str, str] = {}  # config key -> the flag that set it
     for flag, (takers, option) in STRATEGY_FLAGS.items():
         value = flags.get(flag)
         if value is None:
@@ -361,13 +362,29 @@ def config_from_options(
                              f"the composition is {','.join(strategies)}")
         for s in named:
             options.setdefault(s, {})[option] = value
+            by_flag[f"strategy_options.{s}.{option}"] = f"--{flag.replace('_', '-')}"
     if options:
         layer["strategy_options"] = options
     trainer = {k: v for k, v in (("accelerator", accelerator), ("devices", devices), ("num_nodes", num_nodes))
                if v is not None}
     if trainer:
         layer["trainer"] = trainer
+        by_flag.update({f"trainer.{k}": f"--{k.replace('_', '-')}" for k in trainer})
+    check_owned_overrides(overrides, {key: f"{flag} sets it too; give one of the two" for key, flag in by_flag.items()})
     return load_config(preset=preset or "small", strategies=strategies, layers=[layer], overrides=list(overrides))
+
+
+# What names a run, chosen by its flags, never by --set (a config.yaml would name what did not run); and the presets'
+# per-strategy section, merged before --set (a --set of it would change nothing).
+IDENTITY_KEYS = {
+    "strategies": "the run's strategies are --strategy (a comma list composes them)",
+    "benchmark": "the run's benchmark is --benchmark",
+    "tasks": "a custom stream's tasks are --tasks",
+    "preset": "the run's size preset is --preset",
+    "seed": "the run's seed is --seed",
+    "strategy_overrides": "the presets' per-strategy sizes are merged before --set, so this would change nothing; "
+                          "set the keys themselves (e.g. --set train.epochs_per_bucket=5)",
+}
 
 
 def replay_ratio_of(cfg: LifelongConfig) -> float | None:

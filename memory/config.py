@@ -16,7 +16,15 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from configs import CONFIG_ROOT, check_choice, check_resume_overrides, check_seeds, compose, load_yaml
+from configs import (
+    CONFIG_ROOT,
+    check_choice,
+    check_owned_overrides,
+    check_resume_overrides,
+    check_seeds,
+    compose,
+    load_yaml,
+)
 from configs.errors import ConfigError, UsageError
 from configs.kernel import PRECISIONS, RESUME_KEYS, check_accelerator, resolve_precision
 from configs.run import check_loggers
@@ -25,12 +33,12 @@ MEMORY_CONFIGS = CONFIG_ROOT / "memory"
 PRESETS = ("smoke", "small", "paper")
 DEFAULT_PRESET = "small"
 
+# The built-in methods (configs/memory/methods): vanilla is the memory loss off (lam 0), attention-tuner on.
+METHOD_LAM = ("vanilla", "attention-tuner")
+
 # train.select: the weights a run is evaluated with.
 SELECT = ("last", "val-loss")
 SELECT_MONITOR = "val/loss_il"
-
-
-
 
 
 @dataclass
@@ -163,6 +171,9 @@ class MemoryConfig:
             ("model.d_model", self.model.d_model % max(1, self.model.n_heads) == 0, "must be divisible by n_heads"),
             ("eval.trials", self.eval.trials >= 0, "must be >= 0"),
             ("tuner.lam", self.tuner.lam >= 0, "must be >= 0"),
+            ("tuner.lam", (self.tuner.lam == 0) == (self.method == "vanilla") or self.method not in METHOD_LAM,
+             f"must be {'0 with method vanilla' if self.method == 'vanilla' else '> 0 with method ' + self.method} "
+             "(the method is --method: vanilla trains without the memory loss)"),
         ]
         for key, ok, why in checks:
             if not ok:
@@ -187,6 +198,13 @@ class MemoryConfig:
         if self.train.select == "val-loss" and not self.data.val_fraction > 0:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
                               "'data.val_fraction' is 0")
+        if self.tuner.lam == 0:
+            for key, value, neutral in (("data.annotated_fraction", self.data.annotated_fraction, 1.0),
+                                        ("data.annotation_noise", self.data.annotation_noise, 0.0)):
+                if value != neutral:
+                    raise ConfigError(f"config key {key!r} is {value!r}, but the run trains without the memory "
+                                      f"loss (lam 0, method {self.method}), which never reads the annotations: "
+                                      f"leave it at {neutral!r} or use --method attention-tuner")
         self.epochs()
         self._check_env()
 
@@ -284,6 +302,15 @@ def resume_config(saved: dict[str, Any], overrides: list[str] | tuple[str, ...] 
     return cfg
 
 
+# What names a run: chosen by its flags, never by --set (a config.yaml would name what did not run).
+IDENTITY_KEYS = {
+    "task": "the run's task is --task",
+    "method": "the run's method is --method (attention-tuner: lam 10, vanilla: lam 0; tuner.lam sets another lam)",
+    "preset": "the run's size preset is --preset",
+    "seed": "the run's seed is --seed",
+}
+
+
 def build_config(
     *,
     task: str,
@@ -307,6 +334,7 @@ def build_config(
     check_choice(method, accepted_methods(), what="method")
     check_choice(preset, _names("presets"), what="preset")
     _moved_hint(overrides)
+    check_owned_overrides(overrides, IDENTITY_KEYS)
     preset_layer = load_yaml(MEMORY_CONFIGS / "presets" / f"{preset}.yaml")
     per_task = preset_layer.pop("per_task", {}) or {}
     if not isinstance(per_task, dict):

@@ -34,6 +34,8 @@ def _tokens(text: str) -> list[int]:
             raise argparse.ArgumentTypeError(f"--tokens takes comma-separated integers >= 2, got {part!r}") from None
         if value < 2:
             raise argparse.ArgumentTypeError(f"--tokens takes integers >= 2 (a step appends two tokens), got {value}")
+        if value in out:
+            raise argparse.ArgumentTypeError(f"--tokens names {value} twice in {text!r}; give each budget once")
         out.append(value)
     return out
 
@@ -45,6 +47,8 @@ def _policies(text: str) -> list[str]:
     for p in out:
         if p not in POLICIES:
             raise argparse.ArgumentTypeError(f"--policies takes {', '.join(POLICIES)}, got {p!r}")
+    if len(set(out)) < len(out):
+        raise argparse.ArgumentTypeError(f"--policies names a policy twice in {text!r}; give each once")
     return out
 
 

@@ -20,12 +20,15 @@ import argparse
 import sys
 from typing import Any
 
-from configs import RunFolder, UsageError, resume_point, to_dict
+from configs import RunFolder, UsageError, check_owned_overrides, resume_point, to_dict
 from configs.kernel import run_command
-from memory.config import DEFAULT_PRESET, PRESETS, accepted_tasks, build_config, resume_config
+from memory.config import DEFAULT_PRESET, PRESETS, MemoryConfig, accepted_tasks, build_config, resume_config
 from memory.run import resume_hooks, run
 
 COMMAND = "python -m memory.fit"
+# The flags that set a config key (a --set of the same key beside one is refused).
+FLAG_KEYS = {"annotated_fraction": "data.annotated_fraction", "annotation_noise": "data.annotation_noise",
+             "accelerator": "trainer.accelerator"}
 
 EXAMPLES = """\
 examples:
@@ -51,8 +54,8 @@ def parser() -> argparse.ArgumentParser:
         description="Train a causal Transformer by imitation on a memory task (LTMB: hallway, ordering, counting; "
         "Memory Gym: mortar-mayhem, mystery-path, searing-spotlights), with the AttentionTuner memory loss "
         "(--method attention-tuner, lam 10) or without it (--method vanilla, lam 0), then measure its success rate "
-        "by rollouts. Presets: smoke (a minute), small (under an hour on 2 CPU cores), paper (the thesis' sizes; "
-        "for a GPU).",
+        "by rollouts. Presets: smoke (a minute or two, for tests), small (about an hour a run or less on one CPU "
+        "core), paper (the thesis' sizes; for a GPU).",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -84,6 +87,40 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def new_run_config(args: argparse.Namespace) -> MemoryConfig:
+    """The config of the new run the command line ``args`` asks for, after every check a run makes before it starts.
+
+    Raises:
+        UsageError: a missing or unknown name, a flag and a ``--set`` of the same key, a malformed config.
+    """
+    if not args.task or not args.method:
+        raise UsageError("--task and --method are required (or --resume RUN_DIR); see --help")
+    extra: dict[str, Any] = {}
+    for flag, key in FLAG_KEYS.items():
+        value = getattr(args, flag)
+        if value is not None:
+            section, name = key.split(".")
+            extra.setdefault(section, {})[name] = value
+    check_owned_overrides(args.overrides, {key: f"--{flag.replace('_', '-')} sets it too; give one of the two"
+                                           for flag, key in FLAG_KEYS.items() if getattr(args, flag) is not None})
+    return build_config(task=args.task, method=args.method, preset=args.preset or DEFAULT_PRESET,
+                        seed=1 if args.seed is None else args.seed, overrides=args.overrides, extra=extra)
+
+
+def check_arguments(argv: list[str]) -> None:
+    """Refuse a new run's command line as ``python -m memory.fit`` would, without running it (the experiments
+    harness checks a table's runs with it before any starts).
+
+    Raises:
+        UsageError: what the command would refuse, in its words.
+    """
+    try:
+        args = parser().parse_args(argv)
+    except SystemExit:
+        raise UsageError(f"memory.fit does not take {' '.join(argv)!r} (see python -m memory.fit --help)") from None
+    new_run_config(args)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     folder: list[RunFolder] = []
@@ -105,17 +142,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = resume_config(saved, args.overrides, accelerator=args.accelerator)
             resume = True
         else:
-            if not args.task or not args.method:
-                raise UsageError("--task and --method are required (or --resume RUN_DIR); see --help")
-            extra: dict[str, Any] = {}
-            if args.annotated_fraction is not None:
-                extra.setdefault("data", {})["annotated_fraction"] = args.annotated_fraction
-            if args.annotation_noise is not None:
-                extra.setdefault("data", {})["annotation_noise"] = args.annotation_noise
-            if args.accelerator is not None:
-                extra.setdefault("trainer", {})["accelerator"] = args.accelerator
-            cfg = build_config(task=args.task, method=args.method, preset=args.preset or DEFAULT_PRESET,
-                               seed=1 if args.seed is None else args.seed, overrides=args.overrides, extra=extra)
+            cfg = new_run_config(args)
             if args.print_config:
                 print(RunFolder.config_text(to_dict(cfg)), end="")
                 return 0
@@ -125,8 +152,9 @@ def main(argv: list[str] | None = None) -> int:
         folder[:] = [run_dir]
         print(f"memory.fit: run folder {run_dir.path}", file=sys.stderr)
         metrics = run(cfg, run_dir, resume=resume)
+        held_out = "none held out" if metrics["val_acc"] is None else f"{metrics['val_acc']:.3f}"
         print(f"memory.fit: success rate {metrics['success_rate']:.3f} over {metrics['eval']['trials']} trials, "
-              f"held-out accuracy {metrics['val_acc']}, metrics in {run_dir.metrics_path}", file=sys.stderr)
+              f"held-out accuracy {held_out}, metrics in {run_dir.metrics_path}", file=sys.stderr)
         return 0
 
     def explain(err) -> str:  # a damaged file found during the run: with what --resume would do about it

@@ -410,23 +410,44 @@ def test_a_run_whose_ray_worker_dies_is_retried_saying_why(tmp_path, lifelong_ca
 
 @pytest.mark.slow
 def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
-    table = tmp_path / "bad.yaml"
-    table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=-1"]')
+    table = tmp_path / "bad.yaml"  # a learning rate that overflows: the front door stops on it and exits 1
+    table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=1e30"]')
                      .replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
+    ones, twos = (s.run_id for s in load_table(table).runs("smoke"))
+    damaged = tmp_path / "runs" / "lifelong" / twos  # seed 2: stopped, its config.yaml cut short
+    damaged.mkdir(parents=True)
+    (damaged / "config.yaml").write_text("seed: [2\n")
     proc = _harness("run", str(table), "--preset", "smoke", "--seeds", "1,2", "--parallel", "1", "--records", "none",
                     "--run-root", str(tmp_path / "runs"), "--out", str(tmp_path / "report"), cache=lifelong_cache)
     out = _wait(proc, 300)
     assert proc.returncode == 1, out
-    assert "retrying" in out and "failed (exit 2)" in out and "train.lr" in out and "1 at a time" in out
+    assert "retrying" in out and "failed (exit 1)" in out and "NaN or infinite" in out and "1 at a time" in out
+    assert "exit 2, a usage error or a damaged run folder: not retried" in out, out
     assert "| Finetune | failed |" in out
     data = json.loads((tmp_path / "report" / "report.json").read_text())
     assert data["rows"][0]["runs"]["1"]["state"] == "failed"
-    harnesses = [json.loads(p.read_text()) for p in sorted((tmp_path / "runs").glob("lifelong/*/harness.json"))]
-    assert len(harnesses) == 2
-    for harness in harnesses:
-        assert harness["attempt"] == 2 and harness["state"] == "failed" and "train.lr" in harness["error"]
-    first, second = sorted(harnesses, key=lambda h: h["started"])
-    assert first["finished"] <= second["started"], "--parallel 1 ran two runs at once"
+    harnesses = {p.parent.name: json.loads(p.read_text()) for p in (tmp_path / "runs").glob("lifelong/*/harness.json")}
+    first, second = harnesses[ones], harnesses[twos]
+    assert first["attempt"] == 2 and first["state"] == "failed" and "NaN or infinite" in first["error"]
+    assert second["attempt"] == 1 and second["state"] == "failed" and "config.yaml" in second["error"]
+    before, after = sorted(harnesses.values(), key=lambda h: h["started"])
+    assert before["finished"] <= after["started"], "--parallel 1 ran two runs at once"
+
+
+def test_a_table_setting_what_no_config_has_is_refused_before_any_run(tmp_path, capsys):
+    for setting, why in (("train.lr=-1", "config key 'train.lr' must be > 0, got -1.0"),
+                         ("train.lrr=1", "unknown config key 'train.lrr'")):
+        table = _write(tmp_path / "bad.yaml", TWO_TASK_TABLE.replace('"trainer.progress_bar=false"', f'"{setting}"'))
+        assert main(["run", str(table), "--preset", "smoke", "--records", "none", "--run-root", str(tmp_path / "r"),
+                     "--dry-run"]) == 2
+        err = capsys.readouterr()
+        first = load_table(table).runs("smoke")[0].run_id
+        assert f"run {first} of the table: {why}" in err.err and "python -m" not in err.out
+        assert not (tmp_path / "r").exists()
+    table = _write(tmp_path / "bad.yaml", TWO_TASK_TABLE.replace("metrics: [average_success, forgetting]",
+                                                                 "metrics: [average_succes]"))
+    with pytest.raises(UsageError, match="unknown metric 'average_succes' .accepted: average_success, forward_tr"):
+        load_table(table)
 
 
 def _free_port() -> int:

@@ -92,6 +92,23 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     (["--set", "train.lrr=1"], "train.lrr"),
     (["--set", "train.batch_size=big"], "train.batch_size"),
     (["--strategy", "finetune,multitask"], "'finetune' and 'multitask' cannot be composed"),
+    # what names a run is its flags' (a config.yaml would name what did not run), and a key is given once
+    (["--set", "benchmark=cw11"], "--set benchmark: the run's benchmark is --benchmark"),
+    (["--set", "tasks=[foo]"], "--set tasks: a custom stream's tasks are --tasks"),
+    (["--preset", "smoke", "--set", "preset=paper"], "--set preset: the run's size preset is --preset"),
+    (["--strategy", "tdgr", "--set", "strategies=[ewc]"], "--set strategies: the run's strategies are --strategy"),
+    (["--seed", "3", "--set", "seed=5"], "--set seed: the run's seed is --seed"),
+    (["--set", "strategy_overrides.tdgr.train.epochs_per_bucket=1"], "merged before --set, so this would change"),
+    (["--strategy", "tdgr", "--replay-ratio", "0.7", "--set", "strategy_options.tdgr.replay_ratio=0.5"],
+     "--set strategy_options.tdgr.replay_ratio: --replay-ratio sets it too"),
+    (["--accelerator", "cpu", "--set", "trainer.accelerator=gpu"], "--set trainer.accelerator: --accelerator sets"),
+    (["--strategy", "tdgr", "--set", "strategy_options.ewc.lam=3"],
+     "'strategy_options.ewc.lam': ewc is not a strategy of this run; its strategies: tdgr"),
+    # comma lists: an empty item is a typo, not a default
+    (["--seed", "1,,2"], "--seed '1,,2' has an empty item"),
+    (["--strategy", "tdgr,"], "--strategy 'tdgr,' has an empty item"),
+    (["--strategy", ""], "--strategy '' has an empty item"),
+    (["--tasks", "hammer,,push-wall"], "--tasks 'hammer,,push-wall' has an empty item"),
 ])
 def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2

@@ -100,6 +100,19 @@ def test_presets_resolve_to_the_thesis_settings():
         (["--task", "hallway", "--method", "vanilla", "--accelerator", "tpu"],
          "config key 'trainer.accelerator' must be one of auto, cpu, gpu, cuda, mps, got 'tpu'"),
         (["--method", "vanilla"], "--task and --method are required"),
+        # what names a run is its flags' (a config.yaml would name what did not run), and a key is given once
+        (["--task", "hallway", "--method", "vanilla", "--set", "method=attention-tuner"],
+         "--set method: the run's method is --method"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "task=foo"], "--set task: the run's task is --task"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "preset=paper"], "--set preset: the run's size"),
+        (["--task", "hallway", "--method", "vanilla", "--set", "tuner.lam=5"],
+         "config key 'tuner.lam' must be 0 with method vanilla"),
+        (["--task", "hallway", "--method", "attention-tuner", "--set", "tuner.lam=0"],
+         "config key 'tuner.lam' must be > 0 with method attention-tuner"),
+        (["--task", "hallway", "--method", "vanilla", "--annotation-noise", "1"],
+         "config key 'data.annotation_noise' is 1.0, but the run trains without the memory loss"),
+        (["--task", "hallway", "--method", "attention-tuner", "--annotated-fraction", "0.5", "--set",
+          "data.annotated_fraction=0.1"], "--set data.annotated_fraction: --annotated-fraction sets it too"),
         (["--resume", "/nonexistent/run"], "cannot resume"),
     ],
 )
@@ -374,7 +387,8 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
 
 @pytest.mark.parametrize("argv, message", [
     (["--tokens", "1"], "integers >= 2"), (["--tokens", "8,x"], "got 'x'"), (["--policies", "lru"], "got 'lru'"),
-    (["--trials", "0"], "--trials: expected an integer >= 1, got 0"),
+    (["--trials", "0"], "--trials: expected an integer >= 1, got 0"), (["--tokens", "8,8"], "names 8 twice"),
+    (["--policies", "attention,attention"], "names a policy twice"),
     (["--workers", "-2"], "--workers: expected an integer >= 0, got -2")])
 def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_path, capsys):
     from memory.evaluate import main as evaluate_main
