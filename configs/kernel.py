@@ -301,7 +301,7 @@ def _is_lightning_sigterm(err: SystemExit) -> bool:
 
 def run_command(prog: str, body: Callable[[], int | None],
                 explain: Callable[[DamagedFileError], str] | None = None,
-                interrupted: str = "interrupted; continue with --resume RUN_DIR") -> int:
+                interrupted: str | Callable[[], str] = "interrupted; continue with --resume RUN_DIR") -> int:
     """Run a front door's ``body`` under the exit-code policy of the module docstring (library notices quietened
     first).
 
@@ -309,8 +309,13 @@ def run_command(prog: str, body: Callable[[], int | None],
         prog: the command's name, the prefix of its error lines (``lifelong.fit``).
         body: does the work; returns an exit code or None (0).
         explain: turns a damaged-file error into the line to print (what ``--resume`` would do about it).
-        interrupted: the line printed on Ctrl-C (how to go on).
+        interrupted: the line printed on Ctrl-C or SIGTERM (how to go on), or what makes it when it is printed (the
+            run folder is known only once the body has made it).
     """
+
+    def stopped() -> str:
+        return interrupted() if callable(interrupted) else interrupted
+
     quiet_library_notices()
     # SIGTERM stops a command as Ctrl-C does (one line, exit 130), not silently (its default) or with exit 0 (what
     # Lightning's loops make of it during a fit). Lightning's own handler, set during a fit, calls this one too.
@@ -329,12 +334,12 @@ def run_command(prog: str, body: Callable[[], int | None],
             print(f"{prog}: error: {err}", file=sys.stderr)
             return EXIT_FAILED
         except KeyboardInterrupt:
-            print(f"\n{prog}: {interrupted}", file=sys.stderr)
+            print(f"\n{prog}: {stopped()}", file=sys.stderr)
             return EXIT_INTERRUPTED
         except SystemExit as err:
             # Lightning's Trainer turns Ctrl-C into sys.exit(1), and a SIGTERM it saw alone into SIGTERMException
             if isinstance(err.__context__, KeyboardInterrupt) or _is_lightning_sigterm(err):
-                print(f"\n{prog}: {interrupted}", file=sys.stderr)
+                print(f"\n{prog}: {stopped()}", file=sys.stderr)
                 return EXIT_INTERRUPTED
             raise
         except BrokenPipeError:  # the reader of the output went away (`| head`): stop quietly, as other tools do

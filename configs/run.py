@@ -458,6 +458,7 @@ QUIET_WARNINGS: tuple[str, ...] = (
     r".*all_gather is deprecated.*",
     r".*smaller than the logging interval.*",
     r".*litlogger.*",
+    r"Checkpoint directory .* exists and is not empty",  # every --resume: the run folder's own checkpoints
 )
 
 

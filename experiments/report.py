@@ -223,7 +223,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         spec = members[0].spec
         ref_axes = table.reference_axes(spec.axes)
         ref_key = tuple(sorted((k, _text(v)) for k, v in ref_axes.items()))
-        is_reference = ref_key == key
+        is_reference = bool(table.reference) and ref_key == key  # without a reference row, no row is one
         row: dict[str, Any] = {
             "label": _label(table, spec),
             "method": spec.method,
@@ -247,7 +247,8 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
             if values:
                 stat.update(mean_ci90(list(values.values())))
             ref_values = values_by_group.get(ref_key, {}).get(m, {})
-            stat["p_vs_reference"] = None if is_reference else welch_p(list(values.values()), list(ref_values.values()))
+            stat["p_vs_reference"] = (None if is_reference or not table.reference
+                                      else welch_p(list(values.values()), list(ref_values.values())))
             thesis = table.thesis_value(spec.axes, m)
             stat["thesis"] = None if thesis is None else {"mean": thesis[0] / 100,
                                                           "ci90": None if math.isnan(thesis[1]) else thesis[1] / 100}
@@ -340,14 +341,15 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
     if table.title:
         lines += [table.title, ""]
     thesis = bool(table.thesis)  # a table beyond the thesis has no published values: no thesis columns
-    lines += [f"Mean ± 90% confidence interval over seeds (Student t), in percent; p: Welch's t-test against "
-              f"the reference row ({ref}) with the same other axes"
+    lines += ["Mean ± 90% confidence interval over seeds (Student t), in percent; "
+              + (f"p: Welch's t-test against the reference row ({ref}) with the same other axes" if ref
+                 else "no reference row to test the rows against")
               + ("; thesis: the published value." if thesis else
                  " (no published values: not a thesis table)." if table.beyond_thesis else
                  " (the thesis publishes no number for this table)."), ""]
     head = ["method", *varying]
     for m in table.metrics:
-        head += [metric_label(m), *(["thesis"] if thesis else []), "p"]
+        head += [metric_label(m), *(["thesis"] if thesis else []), *(["p"] if ref else [])]
     head += ["seeds", "hours"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -357,7 +359,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
             s = r["metrics"][m]
             t = s["thesis"]
             cells += [_cell(r, m), *([_pct(t["mean"], t["ci90"]) if t else ""] if thesis else []),
-                      _p(s["p_vs_reference"])]
+                      *([_p(s["p_vs_reference"])] if ref else [])]
         done = sum(1 for x in r["runs"].values() if x["state"] in MEASURED)
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")

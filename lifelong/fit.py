@@ -157,6 +157,7 @@ def check_arguments(argv: Sequence[str]) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     current: list[RunFolder] = []  # the run going on, for what a damaged file found during it means
+    resumable: list[str] = []  # what --resume continues once the run folders exist (a sweep's parent folder)
 
     def body() -> int:
         if args.from_previous and not args.resume:
@@ -206,6 +207,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             for cfg, run in zip(cfgs, runs):
                 run.save_config(to_dict(cfg))
             jobs = [(cfg, run, None) for cfg, run in zip(cfgs, runs)]
+        resumable[:] = [str(parent if parent is not None else jobs[0][1].path)] if jobs else []
         results = []
         for cfg, run, ckpt in jobs:
             current[:] = [run]
@@ -220,7 +222,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     def explain(err: DamagedFileError) -> str:
         return str(explain_damage(err, current[0] if current else None))
 
-    return run_command("lifelong.fit", body, explain=explain)
+    def interrupted() -> str:
+        return f"interrupted; continue with --resume {resumable[0] if resumable else 'RUN_DIR'}"
+
+    return run_command("lifelong.fit", body, explain=explain, interrupted=interrupted)
 
 
 if __name__ == "__main__":

@@ -165,7 +165,10 @@ def main(argv: list[str] | None = None) -> int:
         plan = plan_resume(folder[0], **resume_hooks(folder[0]))
         return str(plan.refusal(COMMAND) if plan.damaged else err)
 
-    return run_command("memory.fit", body, explain=explain)
+    def interrupted() -> str:
+        return f"interrupted; continue with --resume {folder[0].path if folder else 'RUN_DIR'}"
+
+    return run_command("memory.fit", body, explain=explain, interrupted=interrupted)
 
 
 if __name__ == "__main__":

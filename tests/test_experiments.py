@@ -21,7 +21,7 @@ import pytest
 from configs import UsageError
 from experiments.__main__ import main
 from experiments.state import state_of
-from experiments.table import load_table, parse_only
+from experiments.table import load_table, parse_only, table_names
 
 REPO = Path(__file__).resolve().parents[1]
 RECORDS = REPO / "docs" / "results"
@@ -75,6 +75,21 @@ def test_every_table_loads_and_names_runs_like_the_committed_records():
     heads = mem["hallway-small-attention-tuner-layers=1-heads=all-3"]
     assert "tuner.layers=[1]" in heads.arguments and "tuner.heads=all" in heads.arguments
     assert load_table("memory-gym").runs("small")[0].run_id == "mortar-mayhem-small-vanilla-1"
+
+
+def test_tables_sharing_a_run_quote_the_same_thesis_number_for_it():
+    quoted: dict[tuple[str, str], tuple[str, list[float]]] = {}
+    for name in table_names():
+        table = load_table(name)
+        for spec in table.runs("small"):
+            for metric in table.metrics:
+                value = table.thesis_value(spec.axes, metric)
+                key = (spec.run_id.rsplit("-", 1)[0], metric)
+                if value is not None and key in quoted:
+                    assert quoted[key][1] == value, (key, quoted[key][0], name)
+                elif value is not None:
+                    quoted[key] = (name, value)
+    assert quoted[("tdgr-bb10-small", "average_success")] == ("bb10", [81.7, 4.0])
 
 
 @pytest.mark.parametrize("command", ["list", "run", "status", "report", "record", "plan"])

@@ -134,6 +134,10 @@ def test_a_sigtermed_front_door_exits_130_naming_how_to_resume(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert done.returncode == EXIT_INTERRUPTED, done.stderr
     assert done.stderr.strip() == "some.fit: interrupted; continue with --resume RUN_DIR"
+    named = code.replace("SIGTERM)))", "SIGTERM), interrupted=lambda: 'continue with --resume runs/made-by-body'))")
+    done = subprocess.run([sys.executable, "-c", named], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert done.returncode == EXIT_INTERRUPTED  # the line is made when printed: the front door names its folder
+    assert done.stderr.strip() == "some.fit: continue with --resume runs/made-by-body"
 
 
 def test_run_command_lets_a_damaged_file_be_explained():

@@ -12,7 +12,7 @@ reference: {priority: uniform}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 thesis:
   - {strategy: tdgr, benchmark: cw10, priority: uniform, average_success: [81.9, 3.3], forward_transfer: [-0.3, 4.9], forgetting: [14.4, 2.5]}
-  - {strategy: tdgr, benchmark: bb10, priority: uniform, average_success: [81.7, 3.4]}
+  - {strategy: tdgr, benchmark: bb10, priority: uniform, average_success: [81.7, 4.0]}
 beyond_thesis: true
 claims:  # beyond the thesis: does the budget by drift help?
   - {claim: "CW10: drift above uniform", above: [{benchmark: cw10, priority: drift}, {benchmark: cw10, priority: uniform}]}
