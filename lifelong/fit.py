@@ -42,8 +42,9 @@ EPILOG = """examples:
   python -m lifelong.fit --preset smoke --tasks hammer,push --devices 2 --accelerator cpu   # DDP (gloo)
   python -m lifelong.fit --preset small --set train.lr=3e-4 --set eval.episodes=50
 
-presets change sizes only: smoke (a minute), small (for CPU cores; a generative method takes hours on CW10),
-paper (the thesis, for a GPU).
+presets change sizes only: smoke (a minute or two; the first run also collects and caches the demonstrations),
+small (for CPU cores; about an hour a run on one core, up to 2 h for a generative method on CW20), paper (the
+thesis, for a GPU).
 forward transfer needs the single-task reference: python -m lifelong.reference --benchmark cw10 --preset small
 
 exit codes: 0 done, 1 the run stopped on a non-finite loss, 2 bad usage (unknown name, malformed config: the
@@ -61,7 +62,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                                     "its own under the entry-point group longhorizon.strategies); "
                                                     "default finetune")
     p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); ignored with --tasks")
-    p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream")
+    p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream (a "
+                                                 "task named again is revisited, as CW20 repeats CW10)")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")
     p.add_argument("--seed", default=None, help="run seed, or comma-separated seeds run one after another")
     p.add_argument("--run-dir", default=None, help="run folder (default runs/<strategy>-<benchmark>-<time>)")

@@ -493,8 +493,6 @@ def aggregate_runs(parent: Path, results: list[tuple[LifelongConfig, dict[str, A
             f"{r:g}: {sum(m['average_success'] for m in g) / len(g):.3f}" for r, g in groups.items()), flush=True)
 
 
-
-
 # -- single-task references (forward transfer) ---------------------------------------------------------------
 def reference_root(cfg: LifelongConfig) -> Path:
     """``eval.reference_dir`` if set, else ``$LONGHORIZON_CACHE/reference`` (beside the demonstrations), else
