@@ -52,6 +52,8 @@ class Axis:
         applies_to: the values of the method axis this axis means something for (``None``: all); for the
             others the axis collapses to its default.
         identity: a built-in axis that always names the run (strategy, benchmark, task, method).
+        labels: the values' names, each for what reaches the command line (``{first: [0], last: [-1]}``): the run
+            folder, ``--only`` and the report use the name.
     """
 
     name: str
@@ -60,14 +62,16 @@ class Axis:
     default: Any = None
     applies_to: tuple[str, ...] | None = None
     identity: bool = False
+    labels: Mapping[str, Any] | None = None
 
     def arguments(self, value: Any, method: str) -> list[str]:
         if not self.identity and _same(value, self.default):
             return []
+        given = self.labels[value] if self.labels else value
         if self.flag:
-            return [self.flag, _text(value)]
+            return [self.flag, _text(given)]
         if self.set:
-            return ["--set", f"{self.set.format(strategy=method)}={_yaml_value(value)}"]
+            return ["--set", f"{self.set.format(strategy=method)}={_yaml_value(given)}"]
         raise UsageError(f"axis {self.name!r} has neither a flag nor a set key")
 
 
@@ -418,11 +422,20 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     for name, raw in (data.get("axes") or {}).items():
         if isinstance(raw, Mapping):
             base = specs.get(name, Axis(name))
-            extra = {k: raw[k] for k in ("flag", "set", "default", "applies_to") if k in raw}
+            extra = {k: raw[k] for k in ("flag", "set", "default", "applies_to", "labels") if k in raw}
             if "applies_to" in extra and extra["applies_to"] is not None:
                 extra["applies_to"] = tuple(extra["applies_to"])
             specs[name] = Axis(**{**base.__dict__, **extra})
             values = raw.get("values")
+            labels = extra.get("labels")
+            if labels is not None:
+                if not isinstance(labels, Mapping) or not labels:
+                    raise UsageError(f"{path}: axis {name!r}: labels must map each value's name to what it sets")
+                values = list(labels) if values is None else values
+                for v in [*(values if isinstance(values, list) else []), specs[name].default]:
+                    if str(v) not in labels:
+                        raise UsageError(f"{path}: axis {name!r}: value {v!r} has no label (labels: "
+                                         f"{', '.join(map(str, labels))})")
         else:
             values = raw
         if name not in specs:

@@ -73,7 +73,7 @@ class TunerConfig:
     """The AttentionTuner memory loss (memory.loss.AttentionTunerConfig); lam 0 is the vanilla Transformer."""
 
     lam: float = 10.0
-    layers: list[int] = field(default_factory=lambda: [0])
+    layers: list[int] = field(default_factory=lambda: [0])  # from 0; a negative one counts from the last (-1)
     heads: Literal["one", "all", "split"] = "one"
     head: int = 0
     self_pairs: bool = False  # see memory/tokens.py (self-pairs)
@@ -183,7 +183,9 @@ class MemoryConfig:
         for layer in self.tuner.layers:
             if not 0 <= layer < self.model.n_layers:
                 raise ConfigError(f"config key 'tuner.layers' holds layer {layer}, but model.n_layers is "
-                                  f"{self.model.n_layers}")
+                                  f"{self.model.n_layers} (layers count from 0; -1 is the last)")
+        if len(set(self.tuner.layers)) < len(self.tuner.layers):
+            raise ConfigError(f"config key 'tuner.layers' names a layer twice: {self.tuner.layers}")
         if self.tuner.heads == "one" and not 0 <= self.tuner.head < self.model.n_heads:
             raise ConfigError(f"config key 'tuner.head' is {self.tuner.head}, but model.n_heads is "
                               f"{self.model.n_heads}")
@@ -349,6 +351,8 @@ def build_config(
         extra or {},
     ]
     cfg = compose(MemoryConfig, layers, overrides=list(overrides))
+    n = cfg.model.n_layers  # a negative layer counts from the last (-1: the last at any depth), saved as its index
+    cfg.tuner.layers = [layer + n if -n <= layer < 0 else layer for layer in cfg.tuner.layers]
     cfg.validate()
     cfg.trainer.precision = resolve_precision(cfg.trainer.precision, accelerator=cfg.trainer.accelerator)
     return cfg

@@ -72,8 +72,9 @@ def test_every_table_loads_and_names_runs_like_the_committed_records():
     assert spec.arguments[:2] == ("--strategy", "dgr") and ("--replay-ratio", "0.5") == spec.arguments[4:6]
     assert spec.variant == {"replay_ratio": 0.5}
     mem = {s.run_id: s for s in load_table("placement").runs("small")}
-    heads = mem["hallway-small-attention-tuner-layers=1-heads=all-3"]
-    assert "tuner.layers=[1]" in heads.arguments and "tuner.heads=all" in heads.arguments
+    heads = mem["hallway-small-attention-tuner-layers=last-heads=all-3"]  # a labelled value: named, and set as -1
+    assert "tuner.layers=[-1]" in heads.arguments and "tuner.heads=all" in heads.arguments
+    assert not any("tuner.layers" in a for a in mem["hallway-small-attention-tuner-heads=all-3"].arguments)
     assert load_table("memory-gym").runs("small")[0].run_id == "mortar-mayhem-small-vanilla-1"
 
 
@@ -645,6 +646,17 @@ def test_an_after_step_runs_on_the_finished_run_once_and_feeds_the_report(tmp_pa
     assert [r["tokens"] for r in json.loads((folder / "cache_budget.json").read_text())["rows"]] == [None, 4, 2]
     log = (folder / "harness.log").read_text()
     assert log.count("-m memory.fit") == 1 and log.count("-m memory.evaluate") == 2
+
+
+def test_an_axis_with_labels_names_its_runs_by_them_and_refuses_an_unlabelled_value(tmp_path):
+    text = ("table: mine\nchapter: memory\naxes:\n  task: [hallway]\n  method: [attention-tuner]\n"
+            "  layers: {labels: {first: [0], last: [-1]}, default: first}\nmetrics: [success]\n")
+    first, last = load_table(_write(tmp_path / "mine.yaml", text)).runs("small", seeds=[1])
+    assert first.run_id == "hallway-small-attention-tuner-1"
+    assert last.run_id == "hallway-small-attention-tuner-layers=last-1"
+    assert "tuner.layers=[-1]" in last.arguments and last.axes["layers"] == "last"
+    with pytest.raises(UsageError, match="axis 'layers': value 'middle' has no label .labels: first, last."):
+        load_table(_write(tmp_path / "bad.yaml", text.replace("default: first}", "default: first, values: [middle]}")))
 
 
 def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):

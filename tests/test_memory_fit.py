@@ -60,6 +60,11 @@ def test_presets_resolve_to_the_thesis_settings():
     assert at.trainer.precision == "32-true"  # the paper preset keeps full precision
     over = build_config(task="hallway", method="vanilla", preset="smoke", overrides=["train.lr=0.5"])
     assert over.train.lr == 0.5
+    last = [build_config(task="hallway", method="attention-tuner", preset=p, overrides=["tuner.layers=[-1]"])
+            for p in ("small", "paper")]  # the last layer at any depth (the placement table's), saved as its index
+    assert [c.tuner.layers for c in last] == [[1], [3]]
+    with pytest.raises(ConfigError, match="names a layer twice"):
+        build_config(task="hallway", method="attention-tuner", preset="small", overrides=["tuner.layers=[1,-1]"])
 
 
 @pytest.mark.parametrize(
