@@ -371,7 +371,11 @@ def config_from_options(
         layer["trainer"] = trainer
         by_flag.update({f"trainer.{k}": f"--{k.replace('_', '-')}" for k in trainer})
     check_owned_overrides(overrides, {key: f"{flag} sets it too; give one of the two" for key, flag in by_flag.items()})
-    return load_config(preset=preset or "small", strategies=strategies, layers=[layer], overrides=list(overrides))
+    cfg = load_config(preset=preset or "small", strategies=strategies, layers=[layer], overrides=list(overrides))
+    built, _ = config_strategies(cfg)  # every setting a strategy fills in, written out in the run's config
+    cfg.strategy_options = {**cfg.strategy_options,
+                            **{s.name: s.resolved_options(cfg.strategy_options.get(s.name) or {}) for s in built}}
+    return cfg
 
 
 # What names a run, chosen by its flags, never by --set (a config.yaml would name what did not run); and the presets'

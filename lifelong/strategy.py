@@ -120,6 +120,12 @@ class Strategy(StreamCallback):
         ``max_steps`` the demonstrations' step limit. Raise :class:`configs.errors.UsageError` (or its
         ``ConfigError``) naming the option and what is accepted. Default: every run is accepted."""
 
+    def resolved_options(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        """``options`` (this strategy's ``strategy_options``) with what the class fills in written out, for the run's
+        ``config.yaml``: a run folder then says every setting it ran with. Building the strategy again from the
+        result gives the same strategy. Default: ``options`` unchanged."""
+        return dict(options)
+
     def loss_terms(self, learner: Learner, batch: TensorDict) -> dict[str, torch.Tensor]:
         """Named scalar loss terms added to the behavioural-cloning loss. Default: none."""
         return {}

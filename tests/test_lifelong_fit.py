@@ -245,3 +245,23 @@ def test_print_config_shows_each_runs_config_and_makes_no_run_folder(tmp_path, c
     assert list(tmp_path.iterdir()) == []
     assert main(["--strategy", "tdgr", "--set", "strategy_options.tdgr.replay_lenght=global", "--print-config"]) == 2
     assert "replay_lenght" in capsys.readouterr().err  # the checks of a run come first
+
+
+@pytest.mark.parametrize("strategy, generator", [("tdgr", "diffusion"), ("dgr", "gan"), ("cril", "diffusion")])
+def test_a_run_config_writes_out_every_generator_setting_and_builds_the_same_strategy(strategy, generator):
+    from configs import from_dict, to_dict
+    from lifelong.config import LifelongConfig, load_config
+    from lifelong.run import build_strategies, config_from_options
+
+    cfg = config_from_options(strategy=strategy, preset="paper", generator=generator)
+    shown = cfg.strategy_options[strategy]["generator_config"]  # the thesis' settings, code defaults included
+    assert (shown["steps_per_task"], shown["warmup_steps"], shown["diffusion_steps"]) == (10_000, 50_000, 1000)
+    assert shown["backbone"] == generator and shown["timestep_conditioned"] == (strategy == "tdgr")
+    if strategy == "cril":
+        assert cfg.strategy_options["cril"]["dynamics"]["hidden"] == 512
+    saved = from_dict(LifelongConfig, to_dict(cfg))  # what --resume builds from config.yaml
+    plain = load_config(preset="paper", strategies=[strategy],
+                        layers=[{"strategy_options": {strategy: {"generator": generator}}}])
+    (again,), (before,) = build_strategies([strategy], saved.strategy_options), build_strategies(
+        [strategy], plain.strategy_options)
+    assert again.generator_cfg == before.generator_cfg

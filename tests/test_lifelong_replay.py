@@ -116,15 +116,15 @@ def test_replay_ratio_sweep_runs_each_ratio_into_its_own_folder(cache, tmp_path,
 
 
 @pytest.mark.parametrize("extra, message", [
-    (("--replay-ratio", ","), "--replay-ratio must be a number"),
+    (("--replay-ratio", ","), "--replay-ratio ',' has an empty item"),
     (("--replay-ratio", "0.5,0.5"), "--replay-ratio names 0.5 twice"),
     (("--seed", "1,1"), "--seed names 1 twice"),
     (("--seed", "1,-2"), "config key 'seed' must be an integer in [0, 4294967295], got -2"),
-    (("--tasks", ""), "--tasks '' names no task"),
+    (("--tasks", ""), "--tasks '' has an empty item"),
     (("--accelerator", "bogus"), "config key 'trainer.accelerator' must be one of auto, cpu, gpu, cuda, mps"),
     (("--strategy", "ewc", "--ewc-lambda", "-5"), "'strategy_options.ewc': ewc: lam must be a finite number >= 0"),
     (("--strategy", "packnet", "--set", "strategy_options.packnet.prune=1.5"), "packnet: prune must be in [0, 1)"),
-    (("--strategy", ","), "--strategy names no strategy in ','"),
+    (("--strategy", ","), "--strategy ',' has an empty item"),
     (("--set", "train.epochs_per_bucket=0"), "'train.epochs_per_bucket' must be >= 1, got 0"),
     (("--set", "trainer.threads=0"), "'trainer.threads' must be null (torch's default) or >= 1, got 0"),
     (("--set", "strategy_options.tdgr.generator_checkpoint=notes.txt"), "'notes.txt' is not a generator checkpoint"),

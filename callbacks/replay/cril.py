@@ -53,6 +53,10 @@ class CRILStrategy(ReplayStrategy):
         self.dynamics_file: str | None = None
         self._dynamics = None
 
+    def resolved_options(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        """As :class:`ReplayStrategy`'s, with the dynamics model's sizes written out too."""
+        return {**super().resolved_options(options), "dynamics": dict(self.dynamics_cfg)}
+
     def to_generator_format(self, td: TensorDict) -> TensorDict:
         first = td[TIMESTEP] == 0
         return TensorDict({OBS: td[OBS][first].float(), TIMESTEP: torch.zeros(int(first.sum()), dtype=torch.long),

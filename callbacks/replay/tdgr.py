@@ -69,7 +69,7 @@ from callbacks.replay.trainer import (
     run_precision,
     show_progress,
 )
-from configs import ConfigError, UsageError, check_choice
+from configs import ConfigError, UsageError, check_choice, to_dict
 from configs.integrity import checked
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.data import BatchSource, derive_seed, load_tensordict
@@ -404,6 +404,10 @@ class ReplayStrategy(Strategy):
         """:meth:`expected_identity` from a stream alone (``obs_dim`` left out when None: before the data loads)."""
         return {**self.stream_meta(stream, obs_dim), "backbone": self.backbone, "window": self.window,
                 "max_timestep": self.max_timestep}
+
+    def resolved_options(self, options: Mapping[str, Any]) -> dict[str, Any]:
+        """The options with the generator's every setting written out (the thesis' defaults included)."""
+        return {**options, "generator_config": to_dict(self.generator_cfg)}
 
     # -- set-up: refuse an incompatible starting generator before any training --------------------------------
     def check_run(self, stream: Stream, *, max_steps: int) -> None:
