@@ -187,6 +187,12 @@ def load_run(path: str | Path, *, reference_dir: str | Path | None = None) -> Ru
         raise UsageError(f"{run.metrics_path}: unreadable metrics ({err})") from None
     if reference_dir is not None:
         cfg.eval.reference_dir = str(reference_dir)
+    from lifelong.run import with_resolved_options
+
+    try:  # a run saved before its config wrote out every generator setting groups with one saved after
+        cfg = with_resolved_options(cfg)
+    except UsageError:
+        pass  # options this code no longer builds: grouped as saved
     if not isinstance(metrics, dict) or "success_matrix" not in metrics or "average_success" not in metrics:
         raise UsageError(f"{run.metrics_path}: no success_matrix/average_success: not a lifelong.fit metrics file")
     seconds = None

@@ -373,6 +373,14 @@ def config_from_options(
     check_owned_overrides(overrides, {key: f"{flag} sets it too; give one of the two" for key, flag in by_flag.items()})
     cfg = load_config(preset=preset or "small", strategies=strategies, layers=[layer], overrides=list(overrides))
     built, _ = config_strategies(cfg)  # every setting a strategy fills in, written out in the run's config
+    return with_resolved_options(cfg, built)
+
+
+def with_resolved_options(cfg: LifelongConfig, built: Sequence[Strategy] | None = None) -> LifelongConfig:
+    """``cfg`` with each strategy's options as it uses them (:meth:`lifelong.strategy.Strategy.resolved_options`):
+    the settings a class fills in written out, so that two configs of one method compare equal whichever wrote
+    them out. ``built``: the strategies already built from ``cfg``."""
+    built = build_strategies(cfg.strategies, cfg.strategy_options) if built is None else built
     cfg.strategy_options = {**cfg.strategy_options,
                             **{s.name: s.resolved_options(cfg.strategy_options.get(s.name) or {}) for s in built}}
     return cfg

@@ -251,7 +251,7 @@ def test_print_config_shows_each_runs_config_and_makes_no_run_folder(tmp_path, c
 def test_a_run_config_writes_out_every_generator_setting_and_builds_the_same_strategy(strategy, generator):
     from configs import from_dict, to_dict
     from lifelong.config import LifelongConfig, load_config
-    from lifelong.run import build_strategies, config_from_options
+    from lifelong.run import build_strategies, config_from_options, with_resolved_options
 
     cfg = config_from_options(strategy=strategy, preset="paper", generator=generator)
     shown = cfg.strategy_options[strategy]["generator_config"]  # the thesis' settings, code defaults included
@@ -265,3 +265,5 @@ def test_a_run_config_writes_out_every_generator_setting_and_builds_the_same_str
     (again,), (before,) = build_strategies([strategy], saved.strategy_options), build_strategies(
         [strategy], plain.strategy_options)
     assert again.generator_cfg == before.generator_cfg
+    # a config saved before the settings were written out reads as one saved after (lifelong.report groups them)
+    assert with_resolved_options(plain).strategy_options == cfg.strategy_options
