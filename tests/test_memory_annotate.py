@@ -386,6 +386,11 @@ def test_forged_requests_are_refused_with_a_reason_and_touch_nothing(server, dat
         (("POST", f"{u}/api/demo/0/pairs", {"p": True, "q": 2}), 422, "p: Input should be a valid integer"),
         (("POST", f"{u}/api/demo/0/pairs", {"p": 1}), 422, "q: Field required"),
         (("POST", f"{u}/api/demo/0/pairs", {"p": 1, "q": 2, "path": "/etc"}), 422, "path: Extra inputs"),
+        (("POST", f"{u}/api/demo/0/pairs", {"p": 1, "q": 10**23}), 400, "q is out of range"),
+        (("DELETE", f"{u}/api/demo/0/pairs/2/{10**23}", None), 400, "q is out of range"),
+        (("PUT", f"{u}/api/demo/0/pairs", {"pairs": [[1, 10**20]], "base": state["version"]}), 400,
+         "q is out of range"),
+        (("POST", f"{u}/api/play", {"seed": 10**23}), 400, "seed must be an integer in [0, 2^63)"),
         (("DELETE", f"{u}/api/demo/0/pairs/3/2", None), 400, "p > q"),
         (("DELETE", f"{u}/api/demo/0/pairs/0/1", None), 409, "has no pair (0, 1) to remove"),
         (("DELETE", f"{u}/api/demo/1/pairs/0/1", None), 409, "has no pair (0, 1) to remove"),
@@ -423,6 +428,9 @@ def test_forged_requests_are_refused_with_a_reason_and_touch_nothing(server, dat
     # and a good request still works
     status, reply = call(f"{u}/api/demo/0/pairs", "POST", {"p": 0, "q": 1})
     assert status == 200 and [0, 1] in reply["pairs"] and side.exists()
+    side.write_text("{bad")  # damaged from outside: every page says which file, as JSON
+    status, reply = call(f"{u}/api/demo/0")
+    assert status == 500 and "the dataset cannot be read" in reply["detail"] and ANNOTATIONS in reply["detail"]
 
 
 def test_concurrent_writers_from_two_servers_lose_nothing(dataset, episodes):
@@ -564,6 +572,10 @@ def test_store_and_helpers_refuse_malformed_input(dataset):
                         ([[1.5, 2]], "p must be an integer"), ([[True, 2]], "p must be an integer")]:
         with pytest.raises(RequestError, match=re.escape(reason)):
             store.put_pairs(0, bad, base=version)
+    from memory.data.format import DatasetError, check_pairs
+
+    with pytest.raises(DatasetError, match="trajectory 3: a pair holds a timestep beyond any trajectory's length"):
+        check_pairs([[1, 10**20]], 5, trajectory=3)  # past int64: refused, not an OverflowError
     store.put_pairs(0, [[2, 3], [2, 3], [0, 1]], base=version)  # duplicates merge
     assert store.pairs(0) == [[0, 1], [2, 3]]
     with pytest.raises(Conflict, match="changed since"):

@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, StrictFloat, StrictInt
 from memory.annotate import frames
 from memory.annotate.play import PlayMode, PlaySession
 from memory.annotate.store import AnnotationStore, RequestError, pairs_version
+from memory.data.format import DatasetError
 
 STATIC = Path(__file__).with_name("static")
 UNSAFE_METHODS = frozenset({"POST", "PUT", "DELETE", "PATCH"})
@@ -139,6 +140,10 @@ def create_app(store: AnnotationStore, *, frame_kind: str | None = None,
     @app.exception_handler(RequestError)
     async def _refused(request: Request, err: RequestError):
         return JSONResponse({"detail": str(err)}, status_code=err.status)
+
+    @app.exception_handler(DatasetError)
+    async def _damaged(request: Request, err: DatasetError):  # a dataset file damaged from outside: say which
+        return JSONResponse({"detail": f"the dataset cannot be read: {err}"}, status_code=500)
 
     @app.exception_handler(RequestValidationError)
     async def _invalid(request: Request, err: RequestValidationError):

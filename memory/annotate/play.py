@@ -71,8 +71,8 @@ class PlayMode:
             raise RequestError(f"play mode is not available: {why}")
         if seed is None:
             seed = PLAY_SEED_BASE + secrets.randbelow(10**9)
-        elif isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise RequestError(f"seed must be a non-negative integer, got {seed!r}")
+        elif isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**63:
+            raise RequestError(f"seed must be an integer in [0, 2^63), the dataset's seed range, got {seed!r}")
         try:
             env = make_task_env(self.store.ds.task, **self.store.ds.env_kwargs)
         except (ImportError, TypeError, ValueError) as err:  # e.g. the task's simulator package is not installed

@@ -70,6 +70,8 @@ def _as_int(value: Any, what: str) -> int:
     # bool is an int in Python; a client sending true for a timestep is a bug, not timestep 1
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
         raise RequestError(f"{what} must be an integer, got {value!r}")
+    if not -(2**63) <= int(value) < 2**63:
+        raise RequestError(f"{what} is out of range, got {value}")
     return int(value)
 
 

@@ -63,7 +63,11 @@ def check_pairs(pairs: np.ndarray | torch.Tensor | Sequence, length: int, *, tra
     Raises:
         DatasetError: naming the trajectory and the first bad pair, e.g. ``trajectory 17, pair (40, 12): p > q``.
     """
-    arr = np.asarray(pairs, dtype=np.int64) if len(pairs) else np.zeros((0, 2), np.int64)
+    try:
+        arr = np.asarray(pairs, dtype=np.int64) if len(pairs) else np.zeros((0, 2), np.int64)
+    except OverflowError:
+        raise DatasetError(f"trajectory {trajectory}: a pair holds a timestep beyond any trajectory's length "
+                           f"({length} steps here)") from None
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise DatasetError(f"trajectory {trajectory}: pairs must have shape [K, 2], got {list(arr.shape)}")
     bad = (arr[:, 0] < 0) | (arr[:, 0] > arr[:, 1]) | (arr[:, 1] >= length)
