@@ -16,6 +16,7 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from configs.errors import UsageError, int_at_least
@@ -85,6 +86,33 @@ def load_policy(folder: RunFolder, metrics: dict[str, Any]):
     return model.eval()
 
 
+ROW_KEYS = ("tokens", "policy", "window", "heads", "score", "trials", "success_rate")
+
+
+def _read_json(path: Path, what: str, *keys: str) -> dict[str, Any]:
+    """A JSON object file holding ``keys``, or a UsageError naming the file and what is wrong with it."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"{path}: not readable as {what} ({err})") from None
+    missing = [k for k in keys if not isinstance(data, dict) or k not in data]
+    if missing:
+        raise UsageError(f"{path}: not {what} (it has no {missing[0]!r})")
+    return data
+
+
+def _rows(path: Path) -> list[dict[str, Any]]:
+    """The rows already in ``cache_budget.json``; a damaged file is refused, naming it (``--force`` starts over)."""
+    hint = "; --force evaluates every row again and rewrites it"
+    try:
+        rows = _read_json(path, "memory.evaluate's results", "rows")["rows"]
+    except UsageError as err:
+        raise UsageError(f"{err}{hint}") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and all(k in r for k in ROW_KEYS) for r in rows):
+        raise UsageError(f"{path}: a row lacks one of {', '.join(ROW_KEYS)}{hint}")
+    return rows
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
@@ -94,18 +122,20 @@ def main(argv: list[str] | None = None) -> int:
         folder = RunFolder.existing(args.run_dir, action="evaluate").check_chapter("memory")
         if not folder.metrics_path.is_file():
             raise UsageError(f"{folder.path} has no metrics.json: the run has not finished")
-        metrics = json.loads(folder.metrics_path.read_text())
+        metrics = _read_json(folder.metrics_path, "a memory.fit metrics file", "settings")
+        if not isinstance(metrics["settings"], dict) or "model" not in metrics["settings"]:
+            raise UsageError(f"{folder.metrics_path}: not a memory.fit metrics file (its settings hold no model)")
         cfg = resume_config(folder.load_config())
         cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
         cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
         trials = cfg.eval.trials if args.trials is None else args.trials
         model = load_policy(folder, metrics)
         budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]
+        out = folder.path / RESULTS
+        rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else _rows(out)
     except (UsageError, DamagedFileError, ValueError) as err:
         print(f"memory.evaluate: error: {err}", file=sys.stderr)
         return 2
-    out = folder.path / RESULTS
-    rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else json.loads(out.read_text())["rows"]
     seeds = eval_seeds(cfg.seed, trials)
     for budget in budgets:
         key = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",

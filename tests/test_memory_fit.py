@@ -388,6 +388,16 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     assert evaluate_main(argv) == 0  # every row is there: nothing is evaluated again
     assert "success" not in capsys.readouterr().err
     assert json.loads((run / "cache_budget.json").read_text())["rows"] == rows
+    kept = (run / "cache_budget.json").read_text()  # damaged from outside: refused in one line naming the file
+    for damaged, why in (("{", "not readable as memory.evaluate's results"), ("{}", "it has no 'rows'"),
+                         ('{"rows": [{"policy": "full"}]}', "a row lacks one of tokens")):
+        (run / "cache_budget.json").write_text(damaged)
+        assert evaluate_main(argv) == 2
+        err = capsys.readouterr().err
+        assert f"{run / 'cache_budget.json'}: " in err and why in err and "--force" in err, err
+    (run / "cache_budget.json").write_text(kept)
+    (run / "metrics.json").write_text("{}")
+    assert evaluate_main(argv) == 2 and "metrics.json: not a memory.fit metrics file" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, message", [
