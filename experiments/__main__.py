@@ -218,8 +218,9 @@ def cmd_list() -> int:
 
 
 def cmd_status(args: argparse.Namespace) -> int:
-    from experiments.runner import format_seconds
+    from experiments.runner import check_resources, format_seconds
 
+    check_resources(args.cpus_per_run, 0.0, args.parallel)  # the time-left estimate's, refused as run refuses them
     table, specs = _specs(args)
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
     width = max(len(s.spec.run_id) for s in states)
@@ -335,6 +336,9 @@ def cmd_record(args: argparse.Namespace) -> int:
                 change = f" (replaces a record; its metrics.json: {shown or 'the same results'})"
             print(f"[experiments] recorded {spec.run_id} -> {dst}{change}")
             n += 1
+    if not n:
+        raise UsageError(f"record {table.name} --preset {args.preset}: none of the {len(specs)} selected runs has "
+                         f"finished under --run-root {args.run_root} (a finished run folder holds metrics.json)")
     print(f"[experiments] {n} runs recorded under {records}")
     return 0
 
@@ -389,6 +393,9 @@ def plan_steps(path: str | Path, *, check: bool = True) -> list[list[str]]:
         plan = load_yaml(path)
     except (OSError, ValueError) as err:
         raise UsageError(f"plan {str(path)!r}: cannot read it ({err})") from None
+    unknown = sorted(set(plan) - {"preset", "steps"}) if isinstance(plan, dict) else []
+    if unknown:
+        raise UsageError(f"plan {str(path)!r}: unknown key {unknown[0]!r} (accepted: preset, steps)")
     steps = plan.get("steps") if isinstance(plan, dict) else None
     if not isinstance(steps, list) or not steps:
         raise UsageError(f"plan {str(path)!r}: needs a non-empty list 'steps' (see --help)")

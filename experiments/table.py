@@ -421,8 +421,12 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
     axes: dict[str, list[Any]] = {}
     for name, raw in (data.get("axes") or {}).items():
         if isinstance(raw, Mapping):
+            unknown = sorted(set(raw) - {"values", *AXIS_KEYS})
+            if unknown:
+                raise UsageError(f"{path}: axis {name!r}: unknown key {unknown[0]!r} (accepted: values, "
+                                 f"{', '.join(AXIS_KEYS)})")
             base = specs.get(name, Axis(name))
-            extra = {k: raw[k] for k in ("flag", "set", "default", "applies_to", "labels") if k in raw}
+            extra = {k: raw[k] for k in AXIS_KEYS if k in raw}
             if "applies_to" in extra and extra["applies_to"] is not None:
                 extra["applies_to"] = tuple(extra["applies_to"])
             specs[name] = Axis(**{**base.__dict__, **extra})
@@ -460,7 +464,8 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
         raise UsageError(f"{path}: metrics: name at least one metric column")
     for name in metrics:
         check_metric(chapter, str(name), where=f"{path}: metrics")
-    seeds = {str(k): [int(s) for s in v] for k, v in (data.get("seeds") or {"small": [1, 2, 3]}).items()}
+    seeds = _seeds_of(data.get("seeds") or {"small": [1, 2, 3]}, path)
+    _check_cells(path, axes, specs, reference, metrics, data.get("thesis") or [])
     after: tuple[str, ...] = ()
     if data.get("after") is not None:
         raw = data["after"]
@@ -474,7 +479,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
                  axes=axes, axis_specs={n: specs[n] for n in axes}, metrics=metrics, reference=reference,
                  seeds=seeds, thesis=list(data.get("thesis") or []), set=[str(s) for s in data.get("set") or []],
                  after=after, notes=str(data.get("notes", "")).strip(), source=path,
-                 claims=parse_claims(data.get("claims"), where=str(path), metrics=metrics, axes=axes),
+                 claims=_checked_claims(data.get("claims"), path, chapter, metrics, axes),
                  beyond_thesis=_flag(data.get("beyond_thesis", False), key="beyond_thesis", path=path))
 
 
@@ -483,6 +488,66 @@ METRICS = {"lifelong": ("average_success", "forward_transfer", "forgetting"),
            "memory": ("success", "success_final", "success_selected")}
 DERIVED_METRICS = {"lifelong": "learned:K/P (the K-th of P passes)",
                    "memory": "cache:full, cache:K/POLICY[/wN] (memory.evaluate's rows)"}
+
+
+AXIS_KEYS = ("flag", "set", "default", "applies_to", "labels")
+
+
+def _checked_claims(raw: Any, path: Path, chapter: str, metrics: Sequence[str],
+                    axes: Mapping[str, list[Any]]) -> list[Claim]:
+    """The table's claims (:func:`experiments.claims.parse_claims`), each side of this table naming a metric and
+    axis values it has (a side of another table is checked when that table reports)."""
+    claims = parse_claims(raw, where=str(path), metrics=metrics, axes=axes)
+    for claim in claims:
+        for side in claim.sides:
+            if side.value is not None or side.table is not None:
+                continue
+            check_metric(chapter, side.metric, where=f"{path}: claim {claim.text!r}")
+            for k, v in side.axes.items():
+                if _text(v) not in {_text(x) for x in axes[k]}:
+                    raise UsageError(f"{path}: claim {claim.text!r}: {k}={_text(v)} is not a value of the axis "
+                                     f"(values: {', '.join(_text(x) for x in axes[k])})")
+    return claims
+
+
+def _seeds_of(raw: Any, path: Path) -> dict[str, list[int]]:
+    """A table's ``seeds:``: preset -> a list of integer seeds, checked."""
+    if not isinstance(raw, Mapping):
+        raise UsageError(f"{path}: seeds: map each preset to its seeds, e.g. {{small: [1, 2, 3]}}, got {raw!r}")
+    out = {}
+    for preset, values in raw.items():
+        if preset not in PRESETS:
+            raise UsageError(f"{path}: seeds: unknown preset {preset!r} (accepted: {', '.join(PRESETS)})")
+        if not isinstance(values, list) or not values or not all(
+                isinstance(v, int) and not isinstance(v, bool) for v in values):
+            raise UsageError(f"{path}: seeds: {preset} needs a list of integer seeds, got {values!r}")
+        out[str(preset)] = [int(v) for v in values]
+    return out
+
+
+def _check_cells(path: Path, axes: Mapping[str, list[Any]], specs: Mapping[str, Axis], reference: Mapping[str, Any],
+                 metrics: Sequence[str], thesis: Any) -> None:
+    """The reference row names values the table has; each thesis row names axes and metrics, with numbers."""
+    for k, v in reference.items():
+        if _text(v) not in {_text(x) for x in axes[k]}:
+            raise UsageError(f"{path}: reference: {k}={_text(v)} is not a value of the axis "
+                             f"(values: {', '.join(_text(x) for x in axes[k])})")
+    named = {*metrics, *(THESIS_METRIC.get(m, m) for m in metrics)}
+    if not isinstance(thesis, list):
+        raise UsageError(f"{path}: thesis: a list of rows, each axis values and metric: [mean, ci90]")
+    for i, row in enumerate(thesis, 1):
+        if not isinstance(row, Mapping):
+            raise UsageError(f"{path}: thesis row {i}: a mapping of axis values and metric: [mean, ci90]")
+        for key, value in row.items():
+            if key in specs:
+                continue
+            if key not in named:
+                raise UsageError(f"{path}: thesis row {i}: {key!r} is neither an axis nor a metric of the table "
+                                 f"(metrics: {', '.join(sorted(named))})")
+            numbers = value if isinstance(value, list) else [value]
+            if not 1 <= len(numbers) <= 2 or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                     for x in numbers):
+                raise UsageError(f"{path}: thesis row {i}: {key} must be a number or [mean, ci90], got {value!r}")
 
 
 def check_metric(chapter: str, name: str, *, where: str) -> None:

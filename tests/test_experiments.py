@@ -659,6 +659,42 @@ def test_an_axis_with_labels_names_its_runs_by_them_and_refuses_an_unlabelled_va
         load_table(_write(tmp_path / "bad.yaml", text.replace("default: first}", "default: first, values: [middle]}")))
 
 
+@pytest.mark.parametrize("change, why", [
+    (("seeds: {smoke: [1, 2]}", "seeds: {smoke: [a]}"), "seeds: smoke needs a list of integer seeds, got ['a']"),
+    (("seeds: {smoke: [1, 2]}", "seeds: [1, 2]"), "seeds: map each preset to its seeds"),
+    (("seeds: {smoke: [1, 2]}", "seeds: {smok: [1]}"), "seeds: unknown preset 'smok' (accepted: smoke, small, paper)"),
+    (("reference: {strategy: tdgr}", "reference: {strategy: dgr}"),
+     "reference: strategy=dgr is not a value of the axis (values: finetune, tdgr)"),
+    (("tasks: [\"hammer,push-wall\"]", "tasks: [\"hammer,push-wall\"]\n  lr: {values: [1], sett: train.lr}"),
+     "axis 'lr': unknown key 'sett' (accepted: values, flag, set, default, applies_to, labels)"),
+    (("set: [", "thesis: [{strategy: tdgr, sucess: [1, 2]}]\nset: ["),
+     "thesis row 1: 'sucess' is neither an axis nor a metric of the table"),
+    (("set: [", "thesis: [{strategy: tdgr, forgetting: abc}]\nset: ["),
+     "thesis row 1: forgetting must be a number or [mean, ci90], got 'abc'"),
+    (("set: [", "claims: [{claim: x, above: [{strategy: tdgr}, {strategy: dgr}]}]\nset: ["),
+     "claim 'x': strategy=dgr is not a value of the axis"),
+    (("set: [", "claims: [{claim: x, metric: succes, above: [{strategy: tdgr}, {strategy: finetune}]}]\nset: ["),
+     "claim 'x': unknown metric 'succes'"),
+])
+def test_a_table_file_naming_what_it_does_not_have_is_refused_when_it_loads(change, why, tmp_path):
+    text = TWO_TASK_TABLE.replace(*change)
+    assert text != TWO_TASK_TABLE
+    with pytest.raises(UsageError, match=re.escape(why)):
+        load_table(_write(tmp_path / "mine.yaml", text))
+
+
+def test_plan_status_and_record_refuse_what_cannot_be_meant(tmp_path, capsys):
+    plan = _write(tmp_path / "plan.yaml", "prest: smoke\nsteps:\n  - {table: ltmb}\n")
+    assert main(["plan", str(plan), "--status"]) == 2
+    assert "unknown key 'prest' (accepted: preset, steps)" in capsys.readouterr().err
+    assert main(["status", "ltmb", "--preset", "small", "--parallel", "0"]) == 2
+    assert "--parallel 0: must be at least 1" in capsys.readouterr().err
+    (tmp_path / "runs").mkdir()
+    assert main(["record", "ltmb", "--preset", "small", "--run-root", str(tmp_path / "runs"),
+                 "--records", str(tmp_path)]) == 2
+    assert "none of the 18 selected runs has finished under --run-root" in capsys.readouterr().err
+
+
 def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):
     path = _write(tmp_path / "bad.yaml", AFTER_TABLE.replace("module: memory.evaluate", "module: os.system"))
     with pytest.raises(UsageError, match=r"after: module 'os.system' \(accepted for memory: memory.evaluate\)"):
