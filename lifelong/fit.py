@@ -61,7 +61,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                                                     f"(accepted: {', '.join(strategy_registry())}; a package adds "
                                                     "its own under the entry-point group longhorizon.strategies); "
                                                     "default finetune")
-    p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); ignored with --tasks")
+    p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); not with --tasks")
     p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks: a custom hard-boundary stream (a "
                                                  "task named again is revisited, as CW20 repeats CW10)")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")

@@ -44,8 +44,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                "  python -m lifelong.reference --benchmark cw10 --preset small --seed 1\n"
                "  python -m lifelong.reference --tasks hammer,push-wall --preset smoke --run-root runs/ref\n"
                "  python -m lifelong.reference --benchmark cw10 --preset small --set trainer.threads=1")
-    p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10)")
-    p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (custom stream)")
+    p.add_argument("--benchmark", default=None, help="cw10, cw20, bb10 (default cw10); not with --tasks")
+    p.add_argument("--tasks", default=None, help="comma-separated Meta-World tasks (custom stream), instead of "
+                                                 "--benchmark")
     p.add_argument("--preset", default=None, help=f"size preset: {', '.join(PRESET_NAMES)} (default small)")
     p.add_argument("--seed", type=int, default=None, help="run seed (one)")
     p.add_argument("--run-root", default="runs/reference",

@@ -311,7 +311,7 @@ def config_from_options(
 
     Args:
         strategy: a strategy or a comma-separated composition (default finetune).
-        benchmark: cw10, cw20 or bb10 (default cw10); ignored with ``tasks``.
+        benchmark: cw10, cw20 or bb10 (default cw10); not with ``tasks``.
         tasks: Meta-World tasks (a comma list or a sequence): a custom hard-boundary stream.
         preset: smoke, small (default) or paper.
         seed: the run seed (default the config's).
@@ -335,6 +335,9 @@ def config_from_options(
         strategy_class(s, registry)
     check_owned_overrides(overrides, IDENTITY_KEYS)
     layer: dict[str, Any] = {}
+    if tasks is not None and benchmark is not None:
+        raise UsageError(f"--benchmark {benchmark} and --tasks {tasks} both name the stream; give one (--tasks makes "
+                         "a custom stream)")
     if tasks is not None:
         names = comma_items(tasks, flag="--tasks", example="hammer,push-wall") if isinstance(tasks, str) else tasks
         try:

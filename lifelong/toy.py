@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
-from configs.errors import int_at_least
+from configs.errors import SEED_MAX, int_at_least
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.generative import (
     DynamicsModel,
@@ -202,10 +202,12 @@ def main(argv: list[str] | None = None) -> int:
                         help="output folder (toy.png, toy.json, and ckpt/PRESET-seedN/: a rerun with the same preset "
                              "and seed resumes or reuses its generator training)")
     parser.add_argument("--preset", default="small", choices=sorted(PRESETS), help="sizes (default: small)")
-    parser.add_argument("--seed", type=int_at_least(0), default=0)
+    parser.add_argument("--seed", type=int_at_least(0), default=0, help=f"seed, 0 to {SEED_MAX} (default 0)")
     parser.add_argument("--trajectories", type=int_at_least(1), default=20, help="generated trajectories per method")
     parser.add_argument("--threads", type=int_at_least(1), default=1, help="torch threads")
     args = parser.parse_args(argv)
+    if args.seed > SEED_MAX:
+        parser.error(f"--seed: expected an integer in [0, {SEED_MAX}], got {args.seed}")
     from configs import UsageError, make_dir, quiet_library_notices
 
     quiet_library_notices()

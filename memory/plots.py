@@ -194,6 +194,14 @@ def main(argv: list[str] | None = None) -> int:
     if len(labels) != len(args.runs):
         print(f"memory.plots: error: {len(labels)} labels for {len(args.runs)} run folders", file=sys.stderr)
         return 2
+    if len(set(labels)) < len(labels):  # one line a label: a repeated one would draw one run in place of two
+        twice = sorted({x for x in labels if labels.count(x) > 1})[0]
+        print(f"memory.plots: error: the label {twice!r} names two runs; give each run its own (--labels a,b)",
+              file=sys.stderr)
+        return 2
+    if Path(args.out).is_dir():
+        print(f"memory.plots: error: --out {args.out} is a folder; give the PNG file to write", file=sys.stderr)
+        return 2
     from configs import RunFolder, UsageError
 
     try:
@@ -203,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         out = plot_curves(dict(zip(labels, args.runs)), args.out, title=args.title)
     except (FileNotFoundError, UsageError) as err:
         print(f"memory.plots: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:  # the figure could not be written where --out says
+        print(f"memory.plots: error: cannot write --out {args.out}: {err.strerror or err}", file=sys.stderr)
         return 2
     print(out)
     return 0

@@ -109,6 +109,7 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     (["--strategy", "tdgr,"], "--strategy 'tdgr,' has an empty item"),
     (["--strategy", ""], "--strategy '' has an empty item"),
     (["--tasks", "hammer,,push-wall"], "--tasks 'hammer,,push-wall' has an empty item"),
+    (["--benchmark", "foo", "--tasks", "hammer"], "--benchmark foo and --tasks hammer both name the stream"),
 ])
 def test_cli_errors_exit_2_and_name_what_is_accepted(flags, accepted, capsys, tmp_path):
     assert main([*flags, "--run-dir", str(tmp_path / "never")]) == 2

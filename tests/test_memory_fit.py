@@ -324,6 +324,10 @@ def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_
     assert plots_main([str(tmp_path / "nothing"), "--out", str(out)]) == 2
     assert "has no logs/csv/metrics.csv" in capsys.readouterr().err
     assert plots_main([str(uninterrupted), "--labels", "a,b"]) == 2
+    assert plots_main([str(uninterrupted), str(uninterrupted), "--labels", "a,a", "--out", str(out)]) == 2
+    assert plots_main([str(uninterrupted), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "the label 'a' names two runs" in err and f"--out {tmp_path} is a folder" in err
 
 
 def test_curves_of_a_run_without_pairs_keep_a_linear_memory_loss_axis(tmp_path, recwarn):
