@@ -428,7 +428,8 @@ def test_a_run_whose_ray_worker_dies_is_retried_saying_why(tmp_path, lifelong_ca
 def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_prints(tmp_path, lifelong_cache):
     table = tmp_path / "bad.yaml"  # a learning rate that overflows: the front door stops on it and exits 1
     table.write_text(TWO_TASK_TABLE.replace('set: ["trainer.progress_bar=false"]', 'set: ["train.lr=1e30"]')
-                     .replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
+                     .replace("strategy: [finetune, tdgr]", "strategy: [finetune]")
+                     .replace("reference: {strategy: tdgr}", "reference: {strategy: finetune}"))
     ones, twos = (s.run_id for s in load_table(table).runs("smoke"))
     damaged = tmp_path / "runs" / "lifelong" / twos  # seed 2: stopped, its config.yaml cut short
     damaged.mkdir(parents=True)
@@ -439,7 +440,7 @@ def test_a_failing_run_is_retried_then_reported_failed_and_the_table_still_print
     assert proc.returncode == 1, out
     assert "retrying" in out and "failed (exit 1)" in out and "NaN or infinite" in out and "1 at a time" in out
     assert "exit 2, a usage error or a damaged run folder: not retried" in out, out
-    assert "| Finetune | failed |" in out
+    assert "| Finetune (ref) | failed |" in out
     data = json.loads((tmp_path / "report" / "report.json").read_text())
     assert data["rows"][0]["runs"]["1"]["state"] == "failed"
     harnesses = {p.parent.name: json.loads(p.read_text()) for p in (tmp_path / "runs").glob("lifelong/*/harness.json")}
@@ -489,7 +490,8 @@ def test_a_two_node_ray_cluster_runs_a_table(tmp_path, lifelong_cache):
                                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
         time.sleep(8)
         table = tmp_path / "two.yaml"
-        table.write_text(TWO_TASK_TABLE.replace("strategy: [finetune, tdgr]", "strategy: [finetune]"))
+        table.write_text(TWO_TASK_TABLE.replace("strategy: [finetune, tdgr]", "strategy: [finetune]")
+                         .replace("reference: {strategy: tdgr}", "reference: {strategy: finetune}"))
         proc = _harness("run", str(table), "--preset", "smoke", "--records", "none", "--run-root",
                         str(tmp_path / "runs"), "--out", str(tmp_path / "report"), "--address",
                         f"127.0.0.1:{port}", cache=lifelong_cache)
