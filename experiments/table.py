@@ -594,6 +594,25 @@ def check_commands(specs: Sequence[RunSpec]) -> None:
             importlib.import_module(spec.module).check_arguments(args)
         except UsageError as err:
             raise UsageError(f"run {spec.run_id} of the table: {err}") from None
+        if spec.after and ("after", *spec.after) not in seen:
+            seen.add(("after", *spec.after))
+            _check_after(spec.after)
+
+
+def _check_after(after: Sequence[str]) -> None:
+    """The ``after`` step's arguments parsed by its module's own parser (``parser()``), as its command would be."""
+    import contextlib
+    import importlib
+    import io
+
+    module, *args = after
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            importlib.import_module(module).parser().parse_args(["RUN_DIR", *args])
+    except SystemExit:
+        why = (err.getvalue().strip().splitlines() or ["bad arguments"])[-1]
+        raise UsageError(f"after: {module} {' '.join(args)}: {why}") from None
 
 
 def _flag(value: Any, *, key: str, path: Path) -> bool:

@@ -273,6 +273,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                         "eval.reference_dir, else $LONGHORIZON_CACHE/reference or ~/.cache/longhorizon/reference)")
     args = p.parse_args(argv)
     try:
+        if args.reference_dir is not None and not Path(args.reference_dir).is_dir():
+            raise UsageError(f"--reference-dir {args.reference_dir}: no such folder (python -m lifelong.reference "
+                             "writes the references; give the folder it wrote them to)")
         _, text = report(args.runs, args.out, reference_dir=args.reference_dir)
     except UsageError as err:
         print(f"lifelong.report: error: {err}", file=sys.stderr)

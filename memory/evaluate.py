@@ -129,8 +129,13 @@ def main(argv: list[str] | None = None) -> int:
         cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
         cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
         trials = cfg.eval.trials if args.trials is None else args.trials
+        try:
+            budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]
+        except ValueError as err:  # a window or heads no budget of --tokens can have
+            raise UsageError(f"--tokens {','.join(map(str, args.tokens))}"
+                             + (f" with --window {args.window}" if args.window is not None else "") + f": {err}"
+                             ) from None
         model = load_policy(folder, metrics)
-        budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]
         out = folder.path / RESULTS
         rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else _rows(out)
     except (UsageError, DamagedFileError, ValueError) as err:

@@ -697,10 +697,15 @@ def test_plan_status_and_record_refuse_what_cannot_be_meant(tmp_path, capsys):
     assert "none of the 18 selected runs has finished under --run-root" in capsys.readouterr().err
 
 
-def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path):
+def test_a_table_refuses_an_after_module_it_does_not_know(tmp_path, capsys):
     path = _write(tmp_path / "bad.yaml", AFTER_TABLE.replace("module: memory.evaluate", "module: os.system"))
     with pytest.raises(UsageError, match=r"after: module 'os.system' \(accepted for memory: memory.evaluate\)"):
         load_table(path)
+    path = _write(tmp_path / "bad.yaml", AFTER_TABLE.replace('args: [--tokens, "4"', 'args: [--tokens, "1"'))
+    assert main(["run", str(path), "--preset", "smoke", "--records", "none", "--run-root", str(tmp_path / "r"),
+                 "--dry-run"]) == 2  # its arguments, parsed as the step would parse them, before any run
+    err = capsys.readouterr()
+    assert "after: memory.evaluate --tokens 1 " in err.err and "integers >= 2" in err.err and not err.out
 
 
 @pytest.mark.parametrize("chapter, axes, why", [
