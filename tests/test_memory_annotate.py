@@ -414,6 +414,9 @@ def test_forged_requests_are_refused_with_a_reason_and_touch_nothing(server, dat
     # writes from another origin, or not as JSON, or to another Host name, are refused too
     status, reply = call(f"{u}/api/demo/0/pairs", "POST", {"p": 0, "q": 1}, headers={"Origin": "http://evil.test"})
     assert status == 403 and "cross-origin" in reply["detail"]
+    status, reply = call(f"{u}/api/demo/0/pairs", "POST", raw=b'{"p": 0, "q": 1',
+                         headers={"Content-Type": "application/json"})
+    assert status == 422 and reply["detail"] == "malformed request: body: not valid JSON (at character 15)", reply
     status, reply = call(f"{u}/api/demo/0/pairs", "POST", raw=b'{"p": 0, "q": 1}',
                          headers={"Content-Type": "text/plain"})
     assert status == 415 and "application/json" in reply["detail"]

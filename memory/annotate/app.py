@@ -71,6 +71,10 @@ class StepBody(_Body):
 def _validation_message(err: RequestValidationError) -> str:
     parts = []
     for e in err.errors():
+        if e.get("type") == "json_invalid":  # its loc is a character offset: say where in words
+            offset = next((x for x in e.get("loc", ()) if isinstance(x, int)), None)
+            parts.append("body: not valid JSON" + (f" (at character {offset})" if offset is not None else ""))
+            continue
         where = ".".join(str(x) for x in e.get("loc", ()) if x != "body") or "body"
         parts.append(f"{where}: {e.get('msg', 'invalid')}")
     return "; ".join(parts)
