@@ -21,7 +21,7 @@ from configs import write_json_atomic
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
-from experiments.table import GENERATIVE, RunSpec, Table, _text
+from experiments.table import GENERATIVE, RunSpec, Table, _text, cache_metric_parts
 
 DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
            "tdgr": "t-DGR", "cril": "CRIL", "l2": "L2", "vanilla": "Vanilla Transformer",
@@ -55,18 +55,9 @@ def metric_label(name: str) -> str:
         budget = name.removeprefix("cache:")
         if budget == "full":
             return "full cache"
-        tokens, policy, window = _cache_budget(name)
+        tokens, policy, window = cache_metric_parts(name)
         return f"K={tokens} {policy}" + ("" if window is None else f", window {window}")
     return METRIC_NAMES.get(name, name)
-
-
-def _cache_budget(name: str) -> tuple[str, str, int | None]:
-    """``cache:K/POLICY[/wN]`` -> ``(K, POLICY, N)``; N is None where the name gives no window."""
-    tokens, _, rest = name.removeprefix("cache:").partition("/")
-    policy, _, window = rest.partition("/")
-    if window and not (window.startswith("w") and window[1:].isdigit()):
-        raise ValueError(f"cache metric {name!r}: the window part must be wN (N recent tokens kept), got {window!r}")
-    return tokens, policy, int(window[1:]) if window else None
 
 
 def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
@@ -81,7 +72,7 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
     if name == "cache:full":
         found = [r for r in rows if r.get("policy") == "full"]
     else:
-        tokens, policy, window = _cache_budget(name)
+        tokens, policy, window = cache_metric_parts(name)
         if window is None and policy == "attention" and tokens.isdigit() and int(tokens) >= 2:
             window = CacheBudget(tokens=int(tokens), policy="attention").window
         found = [r for r in rows if r.get("policy") == policy and str(r.get("tokens")) == tokens

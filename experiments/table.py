@@ -550,6 +550,19 @@ def _check_cells(path: Path, axes: Mapping[str, list[Any]], specs: Mapping[str, 
                 raise UsageError(f"{path}: thesis row {i}: {key} must be a number or [mean, ci90], got {value!r}")
 
 
+def cache_metric_parts(name: str) -> tuple[str, str, int | None]:
+    """``cache:K/POLICY[/wN]`` -> ``(K, POLICY, N)``; N is None where the name gives no window.
+
+    Raises:
+        ValueError: a window part that is not ``wN``.
+    """
+    tokens, _, rest = name.removeprefix("cache:").partition("/")
+    policy, _, window = rest.partition("/")
+    if window and not (window.startswith("w") and window[1:].isdigit()):
+        raise ValueError(f"cache metric {name!r}: the window part must be wN (N recent tokens kept), got {window!r}")
+    return tokens, policy, int(window[1:]) if window else None
+
+
 def check_metric(chapter: str, name: str, *, where: str) -> None:
     """Refuse a metric name no run of ``chapter`` has, naming it and the accepted ones.
 
@@ -563,10 +576,11 @@ def check_metric(chapter: str, name: str, *, where: str) -> None:
     if chapter == "memory" and name.startswith("cache:"):
         from memory.cache import POLICIES
 
-        tokens, _, rest = name.removeprefix("cache:").partition("/")
-        policy, _, window = rest.partition("/")
-        ok = name == "cache:full" or (tokens.isdigit() and int(tokens) >= 2 and policy in POLICIES
-                                      and (not window or (window[:1] == "w" and window[1:].isdigit())))
+        try:
+            tokens, policy, _ = cache_metric_parts(name)
+            ok = name == "cache:full" or (tokens.isdigit() and int(tokens) >= 2 and policy in POLICIES)
+        except ValueError:
+            ok = False
     if not ok:
         raise UsageError(f"{where}: unknown metric {name!r} (accepted: {', '.join(METRICS[chapter])}, "
                          f"{DERIVED_METRICS[chapter]})")
