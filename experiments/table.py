@@ -504,10 +504,15 @@ def _checked_claims(raw: Any, path: Path, chapter: str, metrics: Sequence[str],
                 continue
             check_metric(chapter, side.metric, where=f"{path}: claim {claim.text!r}")
             for k, v in side.axes.items():
-                if _text(v) not in {_text(x) for x in axes[k]}:
-                    raise UsageError(f"{path}: claim {claim.text!r}: {k}={_text(v)} is not a value of the axis "
-                                     f"(values: {', '.join(_text(x) for x in axes[k])})")
+                _check_value(f"{path}: claim {claim.text!r}", axes, k, v)
     return claims
+
+
+def _check_value(where: str, axes: Mapping[str, list[Any]], axis: str, value: Any) -> None:
+    """Refuse a value the axis does not take, naming it and the values it takes."""
+    if _text(value) not in {_text(x) for x in axes[axis]}:
+        raise UsageError(f"{where}: {axis}={_text(value)} is not a value of the axis "
+                         f"(values: {', '.join(_text(x) for x in axes[axis])})")
 
 
 def _seeds_of(raw: Any, path: Path) -> dict[str, list[int]]:
@@ -529,9 +534,7 @@ def _check_cells(path: Path, axes: Mapping[str, list[Any]], specs: Mapping[str, 
                  metrics: Sequence[str], thesis: Any) -> None:
     """The reference row names values the table has; each thesis row names axes and metrics, with numbers."""
     for k, v in reference.items():
-        if _text(v) not in {_text(x) for x in axes[k]}:
-            raise UsageError(f"{path}: reference: {k}={_text(v)} is not a value of the axis "
-                             f"(values: {', '.join(_text(x) for x in axes[k])})")
+        _check_value(f"{path}: reference", axes, k, v)
     named = {*metrics, *(THESIS_METRIC.get(m, m) for m in metrics)}
     if not isinstance(thesis, list):
         raise UsageError(f"{path}: thesis: a list of rows, each axis values and metric: [mean, ci90]")
