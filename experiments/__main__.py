@@ -79,10 +79,9 @@ def _examples(name: str) -> str:
 def _seeds(text: str | None) -> list[int] | None:
     if text is None:
         return None
+    items = comma_items(text, flag="--seeds", example="1,2,3")
     try:
-        seeds = [int(s) for s in comma_items(text, flag="--seeds", example="1,2,3")]
-    except UsageError:
-        raise
+        seeds = [int(s) for s in items]
     except ValueError:
         raise UsageError(f"--seeds {text!r}: expected comma-separated integers, e.g. 1,2,3") from None
     if not seeds or len(set(seeds)) != len(seeds):
@@ -349,10 +348,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     check_resources(args.cpus_per_run, args.gpus_per_run, args.parallel)
     table, specs = _specs(args)
     records = _records(args)
-    check_commands([s for s in specs if state_of(s, args.run_root, records).state not in ("done", "running")])
+    before = {s.run_id: state_of(s, args.run_root, records) for s in specs}
+    check_commands([s for s in specs if before[s.run_id].state not in ("done", "running")])
     if args.dry_run:
         for spec in specs:
-            st = state_of(spec, args.run_root, records)
+            st = before[spec.run_id]
             folder = run_dir(args.run_root, spec)
             if st.state in ("done", "running"):
                 print(f"# {spec.run_id}: {st.state}, skipped")

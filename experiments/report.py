@@ -21,7 +21,7 @@ from configs import write_json_atomic
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
-from experiments.table import GENERATIVE, RunSpec, Table, _text, cache_metric_parts
+from experiments.table import GENERATIVE, RunSpec, Table, _text, cache_metric_parts, learned_metric_parts
 
 DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
            "tdgr": "t-DGR", "cril": "CRIL", "l2": "L2", "vanilla": "Vanilla Transformer",
@@ -83,20 +83,21 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
 def learned_value(metrics: Mapping[str, Any], name: str) -> float | None:
     """``learned:K/P``: the mean success of each task right after its own bucket, ``s_i(i)``, over the K-th of P
     equal parts of a hard-boundary stream (CW20's second pass: ``learned:2/2``)."""
-    part, _, parts = name.removeprefix("learned:").partition("/")
+    pass_of = learned_metric_parts(name)
     matrix = metrics.get("success_matrix")
-    if not matrix or not part.isdigit() or not parts.isdigit() or not 1 <= int(part) <= int(parts):
+    if not matrix or pass_of is None:
         return None
+    part, parts = pass_of
     buckets, columns = len(matrix) - 1, len(matrix[0])
     tasks = metrics.get("bucket_tasks")
     if tasks is None:  # records written before bucket_tasks: CW10 and CW20 streams cycle through the columns
         if metrics.get("forgetting") is None or buckets % columns:
             return None  # a blurry stream (no forgetting) has no task of its own per bucket
         tasks = [b % columns for b in range(buckets)]
-    if buckets % int(parts):
+    if buckets % parts:
         return None
-    size = buckets // int(parts)
-    span = range((int(part) - 1) * size, int(part) * size)
+    size = buckets // parts
+    span = range((part - 1) * size, part * size)
     return float(np.mean([matrix[b + 1][tasks[b]] for b in span]))
 
 

@@ -566,6 +566,14 @@ def cache_metric_parts(name: str) -> tuple[str, str, int | None]:
     return tokens, policy, int(window[1:]) if window else None
 
 
+def learned_metric_parts(name: str) -> tuple[int, int] | None:
+    """``learned:K/P`` -> ``(K, P)``, the K-th of P passes; None where the name is not of that form."""
+    part, _, parts = name.removeprefix("learned:").partition("/")
+    if not part.isdigit() or not parts.isdigit() or not 1 <= int(part) <= int(parts):
+        return None
+    return int(part), int(parts)
+
+
 def check_metric(chapter: str, name: str, *, where: str) -> None:
     """Refuse a metric name no run of ``chapter`` has, naming it and the accepted ones.
 
@@ -574,8 +582,7 @@ def check_metric(chapter: str, name: str, *, where: str) -> None:
     """
     ok = name in METRICS[chapter]
     if chapter == "lifelong" and name.startswith("learned:"):
-        part, _, parts = name.removeprefix("learned:").partition("/")
-        ok = part.isdigit() and parts.isdigit() and 1 <= int(part) <= int(parts)
+        ok = learned_metric_parts(name) is not None
     if chapter == "memory" and name.startswith("cache:"):
         from memory.cache import POLICIES
 

@@ -22,7 +22,6 @@ from lifelong.run import (
     STRATEGY_FLAGS,
     aggregate_runs,
     config_from_options,
-    config_strategies,
     explain_damage,
     print_summary,
     resume_jobs,
@@ -109,10 +108,9 @@ def _distinct_list(text: str | None, parse, flag: str, accepted: str, *, example
     parse, when it names nothing, or when it repeats a value (two runs would share a folder)."""
     if text is None:
         return [None]
+    items = comma_items(text, flag=flag, example=example)
     try:
-        values = [parse(v) for v in comma_items(text, flag=flag, example=example)]
-    except UsageError:
-        raise
+        values = [parse(v) for v in items]
     except ValueError:
         raise UsageError(f"{flag} must be {accepted}, got {text!r}") from None
     repeated = sorted({v for v in values if values.count(v) > 1})
@@ -152,8 +150,7 @@ def check_arguments(argv: Sequence[str]) -> None:
         args = parse_args(argv)
     except SystemExit:
         raise UsageError(f"lifelong.fit does not take {' '.join(argv)!r} (see python -m lifelong.fit --help)") from None
-    for _, cfg in _sweep(args):
-        config_strategies(cfg)
+    _sweep(args)  # each run's config, composed with every check a run makes (its strategies built and checked)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -190,8 +187,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             sweep = _sweep(args)
             cfgs = [c for _, c in sweep]
-            for c in cfgs:  # a bad strategy option is refused before any run folder exists
-                config_strategies(c)
             if len(cfgs) > 1 and cfgs[0].trainer.devices * cfgs[0].trainer.num_nodes > 1:
                 raise UsageError("several --seed or --replay-ratio values with DDP: launch one command per run "
                                  "instead")

@@ -375,7 +375,8 @@ def config_from_options(
         by_flag.update({f"trainer.{k}": f"--{k.replace('_', '-')}" for k in trainer})
     check_owned_overrides(overrides, {key: f"{flag} sets it too; give one of the two" for key, flag in by_flag.items()})
     cfg = load_config(preset=preset or "small", strategies=strategies, layers=[layer], overrides=list(overrides))
-    built, _ = config_strategies(cfg)  # every setting a strategy fills in, written out in the run's config
+    built, _ = config_strategies(cfg)  # each strategy checks the run, before any run folder; then its settings
+    # are written out in the run's config
     return with_resolved_options(cfg, built)
 
 
