@@ -24,23 +24,7 @@ const app = {
 };
 
 // ------------------------------------------------------------------------------------------------ server
-
-async function api(method, url, body, extra) {
-  const opts = Object.assign({ method, headers: {} }, extra || {});
-  if (body !== undefined) {
-    opts.headers["Content-Type"] = "application/json";
-    opts.body = JSON.stringify(body);
-  }
-  const r = await fetch(url, opts);
-  let data = null;
-  try { data = await r.json(); } catch (e) { /* not JSON */ }
-  if (!r.ok) {
-    const err = new Error((data && data.detail) || `${r.status} ${r.statusText}`);
-    err.status = r.status;
-    throw err;
-  }
-  return data;
-}
+// api(): api.js
 
 function setSaveState(kind, text) {
   const el = $("save-state");

@@ -10,19 +10,6 @@ const MINIGRID_KEYS = {
 const KEY_LABELS = { ArrowLeft: "←", ArrowRight: "→", ArrowUp: "↑", " ": "Space", PageUp: "PgUp", PageDown: "PgDn", Enter: "Enter" };
 const play = { info: null, session: null, state: null, queue: Promise.resolve(), keymap: {} };
 
-async function api(method, url, body) {
-  const opts = { method, headers: {} };
-  if (body !== undefined) {
-    opts.headers["Content-Type"] = "application/json";
-    opts.body = JSON.stringify(body);
-  }
-  const r = await fetch(url, opts);
-  let data = null;
-  try { data = await r.json(); } catch (e) { /* not JSON */ }
-  if (!r.ok) throw new Error((data && data.detail) || `${r.status} ${r.statusText}`);
-  return data;
-}
-
 function status(message, isError) {
   const el = $("status");
   el.textContent = message || "";
