@@ -221,6 +221,9 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     check_resources(args.cpus_per_run, 0.0, args.parallel)  # the time-left estimate's, refused as run refuses them
     table, specs = _specs(args)
+    if not Path(args.run_root).is_dir():  # a misspelt run root would read as "nothing started": say which was read
+        print(f"[experiments] --run-root {args.run_root}: no such folder; runs not recorded read as not started",
+              file=sys.stderr)
     states = [state_of(s, args.run_root, _records(args)) for s in specs]
     width = max(len(s.spec.run_id) for s in states)
     for st in states:

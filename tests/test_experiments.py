@@ -691,6 +691,9 @@ def test_plan_status_and_record_refuse_what_cannot_be_meant(tmp_path, capsys):
     assert "unknown key 'prest' (accepted: preset, steps)" in capsys.readouterr().err
     assert main(["status", "ltmb", "--preset", "small", "--parallel", "0"]) == 2
     assert "--parallel 0: must be at least 1" in capsys.readouterr().err
+    assert main(["status", "ltmb", "--preset", "small", "--run-root", str(tmp_path / "runz"), "--records", "none"]) == 0
+    out = capsys.readouterr()  # a misspelt run root: every run not started, and a line saying which folder was read
+    assert f"--run-root {tmp_path / 'runz'}: no such folder" in out.err and "18 not started" in out.out
     (tmp_path / "runs").mkdir()
     assert main(["record", "ltmb", "--preset", "small", "--run-root", str(tmp_path / "runs"),
                  "--records", str(tmp_path)]) == 2
