@@ -175,10 +175,11 @@ def load_config(
             merged = deep_merge(merged, load_yaml(path))
     for layer in layers:
         merged = deep_merge(merged, layer)
+    every = merged.get("strategy_overrides") or {}
     for name in strategies:
-        over = (merged.get("strategy_overrides") or {}).get(name)
-        if over:
-            merged = deep_merge(merged, over)
+        if every.get(name):
+            merged = deep_merge(merged, every[name])
+    merged["strategy_overrides"] = {k: v for k, v in every.items() if k in strategies}  # what this run merged
     merged["preset"] = preset
     merged["strategies"] = list(strategies)
     for item in overrides:  # options of a strategy the run does not have would be saved, and never read

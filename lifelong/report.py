@@ -38,7 +38,7 @@ from lifelong.metrics import cw_metrics, mean_ci90
 # Settings that say where and how fast a run went, not what it computed: runs that differ only here (and in the
 # seed) are seeds of one method.
 _NOT_IN_GROUP: dict[str, tuple[str, ...]] = {
-    "": ("seed",),
+    "": ("seed", "strategy_overrides"),  # merged into the sections already; older configs list every strategy's
     "data": ("workers", "cache_dir"),
     "eval": ("workers", "reference_dir"),
     "trainer": ("accelerator", "devices", "num_nodes", "strategy", "progress_bar", "threads"),

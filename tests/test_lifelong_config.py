@@ -25,6 +25,12 @@ def test_small_is_the_calibrated_cpu_size():
     assert (cfg.train.epochs_per_bucket, cfg.train.batch_size, cfg.train.lr) == (30, 256, 1e-3)
     assert load_config(preset="small", strategies=["multitask"]).train.epochs_per_bucket == 60
 
+    # a run's config keeps the per-strategy overrides it merged, not the other strategies' (never read)
+    cfg = load_config(preset="small", strategies=["multitask", "ewc"])
+    assert sorted(cfg.strategy_overrides) == ["ewc", "multitask"] and cfg.train.epochs_per_bucket == 60
+    assert cfg.strategy_options["ewc"]["max_samples"] == 2048
+    assert load_config(preset="small", strategies=["finetune"]).strategy_overrides == {}
+
 
 def test_presets_change_sizes_only():
     sizes = {"epochs_per_bucket", "batch_size", "lr", "hidden", "log_every_n_steps"}
