@@ -1,3 +1,4 @@
+# run config, sealed: the last line holds the SHA-256 of the lines above it
 task: mortar-mayhem
 method: vanilla
 preset: small
@@ -34,6 +35,7 @@ tuner:
   normalise: square
   rows: all
   split_mode: interleave
+  recall: null
 train:
   epochs: 200
   epochs_by_method:
@@ -48,17 +50,25 @@ train:
   weight_decay: 0.0
   lr_schedule: constant
   select: val-loss
-  accelerator: auto
-  precision: bf16-mixed
-  threads: 1
   val_every_n_epochs: 1
   log_every_n_steps: 10
   gradient_clip_val: 1.0
-  progress_bar: null
 eval:
   trials: 1000
   workers: null
   wave: 16
   every_n_epochs: 5
   trials_during_training: 200
+  cache_tokens: null
+  cache_policy: attention
+  cache_window: null
+  cache_heads: tuned
+  cache_score: max
+trainer:
+  accelerator: cpu
+  precision: bf16-mixed
+  threads: 1
+  progress_bar: null
+  loggers: null
 plots: true
+# sha256 of the lines above: 63e890dd951ca01f92b5fe530d45ff68cad1142b5217e7fff9c18f99f542d202

@@ -24,6 +24,7 @@ tuner:
   layers: !!python/tuple
   - 0
   normalise: square
+  recall: null
   rows: all
   self_pairs: false
   split_mode: interleave
