@@ -33,7 +33,7 @@ from typing import Any
 
 from configs.errors import ConfigError, NonFiniteLossError, UsageError
 from configs.integrity import DamagedFileError
-from configs.run import RunFolder, make_loggers, quiet_library_notices
+from configs.run import RunFolder, make_loggers, quiet_library_notices, release_folders
 
 EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -346,6 +346,8 @@ def run_command(prog: str, body: Callable[[], int | None],
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, sys.stdout.fileno())
             return EXIT_OK
+        finally:
+            release_folders()  # the run folders it trained or resumed are free again (another process may go on)
     return EXIT_OK if code is None else int(code)
 
 

@@ -8,6 +8,7 @@ Layout::
       logs/              Lightning loggers (CSV always, TensorBoard when installed)
       metrics.json       final metrics, written atomically
       *.csv, *.png       tables and plots written by callbacks
+      run.lock           held by the process that trains or evaluates the run (two at once would mix their files)
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 import yaml
+from filelock import FileLock, Timeout
 
 from configs.errors import ConfigError, UsageError
 from configs.integrity import CONFIG_HEADER, DamagedFileError, config_problem, seal_config_text, unsealed_config_problem
@@ -156,6 +158,58 @@ def make_dir(path: str | Path, *, what: str = "folder") -> Path:
     return path
 
 
+# The run folders this process holds: their locks stay held until release_folders() (the end of a front door's
+# command) or the process' end, however it ends (the kernel releases an flock with the process).
+_HELD: dict[Path, FileLock] = {}
+
+
+def hold_folder(path: str | Path) -> None:
+    """Hold ``path/run.lock`` for this process (again is a no-op), so that no other process trains, resumes or
+    evaluates the same run folder at the same time.
+
+    Raises:
+        UsageError: another process holds it.
+    """
+    key = Path(path).resolve()
+    if key in _HELD or _other_rank():
+        return
+    lock = FileLock(key / RunFolder.LOCK)
+    try:  # a moment's grace: `experiments status` may be trying the lock just now (folder_in_use)
+        lock.acquire(timeout=2, poll_interval=0.1)
+    except Timeout:
+        raise UsageError(f"run folder {str(path)!r} is in use by another process (it holds {RunFolder.LOCK}): wait "
+                         "for it to end, or stop it first") from None
+    _HELD[key] = lock
+
+
+def _other_rank() -> bool:
+    """A DDP rank other than the first: it shares the first rank's run folder (which holds the lock)."""
+    return any(os.environ.get(k, "0") != "0" for k in ("RANK", "LOCAL_RANK", "NODE_RANK", "SLURM_PROCID"))
+
+
+def release_folders() -> None:
+    """Release every run folder this process holds (:func:`hold_folder`)."""
+    while _HELD:
+        _, lock = _HELD.popitem()
+        lock.release(force=True)
+
+
+def folder_in_use(path: str | Path) -> bool:
+    """Whether a process (this one included) holds the run folder now (:func:`hold_folder`)."""
+    key = Path(path).resolve()
+    if key in _HELD:
+        return True
+    if not (key / RunFolder.LOCK).exists():
+        return False
+    lock = FileLock(key / RunFolder.LOCK)
+    try:
+        lock.acquire(timeout=0)
+    except Timeout:
+        return True
+    lock.release(force=True)
+    return False
+
+
 class RunFolder:
     """A run folder on disk.
 
@@ -168,6 +222,7 @@ class RunFolder:
     """
 
     CONFIG = "config.yaml"
+    LOCK = "run.lock"
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)
@@ -202,7 +257,7 @@ class RunFolder:
                 (several seeds, each in a run folder of its own).
 
         Raises:
-            UsageError: ``path`` already holds a run (use ``--resume`` for that).
+            UsageError: ``path`` already holds a run (use ``--resume`` for that), or another process holds it.
         """
         if path is None:
             stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -216,6 +271,10 @@ class RunFolder:
             raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
                              "continue it")
         make_dir(run.path, what="run folder")
+        hold_folder(run.path)
+        if run.config_path.exists():  # made by another process between the check above and the lock
+            raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
+                             "continue it")
         if subfolders:
             run.checkpoints.mkdir(exist_ok=True)
             run.logs.mkdir(exist_ok=True)
@@ -239,11 +298,13 @@ class RunFolder:
         with ``chapter``, refuse one of the other chapter first (:meth:`check_chapter`).
 
         Raises:
-            UsageError: the folder does not exist, holds no ``config.yaml`` or is the other chapter's.
+            UsageError: the folder does not exist, holds no ``config.yaml``, is the other chapter's, or another
+                process holds it (:func:`hold_folder`).
         """
         run = cls.existing(path, action="resume")
         if chapter is not None:
             run.check_chapter(chapter)
+        hold_folder(run.path)
         run.checkpoints.mkdir(exist_ok=True)
         run.logs.mkdir(exist_ok=True)
         return run

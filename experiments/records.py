@@ -15,12 +15,12 @@ from pathlib import Path
 
 from configs.run import atomic_folder
 
-# What a record leaves out: model weights and replay state (large, and rebuilt by resuming the run), the lock.
+# What a record leaves out: model weights and replay state (large, and rebuilt by resuming the run), the locks.
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 _SITE_PACKAGES = re.compile(r"(?<![\w.~$-])/[^\s'\"():]*/(site-packages|dist-packages)/")
 _STDLIB = re.compile(r"(?<![\w.~$-])/[^\s'\"():]*/lib/(python3\.\d+)/")
 SKIP_DIRS = {"checkpoints", "strategy_state", "__pycache__"}
-SKIP_FILES = {"harness.lock"}
+SKIP_FILES = {"harness.lock", "run.lock"}
 SKIP_SUFFIXES = {".ckpt", ".pt", ".pth", ".tmp"}
 TEXT_SUFFIXES = {".json", ".yaml", ".yml", ".csv", ".log", ".txt", ".md"}
 

@@ -6,8 +6,8 @@ a run started here is exactly a run a user could start by hand. The task holds t
 (:class:`experiments.state.RunLock`) while its child runs, so no two harnesses ever run one folder; the child dies
 with the task (``PR_SET_PDEATHSIG`` on Linux), and the task stops its child within a second of the harness' death
 when both share a machine (it watches the harness' process; Ray's own cleanup of a dead driver's tasks can take
-much longer): killing the harness loses at most the runs' own last epochs. (A run started by hand with
-the front door holds no lock: do not run the harness on a folder that is in use by hand.)
+much longer): killing the harness loses at most the runs' own last epochs. A run folder that a front door
+started by hand holds (``run.lock``) is left alone, as one that another harness runs.
 
 Running a table again skips its finished runs, resumes the stopped ones with ``--resume`` and starts the rest. A
 run whose command fails is retried once (resumed where it left off), then marked ``failed`` with its log's tail;
@@ -30,6 +30,7 @@ from typing import Any
 
 from configs import UsageError
 from configs.kernel import sigterm_interrupts
+from configs.run import folder_in_use
 from experiments.state import (
     LOG_FILE,
     RunLock,
@@ -159,6 +160,9 @@ def execute(spec: RunSpec, folder: str, threads: int, accelerator: str | None, a
             break
         time.sleep(0.2)
     else:
+        return {"run_id": spec.run_id, "rc": None, "seconds": 0.0, "host": socket.gethostname(), "busy": True}
+    if folder_in_use(path):  # a front door started by hand trains it
+        lock.release()
         return {"run_id": spec.run_id, "rc": None, "seconds": 0.0, "host": socket.gethostname(), "busy": True}
     try:
         start = time.time()

@@ -4,7 +4,8 @@ A run is
 
 * ``done``: its ``metrics.json`` is in its run folder or in its committed record;
 * ``running``: a harness holds the lock of its run folder (``harness.lock``; released by the kernel when the
-  process holding it dies, so a killed harness never leaves a run marked as running);
+  process holding it dies, so a killed harness never leaves a run marked as running), or a front door started by
+  hand holds the folder (``run.lock``, :func:`configs.run.hold_folder`);
 * ``failed``: the harness' last attempts ended with an error (``harness.json``; the next ``run`` tries again);
 * ``stopped``: it has a ``config.yaml`` but no metrics and nobody runs it (``run`` resumes it with ``--resume``);
 * ``outdated``: only a committed record holds it, and that record lacks part of what the table now measures (see
@@ -25,6 +26,7 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from configs import write_json_atomic
+from configs.run import folder_in_use
 from experiments.table import RunSpec
 
 # "trained": the run's front door finished but the table's ``after`` step has not run on it yet. In order from
@@ -203,7 +205,7 @@ def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) ->
                 return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, metrics))
             stale = RunState(spec, "outdated", rec, rec / "metrics.json", run_seconds(rec, metrics),
                              error=f"its record is outdated: {why}")
-    if is_locked(folder):
+    if is_locked(folder) or folder_in_use(folder):
         started = read_harness(folder).get("started")
         elapsed = time.time() - started if isinstance(started, (int, float)) else None
         return RunState(spec, "running", folder, None, elapsed)

@@ -21,7 +21,7 @@ from typing import Any
 
 from configs.errors import UsageError, int_at_least
 from configs.integrity import DamagedFileError, read_torch
-from configs.run import RunFolder, write_json_atomic
+from configs.run import RunFolder, hold_folder, release_folders, write_json_atomic
 
 RESULTS = "cache_budget.json"
 
@@ -116,10 +116,18 @@ def _rows(path: Path) -> list[dict[str, Any]]:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
+        return _evaluate(args)
+    finally:
+        release_folders()
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    try:
         from memory.config import cache_budget, resume_config
         from memory.rollout import eval_seeds, evaluate
 
         folder = RunFolder.existing(args.run_dir, action="evaluate").check_chapter("memory")
+        hold_folder(folder.path)  # two evaluations at once would each write cache_budget.json without the other's rows
         if not folder.metrics_path.is_file():
             raise UsageError(f"{folder.path} has no metrics.json: the run has not finished")
         metrics = _read_json(folder.metrics_path, "a memory.fit metrics file", "settings")
@@ -142,13 +150,16 @@ def main(argv: list[str] | None = None) -> int:
         print(f"memory.evaluate: error: {err}", file=sys.stderr)
         return 2
     seeds = eval_seeds(cfg.seed, trials)
+    asked = []
     for budget in budgets:
         key = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
                "window": budget.window if budget else None,
                "heads": ((budget.heads if budget.heads == "all" else [list(h) for h in budget.heads])
                          if budget else None),
                "score": budget.score if budget else None, "trials": trials}
-        if any({k: r[k] for k in key} == key for r in rows):
+        done = [r for r in rows if {k: r[k] for k in key} == key]
+        if done:
+            asked.append(done[-1])
             continue
         started = time.time()
         result = evaluate(metrics["settings"]["model"], model.state_dict(), task=cfg.task,
@@ -157,10 +168,12 @@ def main(argv: list[str] | None = None) -> int:
                           label=budget.label if budget else "full cache")
         rows.append({**key, "success_rate": result["success_rate"], "mean_steps": result["mean_steps"],
                      "seconds": time.time() - started})
+        asked.append(rows[-1])
         write_json_atomic(out, {"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": rows})
         print(f"memory.evaluate: {budget.label if budget else 'full cache':>14}: success {result['success_rate']:.3f} "
               f"over {trials} trials", file=sys.stderr)
-    print(json.dumps({"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": rows}, indent=1))
+    # the rows asked for, in the order asked (the file keeps every row measured so far)
+    print(json.dumps({"task": cfg.task, "method": cfg.method, "seed": cfg.seed, "rows": asked}, indent=1))
     return 0
 
 

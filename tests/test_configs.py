@@ -99,6 +99,44 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
         RunFolder.create(tmp_path / "a-file" / "run", prefix="x")
 
 
+def test_a_run_folder_another_process_holds_is_refused_and_free_once_it_ends(tmp_path):
+    import subprocess
+    import sys
+
+    from configs.run import folder_in_use, release_folders
+
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 3})
+    assert folder_in_use(run.path)  # this process holds it until its command ends
+    release_folders()
+    assert not folder_in_use(run.path)
+    holder = subprocess.Popen(  # another process resumes it and stays
+        [sys.executable, "-c", "import sys; from configs import RunFolder; RunFolder.open(sys.argv[1]); "
+         "print('held', flush=True); sys.stdin.read()", str(run.path)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert folder_in_use(run.path)
+        with pytest.raises(UsageError, match=r"run folder '.*run' is in use by another process \(it holds run.lock\)"):
+            RunFolder.open(run.path)
+        fresh = tmp_path / "fresh"  # a folder another process is making is refused too, before its config exists
+        holder2 = subprocess.Popen(
+            [sys.executable, "-c", "import sys; from configs import RunFolder; RunFolder.create(sys.argv[1], "
+             "prefix='x'); print('held', flush=True); sys.stdin.read()", str(fresh)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        assert holder2.stdout.readline().strip() == "held"
+        with pytest.raises(UsageError, match="in use by another process"):
+            RunFolder.create(fresh, prefix="x")
+        holder2.kill()
+        holder2.wait()
+    finally:
+        holder.kill()  # however it ends, the kernel frees the lock
+        holder.wait()
+    assert not folder_in_use(run.path)
+    assert RunFolder.open(run.path).load_config() == {"seed": 3}
+    release_folders()
+
+
 def test_atomic_json_leaves_no_temporary_files(tmp_path):
     write_json_atomic(tmp_path / "m.json", {"a": 1.0})
     write_json_atomic(tmp_path / "m.json", {"a": 2.0})

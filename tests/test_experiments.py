@@ -783,3 +783,28 @@ def test_status_reads_where_a_run_stands_from_its_log(tmp_path):
     assert progress_of(tmp_path) == "evaluating 300/1000 (mystery-path)"
     log.write_text("[lifelong] bucket 8/10 (shelf-place-v3): start (epoch 210)\n[tdgr] bucket 8: replayed 173700\n")
     assert progress_of(tmp_path) == "bucket 8/10"
+
+
+def test_a_run_folder_a_front_door_holds_by_hand_reads_as_running_and_is_left_alone(tmp_path):
+    from experiments.runner import execute
+    from experiments.state import run_dir
+
+    spec = load_table("ltmb").runs("small")[0]
+    folder = run_dir(tmp_path, spec)
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text("task: hallway\nmethod: vanilla\nseed: 1\n")
+    assert state_of(spec, tmp_path, None).state == "stopped"
+    holder = subprocess.Popen(  # memory.fit --resume started by hand, as far as the folder can tell
+        [sys.executable, "-c", "import sys; from configs import RunFolder; RunFolder.open(sys.argv[1]); "
+         "print('held', flush=True); sys.stdin.read()", str(folder)],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        assert state_of(spec, tmp_path, None).state == "running"
+        result = execute(spec, str(folder), threads=1, accelerator=None, attempt=1)
+        assert result["rc"] is None and result["busy"]  # not run beside it
+        assert not (folder / "harness.log").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    assert state_of(spec, tmp_path, None).state == "stopped"

@@ -392,6 +392,9 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     assert evaluate_main(argv) == 0  # every row is there: nothing is evaluated again
     assert "success" not in capsys.readouterr().err
     assert json.loads((run / "cache_budget.json").read_text())["rows"] == rows
+    assert evaluate_main([str(run), "--tokens", "4", "--policies", "recency", "--workers", "0"]) == 0
+    shown = json.loads(capsys.readouterr().out)["rows"]  # what was asked for, the file keeping every row
+    assert shown == [rows[0], rows[3]]
     kept = (run / "cache_budget.json").read_text()  # damaged from outside: refused in one line naming the file
     for damaged, why in (("{", "not readable as memory.evaluate's results"), ("{}", "it has no 'rows'"),
                          ('{"rows": [{"policy": "full"}]}', "a row lacks one of tokens")):
