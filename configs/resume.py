@@ -15,6 +15,7 @@ itself, from seeded state, to the same results.
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import sys
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -116,7 +117,7 @@ class ResumePlan:
         points = {p.path for p in self.points}
         if any(p != self.run.config_path and p not in points and p.exists() for p in self.damaged):
             steps.append("redo what the damaged files held (seeded: the same results)")
-        return (f"rerun with {command} --resume {self.run.path} --from-previous to "
+        return (f"rerun with {command} --resume {shlex.quote(str(self.run.path))} --from-previous to "
                 f"{' and '.join(steps) or 'continue'}, "
                 "or start over with a new --run-dir")
 

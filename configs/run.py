@@ -17,6 +17,7 @@ import contextlib
 import json
 import logging
 import os
+import shlex
 import shutil
 import sys
 import tempfile
@@ -267,18 +268,19 @@ class RunFolder:
                 n += 1
                 path = Path(root) / f"{prefix}-{stamp}-{n}"
         run = cls(path)
-        if run.config_path.exists():
-            raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
-                             "continue it")
+        run._refuse_a_run()
         make_dir(run.path, what="run folder")
         hold_folder(run.path)
-        if run.config_path.exists():  # made by another process between the check above and the lock
-            raise UsageError(f"run folder {str(run.path)!r} already holds a run; pass --resume {run.path} to "
-                             "continue it")
+        run._refuse_a_run()  # another process may have made one between the first look and the lock
         if subfolders:
             run.checkpoints.mkdir(exist_ok=True)
             run.logs.mkdir(exist_ok=True)
         return run
+
+    def _refuse_a_run(self) -> None:
+        if self.config_path.exists():
+            raise UsageError(f"run folder {str(self.path)!r} already holds a run; pass --resume "
+                             f"{shlex.quote(str(self.path))} to continue it")
 
     @classmethod
     def existing(cls, path: str | Path, *, action: str = "open") -> RunFolder:
@@ -334,7 +336,7 @@ class RunFolder:
         if found is not None and found != chapter:
             command = {"memory": "memory.fit", "lifelong": "lifelong.fit"}[found]
             raise UsageError(f"{str(self.path)!r} is a {command} run folder (python -m {command} --resume "
-                             f"{self.path}), not a {chapter} one")
+                             f"{shlex.quote(str(self.path))}), not a {chapter} one")
         return self
 
     def load_config(self) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -220,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return str(explain_damage(err, current[0] if current else None))
 
     def interrupted() -> str:
-        return f"interrupted; continue with --resume {resumable[0] if resumable else 'RUN_DIR'}"
+        return f"interrupted; continue with --resume {shlex.quote(resumable[0]) if resumable else 'RUN_DIR'}"
 
     return run_command("lifelong.fit", body, explain=explain, interrupted=interrupted)
 

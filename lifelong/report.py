@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import shlex
 import sys
 from collections import Counter
 from collections.abc import Sequence
@@ -143,8 +144,8 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         if not runs:
             unfinished = (p / RunFolder.CONFIG).is_file()
             raise UsageError(f"{str(p)!r} holds no finished lifelong.fit run (a config.yaml beside a metrics.json)"
-                             + ("; this run has not finished: resume it with python -m lifelong.fit --resume"
-                                if unfinished else ""))
+                             + (f"; this run has not finished: resume it with python -m lifelong.fit --resume "
+                                f"{shlex.quote(str(p))}" if unfinished else ""))
         found += [r for r in runs if r not in found]
     return found
 

@@ -17,6 +17,7 @@ attention beside the expert matrix E, for a held-out trajectory).
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from typing import Any
 
@@ -166,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         return str(plan.refusal(COMMAND) if plan.damaged else err)
 
     def interrupted() -> str:
-        return f"interrupted; continue with --resume {folder[0].path if folder else 'RUN_DIR'}"
+        return f"interrupted; continue with --resume {shlex.quote(str(folder[0].path)) if folder else 'RUN_DIR'}"
 
     return run_command("memory.fit", body, explain=explain, interrupted=interrupted)
 

@@ -1,5 +1,6 @@
 """Preset composition, config validation and the run folder."""
 
+import re
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -74,6 +75,10 @@ def test_run_folder_create_open_and_refuse_overwrite(tmp_path):
     assert run.last_checkpoint() is None
     with pytest.raises(UsageError, match="--resume"):
         RunFolder.create(run.path, prefix="x")
+    spaced = RunFolder.create(tmp_path / "a run", prefix="x")  # the command it suggests can be pasted
+    spaced.save_config({"seed": 3})
+    with pytest.raises(UsageError, match=re.escape(f"pass --resume '{tmp_path / 'a run'}' to continue it")):
+        RunFolder.create(spaced.path, prefix="x")
     with pytest.raises(UsageError, match="no config.yaml"):
         RunFolder.open(tmp_path / "nothing")
     record = tmp_path / "record"  # a committed record: read, never written to (no checkpoints/ appears in it)
