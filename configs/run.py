@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import math
 import os
 import shlex
 import shutil
@@ -124,9 +125,23 @@ def atomic_folder(path: str | Path):
 
 
 def write_json_atomic(path: str | Path, data: Any) -> None:
-    """Write JSON so that a reader never sees a half-written file (:func:`atomic_file`)."""
+    """Write JSON so that a reader never sees a half-written file (:func:`atomic_file`); a NaN or an infinity (the
+    interval of one seed) is written as ``null``, as standard JSON has neither."""
+    text = json.dumps(_finite(data), indent=2, sort_keys=True, default=float, allow_nan=False)
     with atomic_file(path, "w") as f:
-        json.dump(data, f, indent=2, sort_keys=True, default=float)
+        f.write(text)
+
+
+def _finite(data: Any) -> Any:
+    if isinstance(data, float):
+        return data if math.isfinite(data) else None
+    if isinstance(data, dict):
+        return {k: _finite(v) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [_finite(v) for v in data]
+    if hasattr(data, "item") and getattr(data, "ndim", None) == 0:  # a NumPy or torch scalar
+        return _finite(data.item())
+    return data
 
 
 LAST, PREVIOUS = "last.ckpt", "last.prev.ckpt"

@@ -103,7 +103,7 @@ class Group:
                                "runs": [str(r.path) for r in self.runs]}
         for k in METRICS:
             values = [r.metrics[k] for r in self.runs if isinstance(r.metrics.get(k), (int, float))]
-            out[k] = mean_ci90(values) if len(values) == len(self.runs) else None
+            out[k] = mean_ci90(values) if values else None  # over the seeds that have it (its "n"), as report.md
         secs = [r.seconds for r in self.runs if r.seconds is not None]
         out["hours"] = mean_ci90([s / 3600 for s in secs]) if len(secs) == len(self.runs) else None
         out["curve"] = self.curve()
@@ -213,6 +213,10 @@ def group_runs(records: Sequence[RunRecord]) -> list[Group]:
         key = r.group_key()
         if key not in groups:
             groups[key] = Group(label=r.label, stream=r.stream, preset=r.config.preset, key=key)
+        twin = next((o for o in groups[key].runs if o.config.seed == r.config.seed), None)
+        if twin is not None:  # one seed twice would count one run as two in the interval
+            raise UsageError(f"{str(twin.path)!r} and {str(r.path)!r} are the same run (same config, seed "
+                             f"{r.config.seed}): name one of them")
         groups[key].runs.append(r)
     seen = Counter((g.label, g.stream, g.preset) for g in groups.values())
     for g in groups.values():

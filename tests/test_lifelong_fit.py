@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from configs import UsageError
 from lifelong.fit import main
 
 TASKS = "hammer,push-wall"
@@ -183,6 +184,17 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     assert "no reference row to test the rows against" in text and "(ref)" not in text  # runs no table names
     for name in ("report.md", "report.json", "report.png"):
         assert (tmp_path / "rep" / name).is_file(), name
+
+    def strict(constant):
+        raise AssertionError(f"report.json holds {constant}, which standard JSON has not")
+
+    one_seed = json.loads((tmp_path / "rep" / "report.json").read_text(), parse_constant=strict)["groups"][1]
+    assert one_seed["average_success"]["n"] == 1 and one_seed["average_success"]["ci90"] is None
+    import shutil
+
+    shutil.copytree(parent / "seed-1", tmp_path / "copy")  # one seed twice would count as two seeds
+    with pytest.raises(UsageError, match=r"'.*seed-1' and '.*copy' are the same run \(same config, seed 1\)"):
+        report([parent, tmp_path / "copy"])
 
     # References written after the runs ended, into another folder (success 0.5 on both tasks): the report now
     # computes forward transfer, which must equal the runs' own forward_transfer_fixed_ref_0.5.
