@@ -51,12 +51,17 @@ def plot_success_heatmap(path: str | Path, matrix: np.ndarray, task_names: Seque
     save_figure_atomic(fig, path)
 
 
+FIGURE_FORMATS = ("png", "pdf", "svg")
+
+
 def save_figure_atomic(fig, path: str | Path, *, dpi: int = 120) -> None:
-    """Write ``fig`` as a PNG through a temporary file and a rename (a kill never leaves half an image); close it."""
+    """Write ``fig`` through a temporary file and a rename (a kill never leaves half an image); close it. The format
+    follows the name's suffix (``.pdf``, ``.svg``; PNG otherwise)."""
     import matplotlib.pyplot as plt
 
+    suffix = Path(path).suffix.lower().lstrip(".")
     try:
         with atomic_file(path) as f:
-            fig.savefig(f, dpi=dpi, format="png")
+            fig.savefig(f, dpi=dpi, format=suffix if suffix in FIGURE_FORMATS else "png")
     finally:
         plt.close(fig)

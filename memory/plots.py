@@ -187,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("runs", nargs="+", metavar="RUN_DIR", help="memory.fit run folders")
     p.add_argument("--labels", default=None, help="comma-separated line labels (default: the folder names)")
-    p.add_argument("--out", default="curves.png", help="PNG to write (default: curves.png)")
+    p.add_argument("--out", default="curves.png", help="the figure to write, .png, .pdf or .svg (default: curves.png)")
     p.add_argument("--title", default="", help="figure title")
     args = p.parse_args(argv)
     labels = args.labels.split(",") if args.labels else [Path(r).name for r in args.runs]
@@ -200,7 +200,13 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     if Path(args.out).is_dir():
-        print(f"memory.plots: error: --out {args.out} is a folder; give the PNG file to write", file=sys.stderr)
+        print(f"memory.plots: error: --out {args.out} is a folder; give the figure file to write", file=sys.stderr)
+        return 2
+    from callbacks.plots import FIGURE_FORMATS
+
+    if Path(args.out).suffix.lower().lstrip(".") not in FIGURE_FORMATS:
+        print(f"memory.plots: error: --out {args.out}: give a file name ending in "
+              f"{', '.join('.' + f for f in FIGURE_FORMATS)} (the figure's format)", file=sys.stderr)
         return 2
     from configs import RunFolder, UsageError
 

@@ -328,6 +328,10 @@ def test_curves_read_the_logged_values_and_plot_several_runs(uninterrupted, tmp_
     assert plots_main([str(uninterrupted), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "the label 'a' names two runs" in err and f"--out {tmp_path} is a folder" in err
+    assert plots_main([str(uninterrupted), "--out", str(tmp_path / "c.pdf")]) == 0  # the format its name says
+    assert (tmp_path / "c.pdf").read_bytes().startswith(b"%PDF")
+    assert plots_main([str(uninterrupted), "--out", str(tmp_path / "c.jpg")]) == 2
+    assert f"--out {tmp_path / 'c.jpg'}: give a file name ending in .png, .pdf, .svg" in capsys.readouterr().err
 
 
 def test_curves_of_a_run_without_pairs_keep_a_linear_memory_loss_axis(tmp_path, recwarn):
