@@ -127,7 +127,7 @@ def other_tables(claims: Sequence[Claim], own: str) -> list[str]:
 
 def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[float] | None]) -> list[dict[str, Any]]:
     """Each claim's verdict with the numbers: ``cells(side)`` gives a side's per-seed values (fractions), or None
-    where the side names no row."""
+    where the side's row is not among the rows reported (left out by ``--only`` or ``--seeds``)."""
     out = []
     for c in claims:
         values = []
@@ -140,7 +140,7 @@ def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[flo
                                "means": [None, None], "seeds": [0 if v is None else len(v) for v in values],
                                "p": None, "fixed": fixed, "verdict": "not measured yet"}
         if a is None or b is None:
-            row["verdict"] = "names no row of the table"
+            row["verdict"] = "not in the runs selected (--only, --seeds)"
         elif a and b:
             ma, mb = sum(a) / len(a), sum(b) / len(b)
             row["means"] = [ma, mb]

@@ -305,6 +305,8 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
     if states <= set(MEASURED):  # finished runs without this value: forward transfer without references,
         # forgetting and forward transfer where boundaries are blurry (Multitask), the final weights of older records
         return "n/a" if metric in ("forward_transfer", "forgetting") else "not measured"
+    if "stopped" in states:
+        return "stopped"
     return "not run"
 
 
@@ -326,7 +328,9 @@ def _axis_cell(table: Table, row: Mapping[str, Any], name: str) -> str:
     return _text(row["axes"].get(name))
 
 
-def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> str:
+def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]],
+             runs: str = "run folder names under `<chapter>/`") -> str:
+    """The report's text; ``runs`` says what the per-seed table's run column names."""
     varying = _varying(table)
     ref = ", ".join(f"{k}={_text(v)}" for k, v in table.reference.items())
     lines = [f"# {table.name} ({preset})", ""]
@@ -355,7 +359,7 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]]) -> st
         done = sum(1 for x in r["runs"].values() if x["state"] in MEASURED)
         cells += [f"{done}/{len(r['runs'])}", f"{r['hours']:.2f}" if r["hours"] is not None else ""]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Per seed (percent; run folder names under `<chapter>/`):", ""]
+    lines += ["", f"Per seed (percent; {runs}):", ""]
     head = ["method", *varying, "seed", *[metric_label(m) for m in table.metrics], "state", "run"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
 import shlex
 import sys
 from collections import Counter
@@ -237,11 +238,13 @@ def as_table(groups: Sequence[Group]) -> tuple[Any, list[Any]]:
                   axes=axes, axis_specs={n: Axis(n, identity=True) for n in axes},
                   metrics=list(METRICS), reference={}, seeds={})
     states = []
+    paths = [r.path.resolve() for g in groups for r in g.runs]
+    common = Path(os.path.commonpath(paths)) if len(paths) > 1 else paths[0].parent
     for g in groups:
-        for r in g.runs:
+        for r in g.runs:  # named from the folder the runs share (a sweep's seed-1 with its parent)
             spec = RunSpec(chapter="lifelong", preset=g.preset, seed=int(r.config.seed),
                            axes={"strategy": g.label, "benchmark": g.stream}, variant={}, arguments=(),
-                           run_id=r.path.name)
+                           run_id=str(r.path.resolve().relative_to(common)))
             states.append(RunState(spec, "done", r.path, r.path / "metrics.json", r.seconds))
     return table, states
 
@@ -256,7 +259,8 @@ def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
     references = Path(reference_dir) if reference_dir is not None else None
     rows = build_rows(table, states, references=references, metrics_of={str(r.path): r.metrics
                                                                         for g in groups for r in g.runs})
-    text = markdown(table, ",".join(sorted({g.preset for g in groups})), rows)
+    text = markdown(table, ",".join(sorted({g.preset for g in groups})), rows, runs="run folders under the folder they "
+                    "share")
     if out is not None:
         folder = make_dir(out, what="report folder")
         (folder / "report.md").write_text(text)

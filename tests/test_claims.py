@@ -91,6 +91,11 @@ def test_the_report_says_which_claims_hold_with_the_numbers(tmp_path, capsys):
                  "--run-root", str(tmp_path / "runs"), "--out", str(out)]) == 0
     claims = {c["claim"]: c for c in json.loads((out / "report.json").read_text())["claims"]}
     assert claims["PackNet below its CW10 record"]["means"] == pytest.approx([0.815, 0.40])
+    assert main(["report", str(path), "--preset", "small", "--records", str(records), "--only", "strategy=tdgr",
+                 "--run-root", str(tmp_path / "runs"), "--out", str(out)]) == 0  # Finetune's row left out
+    claims = {c["claim"]: c for c in json.loads((out / "report.json").read_text())["claims"]}
+    assert claims["t-DGR above Finetune"]["verdict"] == "not in the runs selected (--only, --seeds)"
+    assert claims["t-DGR above 50%"]["verdict"] == "holds"
 
 
 def test_learned_parts_follow_the_columns_each_bucket_trained():
