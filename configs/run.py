@@ -336,6 +336,15 @@ class RunFolder:
         """The YAML ``config.yaml`` holds for ``config`` (without its seal): what ``--print-config`` shows."""
         return yaml.safe_dump(config, sort_keys=False)
 
+    def chapter(self) -> str | None:
+        """``memory`` or ``lifelong``, by the keys of its config; None where it cannot tell (a damaged config, which
+        is reported where it is read)."""
+        try:
+            keys = set(self.load_config())
+        except (DamagedFileError, OSError, ValueError, TypeError):
+            return None
+        return "memory" if {"task", "method"} <= keys else "lifelong" if {"benchmark", "strategies"} <= keys else None
+
     def check_chapter(self, chapter: str) -> RunFolder:
         """Refuse a run folder of the other chapter, naming the command that made it.
 
@@ -343,11 +352,7 @@ class RunFolder:
             UsageError: e.g. ``'runs/m1' is a memory.fit run folder (python -m memory.fit --resume ...), not a
                 lifelong one``.
         """
-        try:
-            keys = set(self.load_config())
-        except (DamagedFileError, OSError, ValueError):
-            return self  # a damaged config is reported where it is read
-        found = "memory" if {"task", "method"} <= keys else "lifelong" if {"benchmark", "strategies"} <= keys else None
+        found = self.chapter()
         if found is not None and found != chapter:
             command = {"memory": "memory.fit", "lifelong": "lifelong.fit"}[found]
             raise UsageError(f"{str(self.path)!r} is a {command} run folder (python -m {command} --resume "

@@ -142,6 +142,11 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         else:
             runs = sorted(m.parent for m in p.rglob("metrics.json")
                           if (m.parent / RunFolder.CONFIG).is_file() and _is_lifelong_run(m.parent))
+            unfinished = sorted(c.parent for c in p.rglob(RunFolder.CONFIG) if not (c.parent / "metrics.json").is_file()
+                                and RunFolder(c.parent).chapter() == "lifelong")
+            if unfinished:  # said, not skipped in silence: the report holds fewer seeds than the folder
+                print(f"lifelong.report: left out {len(unfinished)} unfinished run(s) under {str(p)!r}: "
+                      + ", ".join(str(u.relative_to(p)) for u in unfinished), file=sys.stderr)
         if not runs:
             unfinished = (p / RunFolder.CONFIG).is_file()
             raise UsageError(f"{str(p)!r} holds no finished lifelong.fit run (a config.yaml beside a metrics.json)"
@@ -178,7 +183,7 @@ def load_run(path: str | Path, *, reference_dir: str | Path | None = None) -> Ru
     Raises:
         UsageError: an unreadable ``config.yaml`` or ``metrics.json``, or metrics without a success matrix.
     """
-    run = RunFolder.existing(path)
+    run = RunFolder.existing(path).check_chapter("lifelong")
     try:
         cfg = from_dict(LifelongConfig, run.load_config())
     except Exception as err:  # noqa: BLE001 - a config error of any kind, named with its folder

@@ -195,6 +195,17 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     shutil.copytree(parent / "seed-1", tmp_path / "copy")  # one seed twice would count as two seeds
     with pytest.raises(UsageError, match=r"'.*seed-1' and '.*copy' are the same run \(same config, seed 1\)"):
         report([parent, tmp_path / "copy"])
+    (tmp_path / "copy" / "metrics.json").unlink()  # unfinished, under a folder given whole: left out, and said
+    shutil.copytree(parent, tmp_path / "all" / "seeds")
+    shutil.move(tmp_path / "copy", tmp_path / "all" / "killed")
+    assert report_main([str(tmp_path / "all")]) == 0
+    assert "left out 1 unfinished run(s) under" in capsys.readouterr().err
+    memory_run = tmp_path / "memory-run"  # the other chapter's folder, named directly
+    memory_run.mkdir()
+    (memory_run / "config.yaml").write_text("task: hallway\nmethod: vanilla\nseed: 1\n")
+    (memory_run / "metrics.json").write_text("{}")
+    assert report_main([str(memory_run)]) == 2
+    assert "is a memory.fit run folder" in capsys.readouterr().err
 
     # References written after the runs ended, into another folder (success 0.5 on both tasks): the report now
     # computes forward transfer, which must equal the runs' own forward_transfer_fixed_ref_0.5.
