@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import DamagedFileError, RunFolder, UsageError, comma_items, from_dict, to_dict
-from configs.kernel import run_command
+from configs.kernel import ACCELERATORS, run_command
 from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.registry import strategy_registry
 from lifelong.run import (
@@ -76,7 +76,8 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                         "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier point that "
                         "does without it (last.prev.ckpt, else the latest bucket-XX.ckpt), restoring config.yaml "
                         "from the checkpoint; without it such a run is refused, naming the file")
-    p.add_argument("--accelerator", default=None, help="Lightning accelerator (auto, cpu, gpu)")
+    p.add_argument("--accelerator", default=None,
+                   help=f"Lightning accelerator: {' | '.join(ACCELERATORS)} (default auto)")
     p.add_argument("--devices", type=int, default=None, help="devices per node (DDP when devices x nodes > 1)")
     p.add_argument("--num-nodes", type=int, default=None, help="nodes (DDP)")
     p.add_argument("--generator", default=None, type=str.lower,

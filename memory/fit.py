@@ -22,7 +22,7 @@ import sys
 from typing import Any
 
 from configs import RunFolder, UsageError, check_owned_overrides, resume_point, to_dict
-from configs.kernel import run_command
+from configs.kernel import ACCELERATORS, run_command
 from memory.config import DEFAULT_PRESET, PRESETS, MemoryConfig, accepted_tasks, build_config, resume_config
 from memory.run import resume_hooks, run
 
@@ -55,8 +55,8 @@ def parser() -> argparse.ArgumentParser:
         description="Train a causal Transformer by imitation on a memory task (LTMB: hallway, ordering, counting; "
         "Memory Gym: mortar-mayhem, mystery-path, searing-spotlights), with the AttentionTuner memory loss "
         "(--method attention-tuner, lam 10) or without it (--method vanilla, lam 0), then measure its success rate "
-        "by rollouts. Presets: smoke (a minute or two, for tests), small (about an hour a run or less on one CPU "
-        "core), paper (the thesis' sizes; for a GPU).",
+        "by rollouts. Presets: smoke (a minute or two, for tests), small (about an hour a run on one CPU core; two "
+        "at a time on 2 cores), paper (the thesis' sizes; for a GPU).",
         epilog=EXAMPLES,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -79,7 +79,8 @@ def parser() -> argparse.ArgumentParser:
                    help="keep pairs on only this fraction of trajectories (0..1; thesis ablation: 0.001..1)")
     p.add_argument("--annotation-noise", type=float, default=None, metavar="SIGMA",
                    help="perturb p of every pair by rounded Gaussian noise of this std (data.noise_q=true: q too)")
-    p.add_argument("--accelerator", default=None, help="Lightning accelerator: auto | cpu | gpu | mps (default auto)")
+    p.add_argument("--accelerator", default=None,
+                   help=f"Lightning accelerator: {' | '.join(ACCELERATORS)} (default auto)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key, e.g. --set train.lr=1e-3 --set data.env_kwargs.length=5")
     p.add_argument("--print-config", action="store_true",
@@ -138,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
                 raise UsageError(f"--resume takes the config saved in the run folder; drop "
                                  f"{', '.join('--' + g.replace('_', '-') for g in given)}")
             run_dir = RunFolder.open(args.resume, chapter="memory")
+            if run_dir.metrics_path.is_file() and not args.from_previous:  # finished: its evaluation is not redone
+                print(f"memory.fit: {run_dir.path} has finished; its metrics are in {run_dir.metrics_path}",
+                      file=sys.stderr)
+                return 0
             saved, _ = resume_point(run_dir, from_previous=args.from_previous, command=COMMAND,
                                     **resume_hooks(run_dir))
             cfg = resume_config(saved, args.overrides, accelerator=args.accelerator)

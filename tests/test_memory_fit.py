@@ -439,3 +439,19 @@ def test_print_config_shows_the_resolved_config_and_makes_no_run_folder(tmp_path
     assert "train.lr" in capsys.readouterr().err  # the checks of a run come first
     assert main(["--resume", str(tmp_path), "--print-config"]) == 2
     assert "--print-config shows a new run's config" in capsys.readouterr().err
+
+
+def test_resuming_a_finished_run_says_so_and_changes_nothing(uninterrupted, tmp_path, capsys):
+    import shutil
+
+    from memory.fit import main as fit_main
+
+    run = tmp_path / "run"
+    shutil.copytree(uninterrupted, run)
+    def files():
+        return {p.name: p.read_bytes() for p in run.rglob("*") if p.is_file() and p.name != "run.lock"}
+
+    before = files()
+    assert fit_main(["--resume", str(run)]) == 0
+    assert f"{run} has finished; its metrics are in {run / 'metrics.json'}" in capsys.readouterr().err
+    assert files() == before
