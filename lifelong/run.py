@@ -122,8 +122,10 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
             out.append(klass(**kwargs))
         except UsageError:
             raise
-        except (TypeError, ValueError) as err:  # a strategy's own check of its options' values
-            raise ConfigError(f"config key 'strategy_options.{name}': {err}") from None
+        except (TypeError, ValueError) as err:  # a strategy's own check of its options' values ("ewc: lam must ...")
+            first = str(err).removeprefix(f"{name}: ").split(" ", 1)[0]
+            key = f"strategy_options.{name}" + (f".{first}" if first in accepted else "")
+            raise ConfigError(f"config key {key!r}: {err}") from None
     try:
         check_composition(out)
     except ValueError as err:

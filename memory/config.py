@@ -195,8 +195,11 @@ class MemoryConfig:
             raise ConfigError(f"config key 'trainer.loggers': {err}") from None
         try:  # the policy keys are checked with or without a budget
             cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
-        except ValueError as err:
-            raise ConfigError(f"config key 'eval.cache_*': {err}") from None
+        except ValueError as err:  # "cache policy must be ...": the key is eval.cache_policy
+            words = str(err).split(" ", 2)
+            key = f"eval.cache_{words[1]}" if words[0] == "cache" and hasattr(self.eval, f"cache_{words[1]}") \
+                else "eval.cache_*"
+            raise ConfigError(f"config key {key!r}: {err}") from None
         if self.train.select == "val-loss" and not self.data.val_fraction > 0:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
                               "'data.val_fraction' is 0")

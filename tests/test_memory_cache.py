@@ -112,7 +112,7 @@ def test_config_keys_and_rollouts_with_a_budget():
                                   "model.n_heads=2"])
     assert cache_budget(cfg) == CacheBudget(16, policy="recency", heads=((0, 1),))
     assert cache_budget(build_config(task="hallway", method="vanilla", preset="smoke")) is None
-    with pytest.raises(ConfigError, match="eval.cache_.*policy must be one of recency, attention, got 'fifo'"):
+    with pytest.raises(ConfigError, match="'eval.cache_policy': cache policy must be one of recency, attention, got"):
         build_config(task="hallway", method="vanilla", preset="smoke", overrides=["eval.cache_policy=fifo"])
 
     torch.manual_seed(0)
