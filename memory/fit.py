@@ -139,12 +139,12 @@ def main(argv: list[str] | None = None) -> int:
                 raise UsageError(f"--resume takes the config saved in the run folder; drop "
                                  f"{', '.join('--' + g.replace('_', '-') for g in given)}")
             run_dir = RunFolder.open(args.resume, chapter="memory")
+            saved, _ = resume_point(run_dir, from_previous=args.from_previous, command=COMMAND,
+                                    **resume_hooks(run_dir))  # a damaged file is refused, finished run or not
             if run_dir.metrics_path.is_file() and not args.from_previous:  # finished: its evaluation is not redone
                 print(f"memory.fit: {run_dir.path} has finished; its metrics are in {run_dir.metrics_path}",
                       file=sys.stderr)
                 return 0
-            saved, _ = resume_point(run_dir, from_previous=args.from_previous, command=COMMAND,
-                                    **resume_hooks(run_dir))
             cfg = resume_config(saved, args.overrides, accelerator=args.accelerator)
             resume = True
         else:
