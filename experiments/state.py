@@ -205,8 +205,9 @@ def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) ->
                 return RunState(spec, "done", rec, rec / "metrics.json", run_seconds(rec, metrics))
             stale = RunState(spec, "outdated", rec, rec / "metrics.json", run_seconds(rec, metrics),
                              error=f"its record is outdated: {why}")
-    if is_locked(folder) or folder_in_use(folder):
-        started = read_harness(folder).get("started")
+    by_harness = is_locked(folder)
+    if by_harness or folder_in_use(folder):  # started by hand: its folder's last harness attempt is not its clock
+        started = read_harness(folder).get("started") if by_harness else None
         elapsed = time.time() - started if isinstance(started, (int, float)) else None
         return RunState(spec, "running", folder, None, elapsed)
     info = read_harness(folder)

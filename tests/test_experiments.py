@@ -793,14 +793,16 @@ def test_a_run_folder_a_front_door_holds_by_hand_reads_as_running_and_is_left_al
     folder = run_dir(tmp_path, spec)
     folder.mkdir(parents=True)
     (folder / "config.yaml").write_text("task: hallway\nmethod: vanilla\nseed: 1\n")
-    assert state_of(spec, tmp_path, None).state == "stopped"
+    (folder / "harness.json").write_text(json.dumps({"state": "running", "started": time.time() - 3600}))
+    assert state_of(spec, tmp_path, None).state == "stopped"  # a harness attempt an hour ago, killed
     holder = subprocess.Popen(  # memory.fit --resume started by hand, as far as the folder can tell
         [sys.executable, "-c", "import sys; from configs import RunFolder; RunFolder.open(sys.argv[1]); "
          "print('held', flush=True); sys.stdin.read()", str(folder)],
         stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        assert state_of(spec, tmp_path, None).state == "running"
+        now = state_of(spec, tmp_path, None)
+        assert now.state == "running" and now.seconds is None  # not the old attempt's clock
         result = execute(spec, str(folder), threads=1, accelerator=None, attempt=1)
         assert result["rc"] is None and result["busy"]  # not run beside it
         assert not (folder / "harness.log").exists()
