@@ -127,20 +127,22 @@ def atomic_folder(path: str | Path):
 def write_json_atomic(path: str | Path, data: Any) -> None:
     """Write JSON so that a reader never sees a half-written file (:func:`atomic_file`); a NaN or an infinity (the
     interval of one seed) is written as ``null``, as standard JSON has neither."""
-    text = json.dumps(_finite(data), indent=2, sort_keys=True, default=float, allow_nan=False)
+    text = json.dumps(finite_json(data), indent=2, sort_keys=True, default=float, allow_nan=False)
     with atomic_file(path, "w") as f:
         f.write(text)
 
 
-def _finite(data: Any) -> Any:
+def finite_json(data: Any) -> Any:
+    """``data`` with every NaN or infinity (the interval of one seed) as None, NumPy and torch scalars as numbers:
+    what standard JSON can hold."""
     if isinstance(data, float):
         return data if math.isfinite(data) else None
     if isinstance(data, dict):
-        return {k: _finite(v) for k, v in data.items()}
+        return {k: finite_json(v) for k, v in data.items()}
     if isinstance(data, (list, tuple)):
-        return [_finite(v) for v in data]
-    if hasattr(data, "item") and getattr(data, "ndim", None) == 0:  # a NumPy or torch scalar
-        return _finite(data.item())
+        return [finite_json(v) for v in data]
+    if hasattr(data, "item") and getattr(data, "ndim", None) == 0:
+        return finite_json(data.item())
     return data
 
 
@@ -213,11 +215,14 @@ def release_folders() -> None:
 def folder_in_use(path: str | Path) -> bool:
     """Whether a process (this one included) holds the run folder now (:func:`hold_folder`)."""
     key = Path(path).resolve()
-    if key in _HELD:
-        return True
-    if not (key / RunFolder.LOCK).exists():
+    return key in _HELD or lock_held(key / RunFolder.LOCK)
+
+
+def lock_held(path: str | Path) -> bool:
+    """Whether some process holds the lock file ``path`` now (tried without waiting, and let go at once)."""
+    if not Path(path).exists():
         return False
-    lock = FileLock(key / RunFolder.LOCK)
+    lock = FileLock(path)
     try:
         lock.acquire(timeout=0)
     except Timeout:

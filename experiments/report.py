@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from configs import write_json_atomic
+from configs.run import finite_json
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
@@ -488,24 +489,13 @@ def write_report(table: Table, preset: str, states: Sequence[RunState], out: str
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
             "reference": table.reference, "metrics": table.metrics, "claims": claims,
             "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}
-    data = _finite(json.loads(json.dumps(data, default=_jsonable)))
+    data = finite_json(json.loads(json.dumps(data, default=_jsonable)))
     folder = Path(out)
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "report.md").write_text(text)
     write_json_atomic(folder / "report.json", data)
     plot(table, preset, rows, folder / "report.png")
     return text, data
-
-
-def _finite(x: Any) -> Any:
-    """NaN (an interval over one seed) as ``null``: JSON has no NaN."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_finite(v) for v in x]
-    return x
 
 
 def _jsonable(x: Any) -> Any:

@@ -26,7 +26,7 @@ from typing import Any
 from filelock import FileLock, Timeout
 
 from configs import write_json_atomic
-from configs.run import folder_in_use
+from configs.run import folder_in_use, lock_held
 from experiments.table import RunSpec
 
 # "trained": the run's front door finished but the table's ``after`` step has not run on it yet. In order from
@@ -67,14 +67,8 @@ class RunLock:
 
 
 def is_locked(folder: Path) -> bool:
-    """Whether some process holds ``folder``'s run lock now."""
-    if not (Path(folder) / LOCK_FILE).exists():
-        return False
-    lock = RunLock(folder)
-    if lock.acquire():
-        lock.release()
-        return False
-    return True
+    """Whether some process holds ``folder``'s harness lock now."""
+    return lock_held(Path(folder) / LOCK_FILE)
 
 
 def read_harness(folder: Path) -> dict[str, Any]:

@@ -28,10 +28,18 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-__all__ = ["CacheBudget", "POLICIES", "SCORES"]
+__all__ = ["BudgetError", "CacheBudget", "POLICIES", "SCORES"]
 
 POLICIES = ("recency", "attention")
 SCORES = ("max", "sum")
+
+
+class BudgetError(ValueError):
+    """A :class:`CacheBudget` setting no budget can have; ``field`` names it (``tokens``, ``policy``, ...)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(message)
+        self.field = field
 
 
 @dataclass(frozen=True)
@@ -54,19 +62,21 @@ class CacheBudget:
 
     def __post_init__(self) -> None:
         if isinstance(self.tokens, bool) or not isinstance(self.tokens, int) or self.tokens < 2:
-            raise ValueError(f"cache tokens must be an integer >= 2 (a step appends two tokens), got {self.tokens!r}")
+            raise BudgetError("tokens", "cache tokens must be an integer >= 2 (a step appends two tokens), got "
+                              f"{self.tokens!r}")
         if self.policy not in POLICIES:
-            raise ValueError(f"cache policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
+            raise BudgetError("policy", f"cache policy must be one of {', '.join(POLICIES)}, got {self.policy!r}")
         if self.score not in SCORES:
-            raise ValueError(f"cache score must be one of {', '.join(SCORES)}, got {self.score!r}")
+            raise BudgetError("score", f"cache score must be one of {', '.join(SCORES)}, got {self.score!r}")
         window = min(self.tokens // 2, self.tokens - 2) if self.window is None else self.window
         if not 0 <= window <= self.tokens - 2:
-            raise ValueError(f"cache window must be in [0, tokens - 2 = {self.tokens - 2}], got {self.window!r}")
+            raise BudgetError("window", f"cache window must be in [0, tokens - 2 = {self.tokens - 2}], got "
+                              f"{self.window!r}")
         object.__setattr__(self, "window", int(window))
         if self.heads != "all":
             heads = tuple((int(l), int(h)) for l, h in self.heads)
             if not heads:
-                raise ValueError("cache heads must name at least one (layer, head), or be 'all'")
+                raise BudgetError("heads", "cache heads must name at least one (layer, head), or be 'all'")
             object.__setattr__(self, "heads", heads)
 
     @property

@@ -193,12 +193,12 @@ class MemoryConfig:
             check_loggers(self.trainer.loggers)
         except ConfigError as err:
             raise ConfigError(f"config key 'trainer.loggers': {err}") from None
+        from memory.cache import BudgetError
+
         try:  # the policy keys are checked with or without a budget
             cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
-        except ValueError as err:  # "cache policy must be ...": the key is eval.cache_policy
-            words = str(err).split(" ", 2)
-            key = f"eval.cache_{words[1]}" if words[0] == "cache" and hasattr(self.eval, f"cache_{words[1]}") \
-                else "eval.cache_*"
+        except ValueError as err:  # a BudgetError names its setting: eval.cache_<field>
+            key = f"eval.cache_{err.field}" if isinstance(err, BudgetError) else "eval.cache_*"
             raise ConfigError(f"config key {key!r}: {err}") from None
         if self.train.select == "val-loss" and not self.data.val_fraction > 0:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "
@@ -228,14 +228,14 @@ def cache_budget(cfg: MemoryConfig, tokens: int | None | str = "config", policy:
 
     ``tokens`` and ``policy`` replace the config's (``memory.evaluate`` sweeps them over one trained run).
     """
-    from memory.cache import CacheBudget
+    from memory.cache import BudgetError, CacheBudget
 
     e = cfg.eval
     tokens = e.cache_tokens if tokens == "config" else tokens
     if tokens is None:
         return None
     if e.cache_heads not in ("tuned", "all"):
-        raise ValueError(f"cache heads must be 'tuned' or 'all', got {e.cache_heads!r}")
+        raise BudgetError("heads", f"cache heads must be 'tuned' or 'all', got {e.cache_heads!r}")
     heads = "all" if e.cache_heads == "all" else ((cfg.tuner.layers[0] if cfg.tuner.layers else 0, cfg.tuner.head),)
     return CacheBudget(tokens=tokens, policy=policy or e.cache_policy, window=e.cache_window, heads=heads,
                        score=e.cache_score)
