@@ -141,15 +141,16 @@ def curve_of(chapter: str, state: RunState, metrics: Mapping[str, Any]) -> tuple
     path = state.folder / "logs" / "csv" / "metrics.csv"
     if not path.is_file():
         return None
-    points: dict[str, list[tuple[float, float]]] = {"eval/success": [], "val/acc": []}
+    points: dict[str, dict[float, float]] = {"eval/success": {}, "val/acc": {}}
     with path.open() as f:
         for row in csv.DictReader(f):
             for key in points:
                 if row.get(key) not in (None, "") and row.get("step") not in (None, ""):
-                    points[key].append((float(row["step"]), float(row[key])))
+                    # an epoch redone after a resume logs its step again: keep the last
+                    points[key][float(row["step"])] = float(row[key])
     for key in points:
         if len(points[key]) >= 2:
-            xs, ys = zip(*sorted(points[key]))
+            xs, ys = zip(*sorted(points[key].items()))
             return list(xs), list(ys)
     return None
 

@@ -7,7 +7,10 @@ appended it makes room: the ``window`` most recent tokens always stay, and the r
 
 - ``policy="recency"``: the next most recent tokens (a sliding window of ``tokens``);
 - ``policy="attention"``: the older tokens with the highest score, where a token's score is the largest attention
-  probability (``score="max"``) or the sum of them (``"sum"``) it has received so far from the scoring heads' queries.
+  probability (``score="max"``) or the sum of them (``"sum"``) it has received so far from the scoring heads' queries,
+  or the largest of them relative to uniform attention (``"relative"``: the probability times the number of tokens
+  the query attended over, so 1 is an even share). ``"max"`` favours the first tokens of an episode, which take large
+  shares while the cache holds few tokens; ``"relative"`` does not.
 
 The scoring heads (``heads``) are ``[(layer, head), ...]``; the default ``(0, 0)`` is the head AttentionTuner tunes
 (the thesis' layer 1, head 1), which its memory loss teaches to attend to the observations that will be needed. A
@@ -31,7 +34,7 @@ from torch import Tensor
 __all__ = ["BudgetError", "CacheBudget", "POLICIES", "SCORES"]
 
 POLICIES = ("recency", "attention")
-SCORES = ("max", "sum")
+SCORES = ("max", "sum", "relative")
 
 
 class BudgetError(ValueError):
@@ -51,14 +54,15 @@ class CacheBudget:
         policy: ``"recency"`` or ``"attention"``.
         window: the most recent tokens that are always kept (default ``tokens // 2``, at most ``tokens - 2``).
         heads: the scoring heads, ``[(layer, head), ...]`` or ``"all"``; only read by ``policy="attention"``.
-        score: ``"max"`` or ``"sum"`` of the attention a token has received.
+        score: ``"max"``, ``"sum"`` or ``"relative"`` (the largest share against an even one) of the attention a
+            token has received.
     """
 
     tokens: int
     policy: Literal["recency", "attention"] = "attention"
     window: int | None = None
     heads: tuple[tuple[int, int], ...] | Literal["all"] = ((0, 0),)
-    score: Literal["max", "sum"] = "max"
+    score: Literal["max", "sum", "relative"] = "max"
 
     def __post_init__(self) -> None:
         if isinstance(self.tokens, bool) or not isinstance(self.tokens, int) or self.tokens < 2:

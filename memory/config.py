@@ -127,7 +127,7 @@ class EvalConfig:
     cache_policy: str = "attention"  # attention | recency
     cache_window: int | None = None  # recent tokens always kept (default cache_tokens // 2)
     cache_heads: str = "tuned"  # tuned: the tuned head, (tuner.layers[0], tuner.head) | all: every head's mean
-    cache_score: str = "max"  # max | sum of the attention a token has received
+    cache_score: str = "max"  # max | sum | relative (max against an even share) of the attention a token received
 
 
 @dataclass

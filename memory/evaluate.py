@@ -64,6 +64,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
     p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
+    p.add_argument("--score", choices=("max", "sum", "relative"), default=None,  # memory.cache.SCORES, without torch
+                   help="the attention policy's token score (default the run's eval.cache_score: max)")
     p.add_argument("--trials", type=int_at_least(1), default=None,
                    help="evaluation trials (default the run's eval.trials)")
     p.add_argument("--workers", type=int_at_least(0), default=None,
@@ -136,6 +138,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         cfg = resume_config(folder.load_config())
         cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
         cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
+        cfg.eval.cache_score = args.score or cfg.eval.cache_score
         trials = cfg.eval.trials if args.trials is None else args.trials
         try:
             budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]

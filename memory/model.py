@@ -102,7 +102,7 @@ class KVCache:
         self.positions = torch.cat([self.positions, positions], dim=1)
         if received is not None:
             received = received.float()
-            self.scores = (torch.maximum(self.scores, received) if self.budget.score == "max"
+            self.scores = (torch.maximum(self.scores, received) if self.budget.score != "sum"
                            else self.scores + received)
 
 
@@ -246,9 +246,17 @@ class MemoryTransformer(nn.Module):
         if budget is not None:
             cache.make_room(len(tokens))
 
+            relative = budget.score == "relative"
+
             def hook(module: nn.Module, probs: dict[int, Tensor]) -> None:
-                # each scoring head's largest attention from this step's queries, to every cached token
-                received.extend(p.amax(dim=1) for p in probs.values())
+                # each scoring head's largest attention from this step's queries, to every cached token; relative:
+                # times the number of tokens each query attends over (causal: the cache before it, and itself)
+                for p in probs.values():
+                    if relative:
+                        length = p.shape[-1]
+                        p = p * torch.arange(length - p.shape[1] + 1, length + 1, device=p.device,
+                                             dtype=p.dtype)[:, None]
+                    received.append(p.amax(dim=1))
 
             for l, heads in budget.scoring_heads(self.n_layers, self.n_heads).items():
                 handles.append(self.layers[l].self_attention.register_attention_hook(heads, hook))

@@ -810,3 +810,16 @@ def test_a_run_folder_a_front_door_holds_by_hand_reads_as_running_and_is_left_al
         holder.kill()
         holder.wait()
     assert state_of(spec, tmp_path, None).state == "stopped"
+
+
+def test_a_memory_runs_curve_keeps_the_last_row_of_a_step_logged_twice(tmp_path):
+    """An epoch cut off by a kill and redone after ``--resume`` is logged twice in metrics.csv: the curve the report
+    plots has each step once, with the redone epoch's value."""
+    from types import SimpleNamespace
+
+    from experiments.report import curve_of
+
+    log = tmp_path / "logs" / "csv"
+    log.mkdir(parents=True)
+    (log / "metrics.csv").write_text("epoch,eval/success,step\n0,0.1,10\n1,0.2,20\n1,0.3,20\n2,0.5,30\n")
+    assert curve_of("memory", SimpleNamespace(folder=tmp_path), {}) == ([10.0, 20.0, 30.0], [0.1, 0.3, 0.5])

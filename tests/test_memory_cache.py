@@ -51,7 +51,8 @@ def test_a_budget_that_covers_the_episode_gives_the_full_caches_logits(model, ep
 
 
 @pytest.mark.parametrize("budget", [CacheBudget(8), CacheBudget(8, policy="recency"), CacheBudget(5, window=0),
-                                    CacheBudget(6, heads="all", score="sum"), CacheBudget(2)])
+                                    CacheBudget(6, heads="all", score="sum"), CacheBudget(6, score="relative"),
+                                    CacheBudget(2)])
 def test_the_cache_never_holds_more_than_its_budget(model, episode, budget):
     full, _, _, _ = _roll(model, episode, None)
     bounded, lengths, most_keys, cache = _roll(model, episode, budget)
@@ -88,6 +89,29 @@ def test_the_tuned_head_scores_the_tokens_it_attends_to(model, episode, layer):
     probs = cap.maps[(layer, 1)][:, : 2 * T - 1, : 2 * T - 1]
     expected = (probs if layer == 0 else probs[:, 0::2]).amax(dim=1)
     torch.testing.assert_close(cache.scores, expected, rtol=1e-4, atol=1e-5)
+
+
+def test_the_relative_score_weighs_attention_by_the_keys_each_query_saw(model, episode):
+    """``score="relative"``: the largest of attention times the keys the query attended over (query ``i`` of the
+    full pass sees ``i + 1``), so the first tokens' large shares of a short cache do not dominate as with max."""
+    from memory.attention import AttentionCapture
+
+    obs, actions = episode
+    _, _, _, cache = _roll(model, episode, CacheBudget(64, heads=((0, 1),), score="relative"))
+    _, _, _, plain = _roll(model, episode, CacheBudget(64, heads=((0, 1),)))
+    with torch.inference_mode(), AttentionCapture(model, heads=[(0, 1)]) as cap:
+        model(obs, actions, torch.full((B,), T))
+    probs = cap.maps[(0, 1)][:, : 2 * T - 1, : 2 * T - 1]
+    seen = torch.arange(1, 2 * T)[None, :, None]
+    torch.testing.assert_close(cache.scores, (probs * seen).amax(dim=1), rtol=1e-4, atol=1e-5)
+    assert plain.scores[:, 0].eq(1).all() and not cache.scores[:, 0].eq(cache.scores.amax(dim=1)).all()
+
+
+def test_memory_evaluate_offers_every_score():
+    from memory.cache import SCORES
+    from memory.evaluate import parser
+
+    assert next(a for a in parser()._actions if a.dest == "score").choices == SCORES
 
 
 def test_bad_budgets_name_the_value_and_what_is_accepted(model):

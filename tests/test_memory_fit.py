@@ -399,6 +399,10 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     assert evaluate_main([str(run), "--tokens", "4", "--policies", "recency", "--workers", "0"]) == 0
     shown = json.loads(capsys.readouterr().out)["rows"]  # what was asked for, the file keeping every row
     assert shown == [rows[0], rows[3]]
+    relative = [str(run), "--tokens", str(covering), "--policies", "attention", "--score", "relative", "--workers", "0"]
+    assert evaluate_main(relative) == 0
+    shown = json.loads(capsys.readouterr().out)["rows"]  # another score is another row, the covering cache's result
+    assert shown[1]["score"] == "relative" and shown[1]["success_rate"] == metrics["success_rate"]
     kept = (run / "cache_budget.json").read_text()  # damaged from outside: refused in one line naming the file
     for damaged, why in (("{", "not readable as memory.evaluate's results"), ("{}", "it has no 'rows'"),
                          ('{"rows": [{"policy": "full"}]}', "a row lacks one of tokens")):
@@ -415,7 +419,8 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     (["--tokens", "1"], "integers >= 2"), (["--tokens", "8,x"], "got 'x'"), (["--policies", "lru"], "got 'lru'"),
     (["--trials", "0"], "--trials: expected an integer >= 1, got 0"), (["--tokens", "8,8"], "names 8 twice"),
     (["--policies", "attention,attention"], "names a policy twice"),
-    (["--workers", "-2"], "--workers: expected an integer >= 0, got -2")])
+    (["--workers", "-2"], "--workers: expected an integer >= 0, got -2"),
+    (["--score", "mean"], "invalid choice: 'mean'")])
 def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_path, capsys):
     from memory.evaluate import main as evaluate_main
 
