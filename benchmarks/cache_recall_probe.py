@@ -41,6 +41,7 @@ from memory.attention import AttentionCapture
 from memory.cache import SCORES, CacheBudget
 from memory.config import resume_config
 from memory.evaluate import load_policy
+from memory.run import with_recall_queries
 
 HEAD = (0, 0)
 
@@ -131,7 +132,9 @@ def probe(run: Path, *, episodes: int, seed: int, tokens: list[int], policies: l
            "budgets": []}
     recalled = torch.zeros(A.shape[:2], dtype=torch.bool)
     recalled[b, 2 * p] = True
-    for budget in [None] + [CacheBudget(k, policy=pol, window=window, score=score) for pol in policies for k in tokens]:
+    budgets = [with_recall_queries(CacheBudget(k, policy=pol, window=window, score=score), model, cfg)
+               for pol in policies for k in tokens]
+    for budget in [None] + budgets:
         started = time.perf_counter()
         row = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
                "window": budget.window if budget else None, **step_through(model, batch, budget, rows)}

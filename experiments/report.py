@@ -56,16 +56,20 @@ def metric_label(name: str) -> str:
         budget = name.removeprefix("cache:")
         if budget == "full":
             return "full cache"
-        tokens, policy, window = cache_metric_parts(name)
-        return f"K={tokens} {policy}" + ("" if window is None else f", window {window}")
+        tokens, policy, window, score, heads = cache_metric_parts(name)
+        return (f"K={tokens} {policy}" + ("" if window is None else f", window {window}")
+                + ("" if score == "max" else f", {score} score") + ("" if heads == "tuned" else ", every head"))
     return METRIC_NAMES.get(name, name)
 
 
 def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
-    """``cache:full`` or ``cache:K/POLICY[/wN]`` from the run's ``memory.evaluate`` rows (the last row that matches).
+    """``cache:full`` or ``cache:K/POLICY[/wN][/SCORE][/all]`` from the run's ``memory.evaluate`` rows (the last
+    row that matches).
 
     ``/wN``: the attention policy with N recent tokens always kept; without it, the default window
-    (``memory.cache.CacheBudget``: K // 2). A recency window is the whole budget, so its rows match any window.
+    (``memory.cache.CacheBudget``: K // 2). ``/SCORE``: its token score (default ``max``; rows written before the
+    score was a setting are ``max``); ``/all``: every head scoring (default the tuned head). A recency window is the
+    whole budget, so its rows match any window, score and heads.
     """
     from memory.cache import CacheBudget
 
@@ -73,11 +77,12 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
     if name == "cache:full":
         found = [r for r in rows if r.get("policy") == "full"]
     else:
-        tokens, policy, window = cache_metric_parts(name)
+        tokens, policy, window, score, heads = cache_metric_parts(name)
         if window is None and policy == "attention" and tokens.isdigit() and int(tokens) >= 2:
             window = CacheBudget(tokens=int(tokens), policy="attention").window
         found = [r for r in rows if r.get("policy") == policy and str(r.get("tokens")) == tokens
-                 and (policy != "attention" or r.get("window") == window)]
+                 and (policy != "attention" or (r.get("window") == window and (r.get("score") or "max") == score
+                                                and (r.get("heads") == "all") == (heads == "all")))]
     return found[-1].get("success_rate") if found else None
 
 

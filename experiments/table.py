@@ -553,17 +553,32 @@ def _check_cells(path: Path, axes: Mapping[str, list[Any]], specs: Mapping[str, 
                 raise UsageError(f"{path}: thesis row {i}: {key} must be a number or [mean, ci90], got {value!r}")
 
 
-def cache_metric_parts(name: str) -> tuple[str, str, int | None]:
-    """``cache:K/POLICY[/wN]`` -> ``(K, POLICY, N)``; N is None where the name gives no window.
+CACHE_SCORES = ("max", "sum", "relative", "key")  # memory.cache.SCORES, without importing torch
+
+
+def cache_metric_parts(name: str) -> tuple[str, str, int | None, str, str]:
+    """``cache:K/POLICY[/wN][/SCORE][/all]`` -> ``(K, POLICY, N, SCORE, HEADS)``.
+
+    N is None where the name gives no window (the default, K // 2); SCORE is ``max`` (the default) or another
+    :data:`memory.cache.SCORES`; HEADS is ``tuned`` (the default) or ``all`` (``memory.evaluate --heads all``).
 
     Raises:
-        ValueError: a window part that is not ``wN``.
+        ValueError: a part that is none of these.
     """
     tokens, _, rest = name.removeprefix("cache:").partition("/")
-    policy, _, window = rest.partition("/")
-    if window and not (window.startswith("w") and window[1:].isdigit()):
-        raise ValueError(f"cache metric {name!r}: the window part must be wN (N recent tokens kept), got {window!r}")
-    return tokens, policy, int(window[1:]) if window else None
+    policy, *parts = rest.split("/")
+    window, score, heads = None, "max", "tuned"
+    for part in parts:
+        if part.startswith("w") and part[1:].isdigit():
+            window = int(part[1:])
+        elif part in CACHE_SCORES:
+            score = part
+        elif part == "all":
+            heads = "all"
+        else:
+            raise ValueError(f"cache metric {name!r}: {part!r} is not wN (N recent tokens kept), a score "
+                             f"({', '.join(CACHE_SCORES)}) or all (every head scores)")
+    return tokens, policy, window, score, heads
 
 
 def learned_metric_parts(name: str) -> tuple[int, int] | None:
@@ -587,7 +602,7 @@ def check_metric(chapter: str, name: str, *, where: str) -> None:
         from memory.cache import POLICIES
 
         try:
-            tokens, policy, _ = cache_metric_parts(name)
+            tokens, policy, *_ = cache_metric_parts(name)
             ok = name == "cache:full" or (tokens.isdigit() and int(tokens) >= 2 and policy in POLICIES)
         except ValueError:
             ok = False

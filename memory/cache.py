@@ -10,7 +10,12 @@ appended it makes room: the ``window`` most recent tokens always stay, and the r
   probability (``score="max"``) or the sum of them (``"sum"``) it has received so far from the scoring heads' queries,
   or the largest of them relative to uniform attention (``"relative"``: the probability times the number of tokens
   the query attended over, so 1 is an even share). ``"max"`` favours the first tokens of an episode, which take large
-  shares while the cache holds few tokens; ``"relative"`` does not.
+  shares while the cache holds few tokens; ``"relative"`` does not. ``"key"`` scores a token once, when it enters,
+  by how strongly the scoring heads would attend to it from a recall: its key against each head's *recall query*,
+  the mean query of that head at the recall steps ``q`` of the memory dependency pairs ``(p, q)``, ``p < q``, of
+  training demonstrations (:func:`recall_queries`). A score of attention received so far knows a token only once
+  something has attended to it, which on a task that recalls long after it shows (Mortar Mayhem) is too late; the
+  key is known at once.
 
 The scoring heads (``heads``) are ``[(layer, head), ...]``; the default ``(0, 0)`` is the head AttentionTuner tunes
 (the thesis' layer 1, head 1), which its memory loss teaches to attend to the observations that will be needed. A
@@ -31,10 +36,10 @@ from typing import Literal
 import torch
 from torch import Tensor
 
-__all__ = ["BudgetError", "CacheBudget", "POLICIES", "SCORES"]
+__all__ = ["BudgetError", "CacheBudget", "POLICIES", "SCORES", "recall_queries"]
 
 POLICIES = ("recency", "attention")
-SCORES = ("max", "sum", "relative")
+SCORES = ("max", "sum", "relative", "key")
 
 
 class BudgetError(ValueError):
@@ -55,14 +60,17 @@ class CacheBudget:
         window: the most recent tokens that are always kept (default ``tokens // 2``, at most ``tokens - 2``).
         heads: the scoring heads, ``[(layer, head), ...]`` or ``"all"``; only read by ``policy="attention"``.
         score: ``"max"``, ``"sum"`` or ``"relative"`` (the largest share against an even one) of the attention a
-            token has received.
+            token has received, or ``"key"`` (its key against the recall queries).
+        queries: with ``score="key"``, each scoring head's recall query, ``((layer, head, (q_1, ..., q_d)), ...)``
+            (:meth:`with_queries`; a rollout refuses a ``"key"`` budget without them).
     """
 
     tokens: int
     policy: Literal["recency", "attention"] = "attention"
     window: int | None = None
     heads: tuple[tuple[int, int], ...] | Literal["all"] = ((0, 0),)
-    score: Literal["max", "sum", "relative"] = "max"
+    score: Literal["max", "sum", "relative", "key"] = "max"
+    queries: tuple[tuple[int, int, tuple[float, ...]], ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.tokens, bool) or not isinstance(self.tokens, int) or self.tokens < 2:
@@ -82,6 +90,28 @@ class CacheBudget:
             if not heads:
                 raise BudgetError("heads", "cache heads must name at least one (layer, head), or be 'all'")
             object.__setattr__(self, "heads", heads)
+
+    def with_queries(self, queries: dict[tuple[int, int], Tensor]) -> CacheBudget:
+        """This budget with the recall queries ``{(layer, head): [d_head]}`` of :func:`recall_queries`."""
+        import dataclasses
+
+        return dataclasses.replace(self, queries=tuple((int(l), int(h), tuple(float(x) for x in q.tolist()))
+                                                       for (l, h), q in sorted(queries.items())))
+
+    def query_table(self, n_layers: int, n_heads: int) -> dict[tuple[int, int], Tensor]:
+        """``{(layer, head): [d_head]}`` the recall queries of every scoring head (``score="key"``).
+
+        Raises:
+            ValueError: a scoring head has none (the budget was not given them, or for other heads).
+        """
+        have = {(l, h): torch.tensor(q) for l, h, q in self.queries}
+        wanted = [(l, h) for l, hs in self.scoring_heads(n_layers, n_heads).items() for h in hs]
+        missing = [lh for lh in wanted if lh not in have]
+        if missing:
+            raise ValueError(f"cache score 'key' needs the recall query of every scoring head, and (layer "
+                             f"{missing[0][0]}, head {missing[0][1]}) has none: give the budget "
+                             "with_queries(recall_queries(model, demonstrations, heads))")
+        return {lh: have[lh] for lh in wanted}
 
     @property
     def label(self) -> str:
@@ -119,3 +149,53 @@ class CacheBudget:
             # the highest-scored of the tokens before the window; ties go to the earlier token (stable order)
             chosen = torch.sort(scores[:, : length - window], dim=1, descending=True, stable=True).indices[:, :older]
         return torch.cat([chosen, recent], dim=1).sort(dim=1).values
+
+
+def recall_queries(model, batches, heads: dict[int, tuple[int, ...]]) -> dict[tuple[int, int], Tensor]:
+    """Each head's mean query at the recall steps of the demonstrations' memory dependency pairs (``score="key"``).
+
+    A teacher-forced pass of ``model`` (a :class:`memory.model.MemoryTransformer`, in eval mode) over each collated
+    batch of demonstrations (:meth:`memory.data.reader.DemoDataset.collate`); for every pair ``(p, q)`` with
+    ``p < q`` the query of head ``h`` of layer ``l`` at the ``o_q`` token, averaged over all pairs of all batches.
+
+    Args:
+        batches: collated batches (an iterable, so that long episodes can come a few at a time).
+        heads: ``{layer: (head, ...)}`` (:meth:`CacheBudget.scoring_heads`).
+
+    Returns:
+        ``{(layer, head): [d_head]}`` float32 on the CPU.
+
+    Raises:
+        ValueError: the demonstrations have no pair with ``p < q`` (nothing is recalled in them).
+    """
+    from configs.keys import ACTION, LENGTH, OBS, PAIRS
+
+    sums: dict[tuple[int, int], Tensor] = {}
+    count = 0
+    inputs: dict[int, Tensor] = {}
+    handles = [model.layers[l].register_forward_pre_hook(lambda m, a, l=l: inputs.__setitem__(l, a[0]))
+               for l in heads]
+    try:
+        for batch in batches:
+            pairs = batch[PAIRS]
+            rows = (pairs[..., 0] >= 0) & (pairs[..., 0] < pairs[..., 1])
+            if not rows.any():
+                continue
+            episode = torch.arange(pairs.shape[0])[:, None].expand(pairs.shape[:2])[rows]
+            token = 2 * pairs[..., 1][rows]
+            with torch.inference_mode():
+                model(batch[OBS], batch[ACTION], batch[LENGTH])
+                for l, hs in heads.items():
+                    att = model.layers[l].self_attention
+                    x = inputs[l][episode.to(inputs[l].device), token.to(inputs[l].device)]  # the o_q inputs
+                    q = att.in_proj(x)[:, : att.d_model].view(-1, att.n_heads, att.d_head).float().cpu()
+                    for h in hs:
+                        sums[(l, h)] = sums.get((l, h), 0) + q[:, h].sum(0)
+            count += int(rows.sum())
+    finally:
+        for handle in handles:
+            handle.remove()
+    if not count:
+        raise ValueError("the demonstrations have no memory dependency pair (p, q) with p < q to take recall "
+                         "queries from")
+    return {lh: total / count for lh, total in sums.items()}

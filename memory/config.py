@@ -127,7 +127,9 @@ class EvalConfig:
     cache_policy: str = "attention"  # attention | recency
     cache_window: int | None = None  # recent tokens always kept (default cache_tokens // 2)
     cache_heads: str = "tuned"  # tuned: the tuned head, (tuner.layers[0], tuner.head) | all: every head's mean
-    cache_score: str = "max"  # max | sum | relative (max against an even share) of the attention a token received
+    # max | sum | relative (max against an even share) of the attention a token received | key (its key against the
+    # tuned head's recall query, memory/cache.py)
+    cache_score: str = "max"
 
 
 @dataclass

@@ -64,7 +64,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
     p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
-    p.add_argument("--score", choices=("max", "sum", "relative"), default=None,  # memory.cache.SCORES, without torch
+    p.add_argument("--score", choices=("max", "sum", "relative", "key"), default=None,  # memory.cache.SCORES
                    help="the attention policy's token score (default the run's eval.cache_score: max)")
     p.add_argument("--trials", type=int_at_least(1), default=None,
                    help="evaluation trials (default the run's eval.trials)")
@@ -147,6 +147,10 @@ def _evaluate(args: argparse.Namespace) -> int:
                              + (f" with --window {args.window}" if args.window is not None else "") + f": {err}"
                              ) from None
         model = load_policy(folder, metrics)
+        if any(b is not None and b.policy == "attention" and b.score == "key" for b in budgets):
+            from memory.run import with_recall_queries
+
+            budgets = [with_recall_queries(b, model, cfg) for b in budgets]  # from the run's training demonstrations
         out = folder.path / RESULTS
         rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else _rows(out)
     except (UsageError, DamagedFileError, ValueError) as err:

@@ -57,6 +57,7 @@ class KVCache:
         scores: ``[B, length]`` each cached token's eviction score (with a budget).
         positions: ``[B, length]`` each cached token's position in the episode (``2t`` for ``o_t``, ``2t + 1`` for
             ``a_t``; with a budget).
+        queries: ``{(layer, head): [d_head]}`` the recall queries of a budget with ``score="key"``, else None.
     """
 
     layers: list[LayerKV]
@@ -65,6 +66,7 @@ class KVCache:
     budget: CacheBudget | None = None
     scores: Tensor | None = None
     positions: Tensor | None = None
+    queries: dict[tuple[int, int], Tensor] | None = None
 
     @property
     def length(self) -> int:
@@ -92,13 +94,15 @@ class KVCache:
             layer.keep(index)
         self.scores, self.positions = self.scores.gather(1, index), self.positions.gather(1, index)
 
-    def add_scores(self, positions: Tensor, received: Tensor | None) -> None:
-        """Record the new tokens' ``positions`` ``[B, n]`` and add ``received`` ``[B, length]`` attention (or None)."""
+    def add_scores(self, positions: Tensor, received: Tensor | None, initial: Tensor | None = None) -> None:
+        """Record the new tokens' ``positions`` ``[B, n]`` (their scores starting at ``initial`` ``[B, n]``, else 0)
+        and add ``received`` ``[B, length]`` attention (or None)."""
         B, n = positions.shape
         if self.scores is None:
             self.scores = positions.new_zeros((B, 0), dtype=torch.float32)
             self.positions = positions.new_zeros((B, 0))
-        self.scores = torch.cat([self.scores, self.scores.new_zeros(B, n)], dim=1)
+        new = self.scores.new_zeros(B, n) if initial is None else initial.float()
+        self.scores = torch.cat([self.scores, new], dim=1)
         self.positions = torch.cat([self.positions, positions], dim=1)
         if received is not None:
             received = received.float()
@@ -207,13 +211,19 @@ class MemoryTransformer(nn.Module):
         """
         capacity = 0
         tokens = 2 * min(int(max_steps), self.max_steps) if max_steps is not None else None
+        queries = None
         if budget is not None:
             budget.scoring_heads(self.n_layers, self.n_heads)  # names a head the model has
+            if budget.policy == "attention" and budget.score == "key":
+                queries = budget.query_table(self.n_layers, self.n_heads)
+                d_head = self.layers[0].self_attention.d_head
+                if any(q.numel() != d_head for q in queries.values()):
+                    raise ValueError(f"the cache's recall queries are not of this model's head width {d_head}")
             tokens = budget.tokens if tokens is None else min(tokens, budget.tokens)
         if tokens is not None and 2 * self.n_layers * batch_size * tokens * self.d_model * 4 <= 256 << 20:
             capacity = tokens
         return KVCache(layers=[LayerKV(capacity=capacity) for _ in self.layers], batch_size=batch_size,
-                       budget=budget)
+                       budget=budget, queries=queries)
 
     def step(self, obs_t: Tensor, cache: KVCache, prev_action: Tensor | None = None) -> Tensor:
         """Incremental decoding: append ``a_{t-1}`` (when given) and ``o_t`` to the cache; return logits of ``a_t``.
@@ -243,8 +253,10 @@ class MemoryTransformer(nn.Module):
             tokens.insert(0, self.action_embedder(prev_action) + pe[t - 1])
         x = self._tokens(torch.stack(tokens, dim=1))
         budget, received, handles = cache.budget, [], []
+        by_key = cache.queries is not None
         if budget is not None:
             cache.make_room(len(tokens))
+        if budget is not None and not by_key:
 
             relative = budget.score == "relative"
 
@@ -271,7 +283,13 @@ class MemoryTransformer(nn.Module):
         if budget is not None:
             first = 2 * t - (len(tokens) - 1)
             positions = torch.arange(first, 2 * t + 1, device=x.device).expand(x.shape[0], len(tokens))
-            cache.add_scores(positions, torch.stack(received).mean(0) if received else None)
+            if by_key:  # the new tokens' keys against each scoring head's recall query, their score for good
+                n = len(tokens)
+                keys = [cache.layers[l].k[:, h, cache.length - n: cache.length] @ q.to(x.device, x.dtype)
+                        / math.sqrt(q.numel()) for (l, h), q in cache.queries.items()]
+                cache.add_scores(positions, None, initial=torch.stack(keys).mean(0))
+            else:
+                cache.add_scores(positions, torch.stack(received).mean(0) if received else None)
         cache.steps = t + 1
         return self.output(x[:, -1])
 

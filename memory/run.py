@@ -123,6 +123,36 @@ def prepare_data(cfg: MemoryConfig, *, progress: bool | str = True):
     return ds, original, info
 
 
+CALIBRATION_EPISODES = 32  # training demonstrations a score="key" cache budget takes its recall queries from
+
+
+def with_recall_queries(budget, model, cfg: MemoryConfig, ds: Any = None):
+    """``budget`` with the recall queries of ``model`` when its score is ``key`` (else ``budget`` as it is).
+
+    The queries come from the run's own training demonstrations (``ds``, else the config's dataset, annotation
+    ablations applied, so a run trained on noisy or partial pairs is scored by those): the first
+    :data:`CALIBRATION_EPISODES` annotated episodes of the training split, a few at a time. No evaluation episode
+    is read.
+    """
+    if budget is None or budget.policy != "attention" or budget.score != "key":
+        return budget
+    from memory.cache import recall_queries
+
+    if ds is None:
+        ds, _, _ = prepare_data(cfg, progress=False)
+    train_idx, _ = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
+    chosen = [int(i) for i in train_idx if bool(ds.annotated[int(i)])][:CALIBRATION_EPISODES]
+    device = next(model.parameters()).device
+    batches = (ds.collate(chosen[i: i + 4]).to(device) for i in range(0, len(chosen), 4))
+    was_training = model.training
+    model.eval()
+    try:
+        queries = recall_queries(model, batches, budget.scoring_heads(model.n_layers, model.n_heads))
+    finally:
+        model.train(was_training)
+    return budget.with_queries(queries)
+
+
 def _env_max_steps(cfg: MemoryConfig) -> int:
     from memory.data.tasks import make_task_env
 
@@ -238,9 +268,16 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
     seeds, budget = eval_seeds(cfg.seed, cfg.eval.trials), cache_budget(cfg)
 
     def rollouts(weights: dict[str, Any], model: Any = None) -> dict[str, Any]:  # the same trials for all weights
+        scorer = model
+        if budget is not None and budget.score == "key" and scorer is None:  # the recall queries of these weights
+            from memory.module import build_policy
+
+            scorer = build_policy(spec)
+            scorer.load_state_dict(weights)
+        scored = with_recall_queries(budget, scorer, cfg, ds) if scorer is not None else budget
         return evaluate(spec, weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs, seeds=seeds,
                         workers=cfg.eval.workers, wave=cfg.eval.wave, progress=True if interactive else "lines",
-                        model=model, budget=budget)
+                        model=model, budget=scored)
 
     result = rollouts(model.state_dict(), model)
     final = None

@@ -571,15 +571,18 @@ def test_a_memory_preset_that_selects_no_weights_says_so_in_the_selected_column(
     assert _rows(tmp_path / "report")["AttentionTuner"]["success_selected"] == {"1": 0.5}
 
 
-def test_cache_metrics_tell_the_attention_policys_windows_apart():
+def test_cache_metrics_tell_the_attention_policys_windows_scores_and_heads_apart():
     from experiments.report import metric_label, metric_value
 
-    def row(policy, tokens, window, success):
-        return {"policy": policy, "tokens": tokens, "window": window, "success_rate": success}
+    def row(policy, tokens, window, success, score=None, heads=None):
+        return {"policy": policy, "tokens": tokens, "window": window, "success_rate": success,
+                **({"score": score} if score else {}), **({"heads": heads} if heads else {})}
 
-    # one run evaluated by two tables: the default window (K // 2) first, a 2-token window after it
+    # one run evaluated by several tables: the default window (K // 2) first, a 2-token window after it, then
+    # other scores and every head's mean at the default window (rows of an older memory.evaluate have no score)
     rows = [row("full", None, None, 1.0), row("attention", 8, 4, 0.05), row("recency", 8, 4, 0.04),
-            row("attention", 8, 2, 1.0), row("attention", 16, 2, 0.9)]
+            row("attention", 8, 2, 1.0), row("attention", 16, 2, 0.9), row("attention", 8, 4, 0.99, "key"),
+            row("attention", 8, 4, 0.5, "max", "all"), row("attention", 8, 4, 0.6, "relative", [[0, 0]])]
     metrics = {"after": {"rows": rows}}
     assert metric_value("memory", metrics, "cache:full") == 1.0
     assert metric_value("memory", metrics, "cache:8/attention") == 0.05  # the default window, not the last row
@@ -589,7 +592,12 @@ def test_cache_metrics_tell_the_attention_policys_windows_apart():
     assert metric_value("memory", metrics, "cache:8/attention/w3") is None
     assert metric_label("cache:8/attention/w2") == "K=8 attention, window 2"
     assert metric_label("cache:16/recency") == "K=16 recency"
-    with pytest.raises(ValueError, match="the window part must be wN.*got 'x2'"):
+    assert metric_value("memory", metrics, "cache:8/attention/key") == 0.99
+    assert metric_value("memory", metrics, "cache:8/attention/all") == 0.5
+    assert metric_value("memory", metrics, "cache:8/attention/relative") == 0.6
+    assert metric_value("memory", metrics, "cache:8/attention/w2/key") is None
+    assert metric_label("cache:16/attention/w2/key") == "K=16 attention, window 2, key score"
+    with pytest.raises(ValueError, match="'x2' is not wN"):
         metric_value("memory", metrics, "cache:8/attention/x2")
     table = load_table("bounded-cache-window")
     assert "cache:8/attention/w2" in table.metrics and table.after[-1] == "2"

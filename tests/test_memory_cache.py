@@ -107,11 +107,74 @@ def test_the_relative_score_weighs_attention_by_the_keys_each_query_saw(model, e
     assert plain.scores[:, 0].eq(1).all() and not cache.scores[:, 0].eq(cache.scores.amax(dim=1)).all()
 
 
+def _demos(episode, pairs):
+    from tensordict import TensorDict
+
+    from configs.keys import ACTION, LENGTH, OBS, PAIRS
+
+    obs, actions = episode
+    return TensorDict({OBS: obs, ACTION: actions, LENGTH: torch.full((B,), T), PAIRS: pairs}, batch_size=[B])
+
+
+def test_recall_queries_are_the_mean_query_of_each_head_at_the_recall_steps(model, episode):
+    from memory.cache import recall_queries
+
+    pairs = torch.tensor([[[1, 5], [2, 9]], [[0, 7], [-1, -1]], [[4, 4], [-1, -1]]])  # p == q is no recall
+    inputs = {}
+    handle = model.layers[1].register_forward_pre_hook(lambda m, a: inputs.setdefault("x", a[0]))
+    with torch.inference_mode():
+        model(episode[0], episode[1], torch.full((B,), T))
+    handle.remove()
+    att = model.layers[1].self_attention
+    with torch.inference_mode():
+        q = att.in_proj(inputs["x"])[..., : att.d_model].view(B, 2 * T, att.n_heads, att.d_head)
+    expected = torch.stack([q[0, 10, 1], q[0, 18, 1], q[1, 14, 1]]).mean(0)
+    got = recall_queries(model, [_demos(episode, pairs)], {1: (1,)})
+    assert list(got) == [(1, 1)]
+    torch.testing.assert_close(got[(1, 1)], expected)
+    none = torch.tensor([[[3, 3]]] * B)
+    with pytest.raises(ValueError, match="no memory dependency pair"):
+        recall_queries(model, [_demos(episode, none)], {1: (1,)})
+
+
+def test_the_key_score_is_each_new_tokens_key_against_the_recall_query_and_needs_one(model, episode):
+    """``score="key"``: a token's score is fixed when it enters (its key against the head's recall query, over the
+    square root of the head width), whatever attends to it later; a budget without queries is refused."""
+    obs, actions = episode
+    query = torch.randn(16, generator=torch.Generator().manual_seed(3))
+    budget = CacheBudget(64, heads=((0, 1),), score="key").with_queries({(0, 1): query})
+    assert budget == CacheBudget(64, heads=((0, 1),), score="key").with_queries({(0, 1): query.clone()})
+    _, _, _, cache = _roll(model, episode, budget)
+    inputs = {}
+    handle = model.layers[0].register_forward_pre_hook(lambda m, a: inputs.setdefault("x", a[0]))
+    with torch.inference_mode():
+        model(obs, actions, torch.full((B,), T))
+    handle.remove()
+    att = model.layers[0].self_attention
+    with torch.inference_mode():
+        k = att.in_proj(inputs["x"])[..., att.d_model: 2 * att.d_model].view(B, 2 * T, att.n_heads, att.d_head)
+    expected = (k[:, : 2 * T - 1, 1] @ query) / 4
+    torch.testing.assert_close(cache.scores, expected, rtol=1e-4, atol=1e-4)
+    _, lengths, _, small = _roll(model, episode, CacheBudget(8, heads=((0, 1),), score="key",
+                                                                   window=2).with_queries({(0, 1): query}))
+    assert max(lengths) == 8
+    # the last step made room for 2 tokens among the 2T - 3 cached: the 2-token window and the 4 highest-keyed of
+    # all the tokens before it (a fixed score: no token evicted earlier could rank among them now)
+    older = small.positions[:, :4]
+    for b in range(B):
+        ranked = torch.sort(expected[b, : 2 * T - 5], descending=True, stable=True).indices[:4].sort().values
+        assert older[b].tolist() == ranked.tolist()
+    assert small.positions[:, 4:].tolist() == [list(range(2 * T - 5, 2 * T - 1))] * B
+    with pytest.raises(ValueError, match=r"score 'key' needs the recall query.*\(layer 0, head 1\) has none"):
+        model.init_cache(1, budget=CacheBudget(8, heads=((0, 1),), score="key"))
+
+
 def test_memory_evaluate_offers_every_score():
+    from experiments.table import CACHE_SCORES
     from memory.cache import SCORES
     from memory.evaluate import parser
 
-    assert next(a for a in parser()._actions if a.dest == "score").choices == SCORES
+    assert next(a for a in parser()._actions if a.dest == "score").choices == SCORES == CACHE_SCORES
 
 
 def test_bad_budgets_name_the_value_and_what_is_accepted(model):

@@ -399,10 +399,13 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     assert evaluate_main([str(run), "--tokens", "4", "--policies", "recency", "--workers", "0"]) == 0
     shown = json.loads(capsys.readouterr().out)["rows"]  # what was asked for, the file keeping every row
     assert shown == [rows[0], rows[3]]
-    relative = [str(run), "--tokens", str(covering), "--policies", "attention", "--score", "relative", "--workers", "0"]
-    assert evaluate_main(relative) == 0
-    shown = json.loads(capsys.readouterr().out)["rows"]  # another score is another row, the covering cache's result
-    assert shown[1]["score"] == "relative" and shown[1]["success_rate"] == metrics["success_rate"]
+    for score in ("relative", "key"):  # key: scored against recall queries from the run's training demonstrations
+        argv_score = [str(run), "--tokens", f"4,{covering}", "--policies", "attention", "--score", score,
+                      "--workers", "0"]
+        assert evaluate_main(argv_score) == 0
+        shown = json.loads(capsys.readouterr().out)["rows"]  # another score is another row
+        assert [r["score"] for r in shown[1:]] == [score, score]
+        assert shown[2]["success_rate"] == metrics["success_rate"]  # the covering cache's result
     kept = (run / "cache_budget.json").read_text()  # damaged from outside: refused in one line naming the file
     for damaged, why in (("{", "not readable as memory.evaluate's results"), ("{}", "it has no 'rows'"),
                          ('{"rows": [{"policy": "full"}]}', "a row lacks one of tokens")):
@@ -413,6 +416,19 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     (run / "cache_budget.json").write_text(kept)
     (run / "metrics.json").write_text("{}")
     assert evaluate_main(argv) == 2 and "metrics.json: not a memory.fit metrics file" in capsys.readouterr().err
+
+
+def test_a_run_evaluated_with_a_key_scored_cache_takes_recall_queries_of_the_weights_it_evaluates(env, tmp_path):
+    """``eval.cache_score=key`` in a run's own config: both evaluations (the selected weights and the final ones)
+    roll out with a budget whose recall queries come from those weights on the training demonstrations."""
+    run = tmp_path / "key"
+    out = _fit(["--task", "hallway", "--method", "attention-tuner", "--preset", "smoke", "--run-dir", str(run),
+                "--set", "train.epochs=2", "--set", "train.select=val-loss", "--set", "eval.cache_tokens=6",
+                "--set", "eval.cache_score=key", "--set", "eval.cache_window=2", *FAST], env)
+    assert out.returncode == 0, out.stderr[-3000:]
+    m = _metrics(run)
+    assert 0 <= m["success_rate"] <= 1 and 0 <= m["final"]["success_rate"] <= 1
+    assert "score 'key' needs" not in out.stderr
 
 
 @pytest.mark.parametrize("argv, message", [
