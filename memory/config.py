@@ -238,6 +238,9 @@ def cache_budget(cfg: MemoryConfig, tokens: int | None | str = "config", policy:
         return None
     if e.cache_heads not in ("tuned", "all"):
         raise BudgetError("heads", f"cache heads must be 'tuned' or 'all', got {e.cache_heads!r}")
+    if e.cache_score == "key" and cfg.data.annotated_fraction == 0:
+        raise BudgetError("score", "cache score 'key' takes its recall queries from the annotated demonstrations, "
+                          "and data.annotated_fraction is 0 (none is annotated); use max, sum or relative")
     heads = "all" if e.cache_heads == "all" else ((cfg.tuner.layers[0] if cfg.tuner.layers else 0, cfg.tuner.head),)
     return CacheBudget(tokens=tokens, policy=policy or e.cache_policy, window=e.cache_window, heads=heads,
                        score=e.cache_score)

@@ -201,6 +201,10 @@ def test_config_keys_and_rollouts_with_a_budget():
     assert cache_budget(build_config(task="hallway", method="vanilla", preset="smoke")) is None
     with pytest.raises(ConfigError, match="'eval.cache_policy': cache policy must be one of recency, attention, got"):
         build_config(task="hallway", method="vanilla", preset="smoke", overrides=["eval.cache_policy=fifo"])
+    with pytest.raises(ConfigError, match="'eval.cache_score': cache score 'key' takes its recall queries from the "
+                                          "annotated demonstrations, and data.annotated_fraction is 0"):
+        build_config(task="hallway", method="attention-tuner", preset="smoke",
+                     overrides=["eval.cache_score=key", "data.annotated_fraction=0"])
 
     torch.manual_seed(0)
     spec = {"kind": "minigrid", "num_actions": 7, "d_model": 16, "n_layers": 1, "n_heads": 2, "d_ff": 32,
