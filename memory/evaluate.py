@@ -8,6 +8,10 @@ finish, so a killed evaluation continues where it stopped; ``--force`` recompute
 Examples:
     python -m memory.evaluate runs/hallway-attention-tuner-small-1 --tokens 8,16,32 --policies attention,recency
     python -m memory.evaluate runs/hallway-vanilla-small-1 --tokens 8,16 --heads all --trials 200
+    python -m memory.evaluate runs/mortar-mayhem-attention-tuner-small-1 --tokens 32,64 --policies attention --score key
+
+--score key scores each token by its key against the tuned head's recall query, taken from the run's own training
+demonstrations (generated again where they are not cached).
 """
 
 from __future__ import annotations
