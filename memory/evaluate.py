@@ -17,6 +17,7 @@ demonstrations (generated again where they are not cached).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -57,6 +58,19 @@ def _policies(text: str) -> list[str]:
     return out
 
 
+SCORE_CHOICES = ("max", "sum", "relative", "key")  # memory.cache.SCORES, without importing torch for --help
+
+
+def _scores(text: str) -> list[str]:
+    out = [p.strip() for p in text.split(",")]
+    for p in out:
+        if p not in SCORE_CHOICES:
+            raise argparse.ArgumentTypeError(f"--score takes {', '.join(SCORE_CHOICES)} (comma-separated), got {p!r}")
+    if len(set(out)) < len(out):
+        raise argparse.ArgumentTypeError(f"--score names a score twice in {text!r}; give each once")
+    return out
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m memory.evaluate", description=__doc__.split("\n\n")[0],
                                 epilog=__doc__.split("\n\n", 1)[1],
@@ -68,13 +82,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
     p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
-    p.add_argument("--score", choices=("max", "sum", "relative", "key"), default=None,  # memory.cache.SCORES
-                   help="the attention policy's token score (default the run's eval.cache_score: max)")
+    p.add_argument("--score", type=_scores, default=None,
+                   help="the attention policy's token scores, comma-separated: max, sum, relative, key (default the "
+                        "run's eval.cache_score: max); the recency policy has none")
     p.add_argument("--trials", type=int_at_least(1), default=None,
                    help="evaluation trials (default the run's eval.trials)")
     p.add_argument("--workers", type=int_at_least(0), default=None,
                    help="rollout processes (default every core; 0: in process)")
-    p.add_argument("--force", action="store_true", help="recompute rows already in cache_budget.json")
+    p.add_argument("--force", action="store_true",
+                   help="evaluate the rows asked for again, even where cache_budget.json has them (its other rows "
+                        "stay; a damaged file is started over)")
     return p
 
 
@@ -93,6 +110,40 @@ def load_policy(folder: RunFolder, metrics: dict[str, Any]):
 
 
 ROW_KEYS = ("tokens", "policy", "window", "heads", "score", "trials", "success_rate")
+
+
+def _budget(cfg, args: argparse.Namespace, tokens: int, policy: str, score: str | None):
+    """One budget of the sweep: the run's ``eval.cache_*`` with this command's tokens, policy and score (recency:
+    its defaults, which it does not read), or a UsageError naming the setting no budget of ``tokens`` can have."""
+    import copy
+
+    from memory.config import cache_budget
+
+    c = copy.deepcopy(cfg)
+    if policy == "attention":
+        c.eval.cache_heads = args.heads or c.eval.cache_heads
+        c.eval.cache_window = args.window if args.window is not None else c.eval.cache_window
+        c.eval.cache_score = score
+    else:
+        c.eval.cache_heads, c.eval.cache_window, c.eval.cache_score = "tuned", None, "max"
+    try:
+        return cache_budget(c, tokens=tokens, policy=policy)
+    except ValueError as err:  # a window, heads or score no budget of these tokens can have
+        field = getattr(err, "field", None)
+        if field == "window":
+            raise UsageError(f"--window {args.window} with --tokens {tokens}: {err}") from None
+        if field == "score":
+            raise UsageError(f"--score {score}: {err}") from None
+        raise UsageError(f"--tokens {tokens} ({policy}): {err}") from None
+
+
+def _row_key(budget, trials: int) -> dict[str, Any]:
+    """What identifies a budget's row in ``cache_budget.json``."""
+    return {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
+            "window": budget.window if budget else None,
+            "heads": ((budget.heads if budget.heads == "all" else [list(h) for h in budget.heads])
+                      if budget else None),
+            "score": budget.score if budget else None, "trials": trials}
 
 
 def _read_json(path: Path, what: str, *keys: str) -> dict[str, Any]:
@@ -120,16 +171,20 @@ def _rows(path: Path) -> list[dict[str, Any]]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from configs.kernel import run_command
+
     args = parser().parse_args(argv)
     try:
-        return _evaluate(args)
+        return run_command("memory.evaluate", lambda: _evaluate(args),
+                           interrupted="interrupted; the rows finished are in cache_budget.json, and the same "
+                                       "command continues from them")
     finally:
         release_folders()
 
 
 def _evaluate(args: argparse.Namespace) -> int:
     try:
-        from memory.config import cache_budget, resume_config
+        from memory.config import resume_config
         from memory.rollout import eval_seeds, evaluate
 
         folder = RunFolder.existing(args.run_dir, action="evaluate").check_chapter("memory")
@@ -142,32 +197,38 @@ def _evaluate(args: argparse.Namespace) -> int:
         cfg = resume_config(folder.load_config())
         cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
         cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
-        cfg.eval.cache_score = args.score or cfg.eval.cache_score
         trials = cfg.eval.trials if args.trials is None else args.trials
-        try:
-            budgets = [None] + [cache_budget(cfg, tokens=k, policy=p) for p in args.policies for k in args.tokens]
-        except ValueError as err:  # a window or heads no budget of --tokens can have
-            raise UsageError(f"--tokens {','.join(map(str, args.tokens))}"
-                             + (f" with --window {args.window}" if args.window is not None else "") + f": {err}"
-                             ) from None
+        scores = args.score or [cfg.eval.cache_score]
+        budgets: list = [None]
+        for policy in args.policies:
+            # the recency policy keeps the newest tokens whatever the score, heads or window: one budget, the default
+            for score in (scores if policy == "attention" else [None]):
+                for k in args.tokens:
+                    budgets.append(_budget(cfg, args, k, policy, score))
+        budgets = list(dict.fromkeys(budgets))
+        out = folder.path / RESULTS
+        rows: list[dict[str, Any]] = _rows(out) if out.is_file() and not args.force else []
+        if args.force and out.is_file():
+            try:
+                rows = _rows(out)
+            except UsageError:
+                rows = []  # damaged: started over
+        keys = [_row_key(b, trials) for b in budgets]
+        if args.force:  # the rows asked for are evaluated again; the file's other rows stay
+            rows = [r for r in rows if not any({k: r.get(k) for k in key} == key for key in keys)]
         model = load_policy(folder, metrics)
-        if any(b is not None and b.policy == "attention" and b.score == "key" for b in budgets):
+        todo = [b for b, key in zip(budgets, keys) if not any({k: r[k] for k in key} == key for r in rows)]
+        if any(b is not None and b.policy == "attention" and b.score == "key" for b in todo):
             from memory.run import with_recall_queries
 
-            budgets = [with_recall_queries(b, model, cfg) for b in budgets]  # from the run's training demonstrations
-        out = folder.path / RESULTS
-        rows: list[dict[str, Any]] = [] if args.force or not out.is_file() else _rows(out)
-    except (UsageError, DamagedFileError, ValueError) as err:
-        print(f"memory.evaluate: error: {err}", file=sys.stderr)
-        return 2
+            scored = with_recall_queries(next(b for b in todo if b is not None and b.score == "key"), model, cfg)
+            budgets = [dataclasses.replace(b, queries=scored.queries)
+                       if b is not None and b.policy == "attention" and b.score == "key" else b for b in budgets]
+    except (DamagedFileError, ValueError) as err:
+        raise UsageError(str(err)) from None
     seeds = eval_seeds(cfg.seed, trials)
     asked = []
-    for budget in budgets:
-        key = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
-               "window": budget.window if budget else None,
-               "heads": ((budget.heads if budget.heads == "all" else [list(h) for h in budget.heads])
-                         if budget else None),
-               "score": budget.score if budget else None, "trials": trials}
+    for budget, key in zip(budgets, keys):
         done = [r for r in rows if {k: r[k] for k in key} == key]
         if done:
             asked.append(done[-1])

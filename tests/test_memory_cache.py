@@ -172,9 +172,9 @@ def test_the_key_score_is_each_new_tokens_key_against_the_recall_query_and_needs
 def test_memory_evaluate_offers_every_score():
     from experiments.table import CACHE_SCORES
     from memory.cache import SCORES
-    from memory.evaluate import parser
+    from memory.evaluate import SCORE_CHOICES
 
-    assert next(a for a in parser()._actions if a.dest == "score").choices == SCORES == CACHE_SCORES
+    assert SCORE_CHOICES == SCORES == CACHE_SCORES
 
 
 def test_bad_budgets_name_the_value_and_what_is_accepted(model):

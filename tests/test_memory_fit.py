@@ -399,13 +399,29 @@ def test_memory_evaluate_sweeps_cache_budgets_over_a_finished_run_and_continues(
     assert evaluate_main([str(run), "--tokens", "4", "--policies", "recency", "--workers", "0"]) == 0
     shown = json.loads(capsys.readouterr().out)["rows"]  # what was asked for, the file keeping every row
     assert shown == [rows[0], rows[3]]
-    for score in ("relative", "key"):  # key: scored against recall queries from the run's training demonstrations
-        argv_score = [str(run), "--tokens", f"4,{covering}", "--policies", "attention", "--score", score,
-                      "--workers", "0"]
-        assert evaluate_main(argv_score) == 0
-        shown = json.loads(capsys.readouterr().out)["rows"]  # another score is another row
-        assert [r["score"] for r in shown[1:]] == [score, score]
-        assert shown[2]["success_rate"] == metrics["success_rate"]  # the covering cache's result
+    # key: scored against recall queries from the run's training demonstrations; recency has no score, so its
+    # rows are the ones there already
+    argv_score = [str(run), "--tokens", f"4,{covering}", "--policies", "attention,recency", "--score", "relative,key",
+                  "--workers", "0"]
+    assert evaluate_main(argv_score) == 0
+    shown = json.loads(capsys.readouterr().out)["rows"]  # another score is another row
+    assert [(r["policy"], r["score"]) for r in shown[1:]] == [("attention", "relative")] * 2 + [
+        ("attention", "key")] * 2 + [("recency", "max")] * 2
+    assert shown[2]["success_rate"] == shown[4]["success_rate"] == metrics["success_rate"]  # covering caches
+    assert shown[5:] == [rows[3], rows[4]]
+    everything = json.loads((run / "cache_budget.json").read_text())["rows"]
+    assert len(everything) == 9
+    # --force evaluates what it is asked again and keeps the file's other rows
+    assert evaluate_main([str(run), "--tokens", "4", "--policies", "recency", "--workers", "0", "--force"]) == 0
+    again = json.loads((run / "cache_budget.json").read_text())["rows"]
+    capsys.readouterr()
+
+    def same(r):
+        return json.dumps({k: v for k, v in r.items() if k != "seconds"}, sort_keys=True)
+
+    assert len(again) == 9 and sorted(map(same, again)) == sorted(map(same, everything))
+    assert again[-2:] != everything[-2:] and [same(r) for r in again[-2:]] == [same(everything[0]), same(everything[3])]
+    rows = [r for r in again if r["score"] in (None, "max")]
     kept = (run / "cache_budget.json").read_text()  # damaged from outside: refused in one line naming the file
     for damaged, why in (("{", "not readable as memory.evaluate's results"), ("{}", "it has no 'rows'"),
                          ('{"rows": [{"policy": "full"}]}', "a row lacks one of tokens")):
@@ -436,7 +452,8 @@ def test_a_run_evaluated_with_a_key_scored_cache_takes_recall_queries_of_the_wei
     (["--trials", "0"], "--trials: expected an integer >= 1, got 0"), (["--tokens", "8,8"], "names 8 twice"),
     (["--policies", "attention,attention"], "names a policy twice"),
     (["--workers", "-2"], "--workers: expected an integer >= 0, got -2"),
-    (["--score", "mean"], "invalid choice: 'mean'")])
+    (["--score", "mean"], "--score takes max, sum, relative, key (comma-separated), got 'mean'"),
+    (["--score", "key,key"], "names a score twice")])
 def test_memory_evaluate_refuses_bad_arguments_naming_them(argv, message, tmp_path, capsys):
     from memory.evaluate import main as evaluate_main
 
