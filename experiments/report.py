@@ -69,11 +69,15 @@ def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
     ``/wN``: the attention policy with N recent tokens always kept; without it, the default window
     (``memory.cache.CacheBudget``: K // 2). ``/SCORE``: its token score (default ``max``; rows written before the
     score was a setting are ``max``); ``/all``: every head scoring (default the tuned head). A recency window is the
-    whole budget, so its rows match any window, score and heads.
+    whole budget, so its rows match any window, score and heads. Only rows over the run's own number of evaluation
+    trials count (an evaluation with other ``--trials`` is not the table's).
     """
     from memory.cache import CacheBudget
 
     rows = (metrics.get("after") or {}).get("rows", [])
+    trials = (metrics.get("eval") or {}).get("trials")
+    if isinstance(trials, int):
+        rows = [r for r in rows if r.get("trials") == trials]
     if name == "cache:full":
         found = [r for r in rows if r.get("policy") == "full"]
     else:

@@ -487,7 +487,7 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
 METRICS = {"lifelong": ("average_success", "forward_transfer", "forgetting"),
            "memory": ("success", "success_final", "success_selected")}
 DERIVED_METRICS = {"lifelong": "learned:K/P (the K-th of P passes)",
-                   "memory": "cache:full, cache:K/POLICY[/wN] (memory.evaluate's rows)"}
+                   "memory": "cache:full, cache:K/POLICY[/wN][/SCORE][/all] (memory.evaluate's rows)"}
 
 
 AXIS_KEYS = ("flag", "set", "default", "applies_to", "labels")
@@ -568,16 +568,19 @@ def cache_metric_parts(name: str) -> tuple[str, str, int | None, str, str]:
     tokens, _, rest = name.removeprefix("cache:").partition("/")
     policy, *parts = rest.split("/")
     window, score, heads = None, "max", "tuned"
+    form = f"cache:K/POLICY[/wN][/SCORE][/all], in that order, SCORE one of {', '.join(CACHE_SCORES)}"
+    place = 0  # parts come in the order of the form, each at most once
     for part in parts:
-        if part.startswith("w") and part[1:].isdigit():
-            window = int(part[1:])
-        elif part in CACHE_SCORES:
-            score = part
-        elif part == "all":
-            heads = "all"
+        if part.startswith("w") and part[1:].isdigit() and place < 1:
+            window, place = int(part[1:]), 1
+        elif part in CACHE_SCORES and place < 2:
+            score, place = part, 2
+        elif part == "all" and place < 3:
+            heads, place = "all", 3
         else:
-            raise ValueError(f"cache metric {name!r}: {part!r} is not wN (N recent tokens kept), a score "
-                             f"({', '.join(CACHE_SCORES)}) or all (every head scores)")
+            raise ValueError(f"cache metric {name!r}: {part!r} does not fit {form}")
+    if window is not None and tokens.isdigit() and not window <= int(tokens) - 2:
+        raise ValueError(f"cache metric {name!r}: a window of {window} does not fit K = {tokens} (at most K - 2)")
     return tokens, policy, window, score, heads
 
 

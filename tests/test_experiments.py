@@ -593,12 +593,20 @@ def test_cache_metrics_tell_the_attention_policys_windows_scores_and_heads_apart
     assert metric_label("cache:8/attention/w2") == "K=8 attention, window 2"
     assert metric_label("cache:16/recency") == "K=16 recency"
     assert metric_value("memory", metrics, "cache:8/attention/key") == 0.99
+    # a row over other trials than the run's own evaluation (memory.evaluate --trials 200) is not the table's
+    ad_hoc = {**row("full", None, None, 0.5), "trials": 200}
+    own = {"after": {"rows": [{**r, "trials": 1000} for r in rows] + [ad_hoc]}, "eval": {"trials": 1000}}
+    assert metric_value("memory", own, "cache:full") == 1.0
+    assert metric_value("memory", {**own, "eval": {"trials": 200}}, "cache:full") == 0.5
     assert metric_value("memory", metrics, "cache:8/attention/all") == 0.5
     assert metric_value("memory", metrics, "cache:8/attention/relative") == 0.6
     assert metric_value("memory", metrics, "cache:8/attention/w2/key") is None
     assert metric_label("cache:16/attention/w2/key") == "K=16 attention, window 2, key score"
-    with pytest.raises(ValueError, match="'x2' is not wN"):
-        metric_value("memory", metrics, "cache:8/attention/x2")
+    for bad, why in (("cache:8/attention/x2", "'x2' does not fit cache:K/POLICY"),
+                     ("cache:8/attention/key/max", "'max' does not fit"), ("cache:8/attention/key/w2", "'w2' does"),
+                     ("cache:8/attention/w7", "a window of 7 does not fit K = 8")):
+        with pytest.raises(ValueError, match=why):
+            metric_value("memory", metrics, bad)
     table = load_table("bounded-cache-window")
     assert "cache:8/attention/w2" in table.metrics and table.after[-1] == "2"
 

@@ -9,9 +9,9 @@ axes:
   task: [hallway, mortar-mayhem]
   method: [vanilla, attention-tuner]
 metrics: ["cache:full", "cache:8/attention", "cache:8/attention/key", "cache:16/attention", "cache:16/attention/key",
-          "cache:32/attention", "cache:32/attention/key", "cache:64/attention/key"]
+          "cache:32/attention", "cache:32/attention/key", "cache:64/attention", "cache:64/attention/key"]
 reference: {method: vanilla}
-after: {module: memory.evaluate, args: [--tokens, "8,16,32,64", --policies, attention, --score, key]}
+after: {module: memory.evaluate, args: [--tokens, "8,16,32,64", --policies, attention, --score, "max,key"]}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 beyond_thesis: true
 claims:  # beyond the thesis: scored by the tuned head's recall query, a small budget keeps the full cache's success
