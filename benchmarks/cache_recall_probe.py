@@ -8,14 +8,15 @@ actions are fed back, so every cache sees the same history) and reports, per cac
 - ``kept``: the fraction of pairs with ``p < q`` whose ``o_p`` is in the cache at step ``q``;
 - ``recall_acc``: how often the policy's most likely action at the recall steps ``q`` is the expert's.
 
-and, from the tuned head's attention on the same episodes with the full cache (layer 1, head 1, the head the
-attention policy scores with):
+and, from the tuned head's attention on the same episodes with the full cache (the run's ``tuner`` head, layer 1
+head 1 by default, the head the attention policy scores with):
 
 - ``age``: steps from ``p`` to ``q`` (median and quartiles), against the recent window of each budget;
 - ``attention_at_need``: the head's attention from ``o_q`` to ``o_p``;
-- ``score_at_exit``: for a ``W``-token recent window, the largest attention a token has received by the time ``W``
-  newer tokens have arrived (what the attention policy ranks it by when it leaves the window), for the recalled
-  observations ``o_p`` and for every other token, and the fraction of ``o_p`` ranked above the median other token.
+- ``attention_at_exit``: for a ``W``-token recent window, the largest attention a token has received by the time
+  ``W`` newer tokens have arrived (what the default score, ``max``, ranks it by when it leaves the window), for the
+  recalled observations ``o_p`` and for every other token, and the fraction of ``o_p`` ranked above the median
+  other token.
 
 If the recalled observations are needed long after they leave the window and get no more attention than other
 tokens before that, a score of attention received so far cannot tell them apart in time.
@@ -35,15 +36,13 @@ from pathlib import Path
 
 import torch
 
-from configs import RunFolder
+from configs import RunFolder, UsageError
 from configs.keys import ACTION, LENGTH, OBS, PAIRS
 from memory.attention import AttentionCapture
-from memory.cache import SCORES, CacheBudget
+from memory.cache import POLICIES, SCORES, CacheBudget
 from memory.config import resume_config
-from memory.evaluate import load_policy
+from memory.evaluate import budget_of, load_policy
 from memory.run import with_recall_queries
-
-HEAD = (0, 0)
 
 
 def demonstrations(cfg, episodes: int, seed: int):
@@ -86,11 +85,11 @@ def step_through(model, batch, budget: CacheBudget | None, rows: torch.Tensor) -
 
 
 @torch.inference_mode()
-def head_attention(model, batch) -> torch.Tensor:
+def head_attention(model, batch, head: tuple[int, int]) -> torch.Tensor:
     """``[B, 2T, 2T]`` the scoring head's attention with the full cache."""
-    with AttentionCapture(model, [HEAD]) as capture:
+    with AttentionCapture(model, [head]) as capture:
         model(batch[OBS], batch[ACTION], batch[LENGTH])
-    return capture.maps[HEAD].float()
+    return capture.maps[head].float()
 
 
 def exit_scores(A: torch.Tensor, lengths: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -120,7 +119,9 @@ def probe(run: Path, *, episodes: int, seed: int, tokens: list[int], policies: l
     if not len(rows):
         raise SystemExit(f"cache_recall_probe: error: {run}: the demonstrations have no pair with p < q")
     lengths = batch[LENGTH]
-    A = head_attention(model, batch)
+    budgets = [budget_of(cfg, k, pol, score, window=window) for pol in policies for k in tokens]
+    head = (cfg.tuner.layers[0] if cfg.tuner.layers else 0, cfg.tuner.head)  # the tuned head, as the budgets' own
+    A = head_attention(model, batch, head)
     b, p, q = rows.unbind(1)
     age = (q - p).float()
     recalled_per_episode = torch.tensor([len(set(p[b == e].tolist())) for e in range(len(lengths))]).float()
@@ -132,23 +133,26 @@ def probe(run: Path, *, episodes: int, seed: int, tokens: list[int], policies: l
            "budgets": []}
     recalled = torch.zeros(A.shape[:2], dtype=torch.bool)
     recalled[b, 2 * p] = True
-    budgets = [with_recall_queries(CacheBudget(k, policy=pol, window=window, score=score), model, cfg)
-               for pol in policies for k in tokens]
+    budgets = [with_recall_queries(b, model, cfg) for b in budgets]
     for budget in [None] + budgets:
         started = time.perf_counter()
         row = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",
-               "window": budget.window if budget else None, **step_through(model, batch, budget, rows)}
+               "window": budget.window if budget else None,
+               "score": budget.score if budget and budget.policy == "attention" else None,
+               **step_through(model, batch, budget, rows)}
         if budget is not None and budget.policy == "attention":
             score, leaves = exit_scores(A, lengths, budget.window)
             mem, other = score[recalled & leaves], score[~recalled & leaves]
             row.update({"needed_after_window": float((age * 2 > budget.window).float().mean()),
-                        "score_at_exit_recalled": float(mem.mean()) if len(mem) else None,
-                        "score_at_exit_other": float(other.mean()) if len(other) else None,
+                        "attention_at_exit_recalled": float(mem.mean()) if len(mem) else None,
+                        "attention_at_exit_other": float(other.mean()) if len(other) else None,
                         "recalled_above_other_median": (float((mem > other.median()).float().mean())
                                                         if len(mem) and len(other) else None)})
         row["seconds"] = round(time.perf_counter() - started, 1)
         out["budgets"].append(row)
-        print(f"cache_recall_probe: {run.name}: {budget.label if budget else 'full cache':>14} kept "
+        label = "full cache" if budget is None else budget.label + (
+            f" ({budget.score})" if budget.policy == "attention" else "")
+        print(f"cache_recall_probe: {run.name}: {label:>20} kept "
               f"{row['kept']:.3f}, recall-step accuracy {row['recall_acc']:.3f}", file=sys.stderr)
     return out
 
@@ -167,11 +171,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
-    tokens = [int(k) for k in args.tokens.split(",")]
+    try:
+        tokens = [int(k) for k in args.tokens.split(",")]
+    except ValueError:
+        p.error(f"--tokens takes comma-separated integers, got {args.tokens!r}")
     policies = args.policies.split(",")
-    results = [probe(run, episodes=args.episodes, seed=args.seed, tokens=tokens, policies=policies,
-                     window=args.window, score=args.score)
-               for run in args.runs]
+    if any(pol not in POLICIES for pol in policies):
+        p.error(f"--policies takes {', '.join(POLICIES)}, got {args.policies!r}")
+    try:
+        results = [probe(run, episodes=args.episodes, seed=args.seed, tokens=tokens, policies=policies,
+                         window=args.window, score=args.score)
+                   for run in args.runs]
+    except (UsageError, ValueError, OSError) as err:
+        print(f"cache_recall_probe: error: {err}", file=sys.stderr)
+        return 2
     text = json.dumps(results, indent=1)
     print(text)
     if args.json:

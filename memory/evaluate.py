@@ -112,18 +112,20 @@ def load_policy(folder: RunFolder, metrics: dict[str, Any]):
 ROW_KEYS = ("tokens", "policy", "window", "heads", "score", "trials", "success_rate")
 
 
-def _budget(cfg, args: argparse.Namespace, tokens: int, policy: str, score: str | None):
-    """One budget of the sweep: the run's ``eval.cache_*`` with this command's tokens, policy and score (recency:
-    its defaults, which it does not read), or a UsageError naming the setting no budget of ``tokens`` can have."""
+def budget_of(cfg, tokens: int, policy: str, score: str | None = None, *, heads: str | None = None,
+              window: int | None = None):
+    """A run's budget of ``tokens`` and ``policy``: its ``eval.cache_*`` with ``score``, ``heads`` and ``window``
+    where given (recency: the defaults, which it does not read), or a UsageError naming the setting no budget of
+    ``tokens`` can have."""
     import copy
 
     from memory.config import cache_budget
 
     c = copy.deepcopy(cfg)
     if policy == "attention":
-        c.eval.cache_heads = args.heads or c.eval.cache_heads
-        c.eval.cache_window = args.window if args.window is not None else c.eval.cache_window
-        c.eval.cache_score = score
+        c.eval.cache_heads = heads or c.eval.cache_heads
+        c.eval.cache_window = window if window is not None else c.eval.cache_window
+        c.eval.cache_score = score or c.eval.cache_score
     else:
         c.eval.cache_heads, c.eval.cache_window, c.eval.cache_score = "tuned", None, "max"
     try:
@@ -131,7 +133,7 @@ def _budget(cfg, args: argparse.Namespace, tokens: int, policy: str, score: str 
     except ValueError as err:  # a window, heads or score no budget of these tokens can have
         field = getattr(err, "field", None)
         if field == "window":
-            raise UsageError(f"--window {args.window} with --tokens {tokens}: {err}") from None
+            raise UsageError(f"--window {window} with --tokens {tokens}: {err}") from None
         if field == "score":
             raise UsageError(f"--score {score}: {err}") from None
         raise UsageError(f"--tokens {tokens} ({policy}): {err}") from None
@@ -204,7 +206,7 @@ def _evaluate(args: argparse.Namespace) -> int:
             # the recency policy keeps the newest tokens whatever the score, heads or window: one budget, the default
             for score in (scores if policy == "attention" else [None]):
                 for k in args.tokens:
-                    budgets.append(_budget(cfg, args, k, policy, score))
+                    budgets.append(budget_of(cfg, k, policy, score, heads=args.heads, window=args.window))
         budgets = list(dict.fromkeys(budgets))
         out = folder.path / RESULTS
         rows: list[dict[str, Any]] = _rows(out) if out.is_file() and not args.force else []

@@ -142,6 +142,9 @@ def with_recall_queries(budget, model, cfg: MemoryConfig, ds: Any = None):
         ds, _, _ = prepare_data(cfg, progress=False)
     train_idx, _ = ds.split(cfg.data.val_fraction, seed=cfg.data.seed + 7)
     chosen = [int(i) for i in train_idx if bool(ds.annotated[int(i)])][:CALIBRATION_EPISODES]
+    if not chosen:
+        raise ValueError("cache score 'key' takes its recall queries from the run's annotated training "
+                         f"demonstrations, and it has none (data.annotated_fraction = {cfg.data.annotated_fraction})")
     device = next(model.parameters()).device
     batches = (ds.collate(chosen[i: i + 4]).to(device) for i in range(0, len(chosen), 4))
     was_training = model.training
