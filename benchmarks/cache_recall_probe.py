@@ -133,7 +133,7 @@ def probe(run: Path, *, episodes: int, seed: int, tokens: list[int], policies: l
            "budgets": []}
     recalled = torch.zeros(A.shape[:2], dtype=torch.bool)
     recalled[b, 2 * p] = True
-    budgets = [with_recall_queries(b, model, cfg) for b in budgets]
+    budgets = with_recall_queries(budgets, model, cfg)
     for budget in [None] + budgets:
         started = time.perf_counter()
         row = {"tokens": budget.tokens if budget else None, "policy": budget.policy if budget else "full",

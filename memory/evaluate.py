@@ -17,10 +17,10 @@ demonstrations (generated again where they are not cached).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,29 +46,23 @@ def _tokens(text: str) -> list[int]:
     return out
 
 
-def _policies(text: str) -> list[str]:
-    from memory.cache import POLICIES
+def _names(flag: str, accepted: Sequence[str], noun: str, note: str = ""):
+    """An argparse type: comma-separated names out of ``accepted``, each once."""
 
-    out = [p.strip() for p in text.split(",")]
-    for p in out:
-        if p not in POLICIES:
-            raise argparse.ArgumentTypeError(f"--policies takes {', '.join(POLICIES)}, got {p!r}")
-    if len(set(out)) < len(out):
-        raise argparse.ArgumentTypeError(f"--policies names a policy twice in {text!r}; give each once")
-    return out
+    def parse(text: str) -> list[str]:
+        out = [p.strip() for p in text.split(",")]
+        for p in out:
+            if p not in accepted:
+                raise argparse.ArgumentTypeError(f"{flag} takes {', '.join(accepted)}{note}, got {p!r}")
+        if len(set(out)) < len(out):
+            raise argparse.ArgumentTypeError(f"{flag} names {noun} twice in {text!r}; give each once")
+        return out
+
+    return parse
 
 
-SCORE_CHOICES = ("max", "sum", "relative", "key")  # memory.cache.SCORES, without importing torch for --help
-
-
-def _scores(text: str) -> list[str]:
-    out = [p.strip() for p in text.split(",")]
-    for p in out:
-        if p not in SCORE_CHOICES:
-            raise argparse.ArgumentTypeError(f"--score takes {', '.join(SCORE_CHOICES)} (comma-separated), got {p!r}")
-    if len(set(out)) < len(out):
-        raise argparse.ArgumentTypeError(f"--score names a score twice in {text!r}; give each once")
-    return out
+POLICY_CHOICES = ("recency", "attention")  # memory.cache.POLICIES, without importing torch for --help
+SCORE_CHOICES = ("max", "sum", "relative", "key")  # memory.cache.SCORES, likewise
 
 
 def parser() -> argparse.ArgumentParser:
@@ -77,12 +71,12 @@ def parser() -> argparse.ArgumentParser:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", help="a finished memory.fit run folder (with metrics.json)")
     p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
-    p.add_argument("--policies", type=_policies, default=["attention", "recency"],
-                   help="eviction policies (default attention,recency)")
+    p.add_argument("--policies", type=_names("--policies", POLICY_CHOICES, "a policy"),
+                   default=["attention", "recency"], help="eviction policies (default attention,recency)")
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
     p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
-    p.add_argument("--score", type=_scores, default=None,
+    p.add_argument("--score", type=_names("--score", SCORE_CHOICES, "a score", " (comma-separated)"), default=None,
                    help="the attention policy's token scores, comma-separated: max, sum, relative, key (default the "
                         "run's eval.cache_score: max); the recency policy has none")
     p.add_argument("--trials", type=int_at_least(1), default=None,
@@ -148,6 +142,11 @@ def _row_key(budget, trials: int) -> dict[str, Any]:
             "score": budget.score if budget else None, "trials": trials}
 
 
+def _matches(row: dict[str, Any], key: dict[str, Any]) -> bool:
+    """Whether a ``cache_budget.json`` row is the one of ``key`` (:func:`_row_key`)."""
+    return all(row.get(k) == v for k, v in key.items())
+
+
 def _read_json(path: Path, what: str, *keys: str) -> dict[str, Any]:
     """A JSON object file holding ``keys``, or a UsageError naming the file and what is wrong with it."""
     try:
@@ -197,8 +196,6 @@ def _evaluate(args: argparse.Namespace) -> int:
         if not isinstance(metrics["settings"], dict) or "model" not in metrics["settings"]:
             raise UsageError(f"{folder.metrics_path}: not a memory.fit metrics file (its settings hold no model)")
         cfg = resume_config(folder.load_config())
-        cfg.eval.cache_heads = args.heads or cfg.eval.cache_heads
-        cfg.eval.cache_window = args.window if args.window is not None else cfg.eval.cache_window
         trials = cfg.eval.trials if args.trials is None else args.trials
         scores = args.score or [cfg.eval.cache_score]
         budgets: list = [None]
@@ -209,29 +206,30 @@ def _evaluate(args: argparse.Namespace) -> int:
                     budgets.append(budget_of(cfg, k, policy, score, heads=args.heads, window=args.window))
         budgets = list(dict.fromkeys(budgets))
         out = folder.path / RESULTS
-        rows: list[dict[str, Any]] = _rows(out) if out.is_file() and not args.force else []
-        if args.force and out.is_file():
+        rows: list[dict[str, Any]] = []
+        if out.is_file():
             try:
                 rows = _rows(out)
             except UsageError:
-                rows = []  # damaged: started over
+                if not args.force:
+                    raise
+                # damaged: --force starts it over
         keys = [_row_key(b, trials) for b in budgets]
         if args.force:  # the rows asked for are evaluated again; the file's other rows stay
-            rows = [r for r in rows if not any({k: r.get(k) for k in key} == key for key in keys)]
+            rows = [r for r in rows if not any(_matches(r, key) for key in keys)]
         model = load_policy(folder, metrics)
-        todo = [b for b, key in zip(budgets, keys) if not any({k: r[k] for k in key} == key for r in rows)]
-        if any(b is not None and b.policy == "attention" and b.score == "key" for b in todo):
-            from memory.run import with_recall_queries
+        todo = [b for b, key in zip(budgets, keys) if not any(_matches(r, key) for r in rows)]
+        from memory.run import with_recall_queries
 
-            scored = with_recall_queries(next(b for b in todo if b is not None and b.score == "key"), model, cfg)
-            budgets = [dataclasses.replace(b, queries=scored.queries)
-                       if b is not None and b.policy == "attention" and b.score == "key" else b for b in budgets]
+        # the recall queries of a key score, from the run's training demonstrations, only where a row needs them
+        scored = dict(zip(todo, with_recall_queries(todo, model, cfg)))
+        budgets = [scored.get(b, b) for b in budgets]
     except (DamagedFileError, ValueError) as err:
         raise UsageError(str(err)) from None
     seeds = eval_seeds(cfg.seed, trials)
     asked = []
     for budget, key in zip(budgets, keys):
-        done = [r for r in rows if {k: r[k] for k in key} == key]
+        done = [r for r in rows if _matches(r, key)]
         if done:
             asked.append(done[-1])
             continue

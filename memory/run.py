@@ -126,16 +126,17 @@ def prepare_data(cfg: MemoryConfig, *, progress: bool | str = True):
 CALIBRATION_EPISODES = 32  # training demonstrations a score="key" cache budget takes its recall queries from
 
 
-def with_recall_queries(budget, model, cfg: MemoryConfig, ds: Any = None):
-    """``budget`` with the recall queries of ``model`` when its score is ``key`` (else ``budget`` as it is).
+def with_recall_queries(budgets, model, cfg: MemoryConfig, ds: Any = None) -> list:
+    """``budgets`` (None entries allowed) with the recall queries of ``model`` on each whose score is ``key``.
 
     The queries come from the run's own training demonstrations (``ds``, else the config's dataset, annotation
     ablations applied, so a run trained on noisy or partial pairs is scored by those): the first
-    :data:`CALIBRATION_EPISODES` annotated episodes of the training split, a few at a time. No evaluation episode
-    is read.
+    :data:`CALIBRATION_EPISODES` annotated episodes of the training split, a few at a time, read once for every
+    budget. No evaluation episode is read.
     """
-    if budget is None or budget.policy != "attention" or budget.score != "key":
-        return budget
+    keyed = [b for b in budgets if b is not None and b.policy == "attention" and b.score == "key"]
+    if not keyed:
+        return list(budgets)
     from memory.cache import recall_queries
 
     if ds is None:
@@ -145,15 +146,19 @@ def with_recall_queries(budget, model, cfg: MemoryConfig, ds: Any = None):
     if not chosen:
         raise ValueError("cache score 'key' takes its recall queries from the run's annotated training "
                          f"demonstrations, and it has none (data.annotated_fraction = {cfg.data.annotated_fraction})")
+    heads: dict[int, set[int]] = {}  # every keyed budget's scoring heads, in one pass
+    for b in keyed:
+        for layer, hs in b.scoring_heads(model.n_layers, model.n_heads).items():
+            heads.setdefault(layer, set()).update(hs)
     device = next(model.parameters()).device
     batches = (ds.collate(chosen[i: i + 4]).to(device) for i in range(0, len(chosen), 4))
     was_training = model.training
     model.eval()
     try:
-        queries = recall_queries(model, batches, budget.scoring_heads(model.n_layers, model.n_heads))
+        queries = recall_queries(model, batches, {layer: tuple(sorted(hs)) for layer, hs in heads.items()})
     finally:
         model.train(was_training)
-    return budget.with_queries(queries)
+    return [b.with_queries(queries) if b in keyed else b for b in budgets]
 
 
 def _env_max_steps(cfg: MemoryConfig) -> int:
@@ -277,7 +282,7 @@ def run(cfg: MemoryConfig, run_dir: RunFolder, *, resume: bool = False) -> dict[
 
             scorer = build_policy(spec)
             scorer.load_state_dict(weights)
-        scored = with_recall_queries(budget, scorer, cfg, ds) if scorer is not None else budget
+        scored = with_recall_queries([budget], scorer, cfg, ds)[0] if scorer is not None else budget
         return evaluate(spec, weights, task=cfg.task, env_kwargs=cfg.data.env_kwargs, seeds=seeds,
                         workers=cfg.eval.workers, wave=cfg.eval.wave, progress=True if interactive else "lines",
                         model=model, budget=scored)

@@ -171,10 +171,10 @@ def test_the_key_score_is_each_new_tokens_key_against_the_recall_query_and_needs
 
 def test_memory_evaluate_offers_every_score():
     from experiments.table import CACHE_SCORES
-    from memory.cache import SCORES
-    from memory.evaluate import SCORE_CHOICES
+    from memory.cache import POLICIES, SCORES
+    from memory.evaluate import POLICY_CHOICES, SCORE_CHOICES
 
-    assert SCORE_CHOICES == SCORES == CACHE_SCORES
+    assert SCORE_CHOICES == SCORES == CACHE_SCORES and POLICY_CHOICES == POLICIES
 
 
 def test_bad_budgets_name_the_value_and_what_is_accepted(model):
