@@ -22,7 +22,7 @@ from configs.run import finite_json
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState
-from experiments.table import GENERATIVE, RunSpec, Table, _text, cache_metric_parts, learned_metric_parts
+from experiments.table import GENERATIVE, RunSpec, Table, _text, after_trials, cache_metric_parts, learned_metric_parts
 
 DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
            "tdgr": "t-DGR", "cril": "CRIL", "l2": "L2", "vanilla": "Vanilla Transformer",
@@ -62,20 +62,22 @@ def metric_label(name: str) -> str:
     return METRIC_NAMES.get(name, name)
 
 
-def _cache_value(metrics: Mapping[str, Any], name: str) -> float | None:
+def _cache_value(metrics: Mapping[str, Any], name: str, trials: int | None = None) -> float | None:
     """``cache:full`` or ``cache:K/POLICY[/wN][/SCORE][/all]`` from the run's ``memory.evaluate`` rows (the last
     row that matches).
 
     ``/wN``: the attention policy with N recent tokens always kept; without it, the default window
     (``memory.cache.CacheBudget``: K // 2). ``/SCORE``: its token score (default ``max``; rows written before the
     score was a setting are ``max``); ``/all``: every head scoring (default the tuned head). A recency window is the
-    whole budget, so its rows match any window, score and heads. Only rows over the run's own number of evaluation
-    trials count (an evaluation with other ``--trials`` is not the table's).
+    whole budget, so its rows match any window, score and heads. Only rows over the table's number of evaluation
+    trials count: ``trials`` (its after step's ``--trials``), else the run's own (an evaluation by hand with other
+    ``--trials`` is not the table's).
     """
     from memory.cache import CacheBudget
 
     rows = (metrics.get("after") or {}).get("rows", [])
-    trials = (metrics.get("eval") or {}).get("trials")
+    if trials is None:
+        trials = (metrics.get("eval") or {}).get("trials")
     if isinstance(trials, int):
         rows = [r for r in rows if r.get("trials") == trials]
     if name == "cache:full":
@@ -116,12 +118,14 @@ def selects_weights(metrics: Mapping[str, Any]) -> bool:
     return (metrics.get("selected") or {}).get("by", "last") != "last"
 
 
-def metric_value(chapter: str, metrics: Mapping[str, Any], name: str) -> float | None:
+def metric_value(chapter: str, metrics: Mapping[str, Any], name: str, *, trials: int | None = None) -> float | None:
+    """A run's value of the metric ``name``; ``trials``: the evaluation trials of the table's cache rows (its after
+    step's ``--trials``; default the run's own)."""
     if chapter == "lifelong" and name.startswith("learned:"):
         return learned_value(metrics, name)
     if chapter == "memory":
         if name.startswith("cache:"):
-            v = _cache_value(metrics, name)
+            v = _cache_value(metrics, name, trials)
         elif name == "success":
             v = metrics.get("success_rate")
         elif name in ("success_final", "success_selected"):
@@ -187,6 +191,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         extra_metrics: metrics computed beside the table's columns (the claims' own, e.g. ``learned:2/2``).
     """
     wanted = list(table.metrics) + [m for m in extra_metrics if m not in table.metrics]
+    own_trials = after_trials(table.after)
     groups: dict[tuple, list[RunState]] = {}
     for st in states:
         groups.setdefault(st.spec.group(), []).append(st)
@@ -214,7 +219,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                     metrics.get("forward_transfer"), (int, float)) and "forgetting" in metrics:
                 notes.setdefault(key, []).append(f"{st.spec.run_id}: {note}")
             for m in wanted:
-                v = metric_value(table.chapter, metrics, m)
+                v = metric_value(table.chapter, metrics, m, trials=own_trials)
                 if v is not None:
                     vals[m][str(st.spec.seed)] = v
             c = curve_of(table.chapter, st, metrics)

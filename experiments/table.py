@@ -14,6 +14,7 @@ Example::
 
 from __future__ import annotations
 
+import argparse
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -641,7 +642,7 @@ def check_commands(specs: Sequence[RunSpec]) -> None:
             _check_after(spec.after)
 
 
-def _check_after(after: Sequence[str]) -> None:
+def _check_after(after: Sequence[str]) -> argparse.Namespace:
     """The ``after`` step's arguments parsed by its module's own parser (``parser()``), as its command would be."""
     import contextlib
     import importlib
@@ -651,10 +652,16 @@ def _check_after(after: Sequence[str]) -> None:
     err = io.StringIO()
     try:
         with contextlib.redirect_stderr(err):
-            importlib.import_module(module).parser().parse_args(["RUN_DIR", *args])
+            return importlib.import_module(module).parser().parse_args(["RUN_DIR", *args])
     except SystemExit:
         why = (err.getvalue().strip().splitlines() or ["bad arguments"])[-1]
         raise UsageError(f"after: {module} {' '.join(args)}: {why}") from None
+
+
+def after_trials(after: Sequence[str]) -> int | None:
+    """The evaluation trials an ``after`` step asks for (its ``--trials``), or None where it keeps the run's own."""
+    trials = getattr(_check_after(after), "trials", None) if after else None
+    return trials if isinstance(trials, int) else None
 
 
 def _flag(value: Any, *, key: str, path: Path) -> bool:

@@ -598,6 +598,7 @@ def test_cache_metrics_tell_the_attention_policys_windows_scores_and_heads_apart
     own = {"after": {"rows": [{**r, "trials": 1000} for r in rows] + [ad_hoc]}, "eval": {"trials": 1000}}
     assert metric_value("memory", own, "cache:full") == 1.0
     assert metric_value("memory", {**own, "eval": {"trials": 200}}, "cache:full") == 0.5
+    assert metric_value("memory", own, "cache:full", trials=200) == 0.5  # a table whose after step asks --trials 200
     assert metric_value("memory", metrics, "cache:8/attention/all") == 0.5
     assert metric_value("memory", metrics, "cache:8/attention/relative") == 0.6
     assert metric_value("memory", metrics, "cache:8/attention/w2/key") is None
