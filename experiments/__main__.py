@@ -24,7 +24,7 @@ from typing import Any
 from configs import UsageError, comma_items
 from configs.errors import SEED_MAX
 from configs.kernel import run_command
-from experiments.state import STATES, progress_of, run_dir, state_of
+from experiments.state import STATES, config_drift, progress_of, run_dir, state_of
 from experiments.table import PRESETS, Table, check_commands, load_table, parse_only, table_names
 
 EPILOG = """\
@@ -233,6 +233,9 @@ def cmd_status(args: argparse.Namespace) -> int:
         print(f"{st.spec.run_id:{width}s}  {st.state:11s}{secs}{f'  at {at}' if at else ''}{where}")
         if st.state == "failed" and st.error:
             print("\n".join("    " + ln for ln in st.error.splitlines()[-5:]))
+        if st.state != "not started":
+            for line in config_drift(st.spec, st.folder):
+                print(f"    config differs from the table's: {line}")
     print(_summary(f"{table.name} {args.preset}", states, args.cpus_per_run, args.parallel))
     return 0
 
@@ -353,6 +356,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     records = _records(args)
     before = {s.run_id: state_of(s, args.run_root, records) for s in specs}
     check_commands([s for s in specs if before[s.run_id].state not in ("done", "running")])
+    for spec in specs:  # a resume keeps the folder's config.yaml: say so, or an edit of the table goes unseen
+        drift = [] if before[spec.run_id].state in ("done", "running", "not started") else config_drift(
+            spec, run_dir(args.run_root, spec))
+        if drift:
+            print(f"[experiments] {spec.run_id}: resumes with its own config.yaml, which differs from the table's "
+                  f"({'; '.join(drift)}); remove its folder to run it with the table's", file=sys.stderr)
     if args.dry_run:
         for spec in specs:
             st = before[spec.run_id]

@@ -21,7 +21,7 @@ from configs import write_json_atomic
 from configs.run import finite_json
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
-from experiments.state import RunState
+from experiments.state import RunState, config_drift
 from experiments.table import GENERATIVE, RunSpec, Table, _text, after_trials, cache_metric_parts, learned_metric_parts
 
 DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
@@ -232,6 +232,7 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
         ref_axes = table.reference_axes(spec.axes)
         ref_key = tuple(sorted((k, _text(v)) for k, v in ref_axes.items()))
         is_reference = bool(table.reference) and ref_key == key  # without a reference row, no row is one
+        drift = {st.spec.run_id: config_drift(st.spec, st.folder) for st in members if st.state in MEASURED}
         row: dict[str, Any] = {
             "label": _label(table, spec),
             "method": spec.method,
@@ -245,7 +246,9 @@ def build_rows(table: Table, states: Sequence[RunState], *, references: Path | N
                                          **({"error": (st.error or "").splitlines()[-1:]}
                                             if st.state in ("failed", "outdated") else {}),
                                          "hours": round(st.seconds / 3600, 3)
-                                         if st.seconds and st.state in MEASURED else None}
+                                         if st.seconds and st.state in MEASURED else None,
+                                         **({"config_drift": drift[st.spec.run_id]} if drift.get(st.spec.run_id)
+                                            else {})}
                      for st in sorted(members, key=lambda s: s.spec.seed)},
             "metrics": {},
         }
@@ -390,6 +393,11 @@ def markdown(table: Table, preset: str, rows: Sequence[Mapping[str, Any]],
         if listed:
             lines += ["", head, ""]
             lines += [f"- {label}, seed {s} (`{i['run']}`): {' '.join(i.get('error') or [])}" for label, s, i in listed]
+    drifted = [(r["label"], s, i) for r in rows for s, i in r["runs"].items() if i.get("config_drift")]
+    if drifted:
+        lines += ["", "Runs whose config differs from what the table's command builds now (their cells show what "
+                  "they ran; `record` from a new run replaces them):", ""]
+        lines += [f"- {label}, seed {s} (`{i['run']}`): {'; '.join(i['config_drift'])}" for label, s, i in drifted]
     missing = [n for r in rows for n in r.get("notes", [])]
     if missing:
         lines += ["", "Forward transfer n/a where no single-task reference exists (`python -m lifelong.reference` "

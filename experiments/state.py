@@ -15,6 +15,8 @@ A run is
 
 from __future__ import annotations
 
+import functools
+import importlib
 import json
 import os
 import re
@@ -23,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import yaml
 from filelock import FileLock, Timeout
 
 from configs import write_json_atomic
@@ -182,6 +185,38 @@ def outdated(chapter: str, metrics: dict[str, Any] | None) -> str | None:
         if by != "last" and not isinstance(metrics.get("final"), dict):
             return f"weights selected by {by} evaluated alone, the final weights not"
     return None
+
+
+# What the machine decides, not the table: a run's config.yaml holds the values its own machine resolved
+# (``trainer.precision: auto`` is bf16-mixed where bfloat16 is native, else 32-true).
+MACHINE_KEYS = frozenset({"trainer.accelerator", "trainer.devices", "trainer.num_nodes", "trainer.threads",
+                          "trainer.precision"})
+
+
+def _flat(tree: Any, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(tree, dict):
+        return {prefix.rstrip("."): tree}
+    return {k: v for key, value in tree.items() for k, v in _flat(value, f"{prefix}{key}.").items()}
+
+
+@functools.lru_cache(maxsize=512)
+def _table_config(module: str, arguments: tuple[str, ...]) -> dict[str, Any]:
+    (config,) = importlib.import_module(module).check_arguments(list(arguments))
+    return _flat(config)
+
+
+def config_drift(spec: RunSpec, folder: str | Path) -> list[str]:
+    """How the run folder's ``config.yaml`` differs from the config the table's command builds today: one
+    ``key: its value (the table's: value)`` per key both hold with different values, machine keys aside
+    (:data:`MACHINE_KEYS`); a key only one side has (added or dropped since) is not a difference. Empty where the
+    folder has no config or it cannot be read (the run's own command says why when it resumes)."""
+    try:
+        have = _flat(yaml.safe_load((Path(folder) / "config.yaml").read_text()) or {})
+    except (OSError, yaml.YAMLError):
+        return []
+    want = _table_config(spec.module, tuple(spec.arguments))
+    return [f"{k}: {have[k]!r} (the table's: {want[k]!r})" for k in sorted(have.keys() & want.keys() - MACHINE_KEYS)
+            if have[k] != want[k]]
 
 
 def state_of(spec: RunSpec, run_root: str | Path, records: str | Path | None) -> RunState:

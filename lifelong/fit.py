@@ -141,9 +141,12 @@ def _sweep(args: argparse.Namespace) -> list[tuple[str, LifelongConfig]]:
     return out
 
 
-def check_arguments(argv: Sequence[str]) -> None:
+def check_arguments(argv: Sequence[str]) -> list[dict]:
     """Refuse a new run's command line as ``python -m lifelong.fit`` would, without running it (the experiments
     harness checks a table's runs with it before any starts).
+
+    Returns:
+        the config of each run it would start, as its ``config.yaml`` would hold it.
 
     Raises:
         UsageError: what the command would refuse, in its words.
@@ -152,7 +155,8 @@ def check_arguments(argv: Sequence[str]) -> None:
         args = parse_args(argv)
     except SystemExit:
         raise UsageError(f"lifelong.fit does not take {' '.join(argv)!r} (see python -m lifelong.fit --help)") from None
-    _sweep(args)  # each run's config, composed with every check a run makes (its strategies built and checked)
+    # each run's config, composed with every check a run makes (its strategies built and checked)
+    return [to_dict(cfg) for _, cfg in _sweep(args)]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

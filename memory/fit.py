@@ -109,9 +109,12 @@ def new_run_config(args: argparse.Namespace) -> MemoryConfig:
                         seed=1 if args.seed is None else args.seed, overrides=args.overrides, extra=extra)
 
 
-def check_arguments(argv: list[str]) -> None:
+def check_arguments(argv: list[str]) -> list[dict]:
     """Refuse a new run's command line as ``python -m memory.fit`` would, without running it (the experiments
     harness checks a table's runs with it before any starts).
+
+    Returns:
+        the config of the run it would start, as its ``config.yaml`` would hold it.
 
     Raises:
         UsageError: what the command would refuse, in its words.
@@ -120,7 +123,7 @@ def check_arguments(argv: list[str]) -> None:
         args = parser().parse_args(argv)
     except SystemExit:
         raise UsageError(f"memory.fit does not take {' '.join(argv)!r} (see python -m memory.fit --help)") from None
-    new_run_config(args)
+    return [to_dict(new_run_config(args))]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -4,6 +4,7 @@ failed runs, and the report of the committed CW10 records."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import io
 import json
 import os
@@ -840,3 +841,39 @@ def test_a_memory_runs_curve_keeps_the_last_row_of_a_step_logged_twice(tmp_path)
     log.mkdir(parents=True)
     (log / "metrics.csv").write_text("epoch,eval/success,step\n0,0.1,10\n1,0.2,20\n1,0.3,20\n2,0.5,30\n")
     assert curve_of("memory", SimpleNamespace(folder=tmp_path), {}) == ([10.0, 20.0, 30.0], [0.1, 0.3, 0.5])
+
+
+def test_a_run_whose_config_differs_from_the_tables_says_which_keys_in_status_and_report(tmp_path, capsys):
+    import yaml
+
+    from experiments.state import config_drift, run_dir
+
+    root = tmp_path / "runs"
+    spec = load_table("ltmb").runs("small", seeds=[1], only=parse_only(["task=hallway", "method=vanilla"]))[0]
+    folder = run_dir(root, spec)
+    folder.mkdir(parents=True)
+    (config,) = importlib.import_module(spec.module).check_arguments(list(spec.arguments))
+    (folder / "config.yaml").write_text(yaml.safe_dump(config))
+    (folder / "metrics.json").write_text(json.dumps({"success_rate": 0.5, "selected": {"by": "last"}}))
+    assert config_drift(spec, folder) == []
+    # what the machine resolved (precision, threads) is not the table's to set; a key added since is no difference
+    config["trainer"].update(precision="32-true" if config["trainer"]["precision"] != "32-true" else "bf16-mixed",
+                             threads=7, a_key_dropped_since=1)
+    (folder / "config.yaml").write_text(yaml.safe_dump(config))
+    assert config_drift(spec, folder) == []
+    lr = config["train"]["lr"]
+    config["train"]["lr"] = lr * 2
+    (folder / "config.yaml").write_text(yaml.safe_dump(config))
+    assert config_drift(spec, folder) == [f"train.lr: {lr * 2!r} (the table's: {lr!r})"]
+    assert main(["status", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
+                 "--run-root", str(root), "--records", "none"]) == 0
+    assert f"config differs from the table's: train.lr: {lr * 2!r}" in capsys.readouterr().out
+    assert main(["report", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
+                 "--run-root", str(root), "--records", "none", "--out", str(tmp_path / "report")]) == 0
+    report = (tmp_path / "report" / "report.md").read_text()
+    assert "Runs whose config differs" in report and f"`{spec.run_id}`): train.lr: {lr * 2!r}" in report
+    (folder / "metrics.json").unlink()  # stopped: `run` resumes it with its own config, and says so
+    assert main(["run", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
+                 "--run-root", str(root), "--records", "none", "--dry-run"]) == 0
+    out = capsys.readouterr()
+    assert f"--resume {folder}" in out.out and f"{spec.run_id}: resumes with its own config.yaml" in out.err
