@@ -42,6 +42,8 @@ tables: {tables}
 """
 
 
+OUT_HELP = ("report folder (default docs/results/<table>-<preset>; with --seeds or --only, "
+            "RUN_ROOT/reports/<table>-<preset>, so a selection never replaces a committed report)")
 PLAN_HELP = """\
 Run several tables' selections in turn, as one queue kept in a file: each step is `run TABLE --preset PRESET
 [--seeds ...] [--only ...]`, with this command's options. Every step is checked before the first starts; a step
@@ -138,7 +140,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     common(q)
     running(q)
-    q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
+    q.add_argument("--out", default=None, help=OUT_HELP)
     q = sub.add_parser("plan", help="run the steps of a plan file in turn, each a `run` of a table's selection",
                        description=PLAN_HELP, epilog=_examples("plan"),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -153,7 +155,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
                            formatter_class=argparse.RawDescriptionHelpFormatter)
         common(q, all_tables=name == "report")
         if name == "report":
-            q.add_argument("--out", default=None, help="report folder (default docs/results/<table>-<preset>)")
+            q.add_argument("--out", default=None, help=OUT_HELP)
         if name == "status":
             q.add_argument("--cpus-per-run", type=int, default=1, help="for the time-left estimate (default 1)")
             q.add_argument("--parallel", type=int, default=None, metavar="N",
@@ -181,8 +183,14 @@ def _records(args: argparse.Namespace) -> Path | None:
 
 
 def _out(args: argparse.Namespace, table: Table) -> Path:
-    """The report folder, made now, so that a folder that cannot be written fails before any run, not after."""
-    return _make_folder(Path(args.out) if args.out else Path("docs/results") / f"{table.name}-{args.preset}")
+    """The report folder, made now, so that a folder that cannot be written fails before any run, not after: --out,
+    else docs/results/<table>-<preset> for the whole table, and RUN_ROOT/reports/<table>-<preset> for a selection
+    (--seeds, --only), whose report would otherwise replace the committed report of the whole table."""
+    if args.out:
+        return _make_folder(Path(args.out))
+    name = f"{table.name}-{args.preset}"
+    selection = bool(args.seeds or args.only)
+    return _make_folder(Path(args.run_root) / "reports" / name if selection else Path("docs/results") / name)
 
 
 def _make_folder(out: Path) -> Path:

@@ -843,7 +843,7 @@ def test_a_memory_runs_curve_keeps_the_last_row_of_a_step_logged_twice(tmp_path)
     assert curve_of("memory", SimpleNamespace(folder=tmp_path), {}) == ([10.0, 20.0, 30.0], [0.1, 0.3, 0.5])
 
 
-def test_a_run_whose_config_differs_from_the_tables_says_which_keys_in_status_and_report(tmp_path, capsys):
+def test_a_run_whose_config_differs_from_the_tables_says_which_keys_and_a_selection_reports_apart(tmp_path, capsys):
     import yaml
 
     from experiments.state import config_drift, run_dir
@@ -872,6 +872,11 @@ def test_a_run_whose_config_differs_from_the_tables_says_which_keys_in_status_an
                  "--run-root", str(root), "--records", "none", "--out", str(tmp_path / "report")]) == 0
     report = (tmp_path / "report" / "report.md").read_text()
     assert "Runs whose config differs" in report and f"`{spec.run_id}`): train.lr: {lr * 2!r}" in report
+    committed = Path("docs/results/ltmb-small/report.md").read_text()
+    assert main(["report", "ltmb", "--seeds", "1", "--only", "task=hallway", "--run-root", str(root),
+                 "--records", "none"]) == 0  # a selection's report goes beside its runs, not over the committed one
+    assert (root / "reports" / "ltmb-small" / "report.md").is_file()
+    assert Path("docs/results/ltmb-small/report.md").read_text() == committed
     (folder / "metrics.json").unlink()  # stopped: `run` resumes it with its own config, and says so
     assert main(["run", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
                  "--run-root", str(root), "--records", "none", "--dry-run"]) == 0
