@@ -28,7 +28,7 @@ from typing import Any
 import yaml
 from filelock import FileLock, Timeout
 
-from configs import write_json_atomic
+from configs import UsageError, write_json_atomic
 from configs.run import folder_in_use, lock_held
 from experiments.table import RunSpec
 
@@ -209,12 +209,16 @@ def config_drift(spec: RunSpec, folder: str | Path) -> list[str]:
     """How the run folder's ``config.yaml`` differs from the config the table's command builds today: one
     ``key: its value (the table's: value)`` per key both hold with different values, machine keys aside
     (:data:`MACHINE_KEYS`); a key only one side has (added or dropped since) is not a difference. Empty where the
-    folder has no config or it cannot be read (the run's own command says why when it resumes)."""
+    folder has no config or it cannot be read (the run's own command says why when it resumes); one line saying so
+    where the table's command is refused now."""
     try:
         have = _flat(yaml.safe_load((Path(folder) / "config.yaml").read_text()) or {})
     except (OSError, yaml.YAMLError):
         return []
-    want = _table_config(spec.module, tuple(spec.arguments))
+    try:
+        want = _table_config(spec.module, tuple(spec.arguments))
+    except UsageError as err:  # status and report still show the run; `run` refuses the command itself
+        return [f"the table's command is refused now ({err})"]
     return [f"{k}: {have[k]!r} (the table's: {want[k]!r})" for k in sorted(have.keys() & want.keys() - MACHINE_KEYS)
             if have[k] != want[k]]
 
