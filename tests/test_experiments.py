@@ -865,6 +865,9 @@ def test_a_run_whose_config_differs_from_the_tables_says_which_keys_and_a_select
     config["train"]["lr"] = lr * 2
     (folder / "config.yaml").write_text(yaml.safe_dump(config))
     assert config_drift(spec, folder) == [f"train.lr: {lr * 2!r} (the table's: {lr!r})"]
+    refused = dataclasses.replace(spec, arguments=(*spec.arguments, "--set", "no_such_section.key=1"))
+    (line,) = config_drift(refused, folder)
+    assert line.startswith("the table's command is refused now") and "no_such_section" in line
     assert main(["status", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
                  "--run-root", str(root), "--records", "none"]) == 0
     assert f"config differs from the table's: train.lr: {lr * 2!r}" in capsys.readouterr().out
