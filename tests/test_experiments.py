@@ -875,11 +875,11 @@ def test_a_run_whose_config_differs_from_the_tables_says_which_keys_and_a_select
                  "--run-root", str(root), "--records", "none", "--out", str(tmp_path / "report")]) == 0
     report = (tmp_path / "report" / "report.md").read_text()
     assert "Runs whose config differs" in report and f"`{spec.run_id}`): train.lr: {lr * 2!r}" in report
-    committed = Path("docs/results/ltmb-small/report.md").read_text()
+    committed = (REPO / "docs/results/ltmb-small/report.md").read_text()
     assert main(["report", "ltmb", "--seeds", "1", "--only", "task=hallway", "--run-root", str(root),
                  "--records", "none"]) == 0  # a selection's report goes beside its runs, not over the committed one
     assert (root / "reports" / "ltmb-small" / "report.md").is_file()
-    assert Path("docs/results/ltmb-small/report.md").read_text() == committed
+    assert (REPO / "docs/results/ltmb-small/report.md").read_text() == committed
     (folder / "metrics.json").unlink()  # stopped: `run` resumes it with its own config, and says so
     assert main(["run", "ltmb", "--seeds", "1", "--only", "task=hallway", "--only", "method=vanilla",
                  "--run-root", str(root), "--records", "none", "--dry-run"]) == 0
