@@ -17,6 +17,7 @@ one that exits 2 (a usage error or a damaged run folder, which a retry cannot me
 from __future__ import annotations
 
 import ctypes
+import json
 import os
 import signal
 import socket
@@ -272,11 +273,34 @@ def format_seconds(s: float | None) -> str:
     return f"{h} h {m:02d} min" if h else (f"{m} min {sec:02d} s" if m else f"{sec} s")
 
 
+def seconds_left_by_buckets(folder: Path) -> float | None:
+    """A begun lifelong run's time left from its own ``timing.json``: its mean seconds a finished bucket times the
+    buckets left (an underestimate for generative replay, whose buckets grow); None before its first bucket ends."""
+    try:
+        timing = json.loads((Path(folder) / "timing.json").read_text())
+        at = [float(t) for t in timing["seconds_at_row"] if t is not None]
+        rows = len(timing["rows"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    finished = len(at) - 1  # the first row is before training
+    if finished < 1 or rows - 1 <= finished:
+        return None
+    return (at[-1] - at[0]) / finished * (rows - 1 - finished)
+
+
 def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
-    """Time left: the mean duration of the finished runs of each run's row (its axes but the seed), else of its
-    method, else of all, times the runs left, spread over ``slots`` parallel runs."""
+    """Time left: the mean duration of the finished runs of each run's row (its axes but the seed), else a begun
+    run's own pace (:func:`seconds_left_by_buckets`), else the mean of its method's finished runs, else of all, times
+    the runs left, spread over ``slots`` parallel runs."""
     done = [s for s in states if s.state == "done" and s.seconds]
-    if not done:
+    rows_done = {d.spec.group() for d in done}
+    own: dict[str, float] = {}
+    for s in states:
+        if s.state in ("running", "stopped") and s.spec.group() not in rows_done:
+            left = seconds_left_by_buckets(s.folder)
+            if left is not None:
+                own[s.spec.run_id] = left
+    if not done and any(s.state != "done" and s.spec.run_id not in own for s in states):
         return None
     by: dict[Any, list[float]] = {}
     for s in done:
@@ -286,6 +310,9 @@ def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
     total = 0.0
     for s in states:
         if s.state == "done":
+            continue
+        if s.spec.run_id in own:
+            total += own[s.spec.run_id]
             continue
         seconds = by.get(s.spec.group()) or by.get(s.spec.method) or overall
         mean = sum(seconds) / len(seconds)

@@ -178,6 +178,29 @@ def test_time_left_is_estimated_from_finished_runs_of_the_same_row_else_the_same
         == pytest.approx(1650 / 2)
 
 
+
+def test_a_begun_run_with_no_finished_peer_is_estimated_from_its_own_buckets(tmp_path):
+    from experiments.runner import estimate_remaining
+    from experiments.state import run_dir
+
+    specs = {(s.method, s.seed): s for s in load_table("cw10").runs("small", only=parse_only(
+        ["strategy=finetune,tdgr", "generator=diffusion"]))}
+    st = {k: state_of(s, tmp_path, None) for k, s in specs.items()}
+    folder = run_dir(tmp_path, specs[("tdgr", 1)])
+    folder.mkdir(parents=True)
+    rows = ["before training"] + [f"after bucket {b}" for b in range(1, 11)]
+    at = [100.0, 300.0, 500.0] + [None] * 8  # two of ten buckets done, 200 s each
+    (folder / "timing.json").write_text(json.dumps({"rows": rows, "seconds_at_row": at}))
+    st[("tdgr", 1)] = dataclasses.replace(st[("tdgr", 1)], state="running", seconds=500.0, folder=folder)
+    st[("finetune", 1)] = dataclasses.replace(st[("finetune", 1)], state="done", seconds=1000.0)
+    begun = [st[("finetune", 1)], st[("tdgr", 1)], st[("tdgr", 2)]]
+    assert estimate_remaining(begun, 1) == pytest.approx(8 * 200 + 1000)  # its own pace; the other, all runs' mean
+    assert estimate_remaining([st[("tdgr", 1)]], 1) == pytest.approx(1600)  # nothing finished, its own pace known
+    assert estimate_remaining([st[("tdgr", 1)], st[("tdgr", 2)]], 1) is None  # the other's still unknown
+    st[("tdgr", 3)] = dataclasses.replace(st[("tdgr", 3)], state="done", seconds=3000.0)
+    assert estimate_remaining([*begun, st[("tdgr", 3)]], 1) == pytest.approx(2500 + 3000)  # a finished peer first
+
+
 def test_a_plan_runs_its_steps_in_turn_and_refuses_a_bad_step_before_any(capsys, tmp_path):
     plan = tmp_path / "plan.yaml"
     plan.write_text("preset: small\nsteps:\n  - {table: cw10, seeds: [2], only: {strategy: [packnet, finetune]}}\n"
