@@ -41,7 +41,7 @@ from configs.keys import ACTION, LENGTH, OBS, PAIRS
 from memory.attention import AttentionCapture
 from memory.cache import POLICIES, SCORES, CacheBudget
 from memory.config import resume_config
-from memory.evaluate import budget_of, load_policy
+from memory.evaluate import _names, _tokens, budget_of, load_policy
 from memory.run import with_recall_queries
 
 
@@ -163,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="finished memory.fit run folders (with their checkpoints)")
     p.add_argument("--episodes", type=int, default=100, help="fresh expert episodes per run")
     p.add_argument("--seed", type=int, default=7, help="dataset seed of the fresh episodes (the runs train on 0)")
-    p.add_argument("--tokens", default="8,16,32", help="cache budgets K (tokens)")
-    p.add_argument("--policies", default="attention,recency", help="eviction policies")
+    p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (tokens; default 8,16,32)")
+    p.add_argument("--policies", type=_names("--policies", POLICIES, "a policy"), default=["attention", "recency"],
+                   help="eviction policies (default attention,recency)")
     p.add_argument("--window", type=int, default=None, help="recent tokens always kept (default K // 2)")
     p.add_argument("--score", choices=SCORES, default="max", help="the attention policy's token score")
     p.add_argument("--threads", type=int, default=1)
@@ -172,14 +173,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
-        tokens = [int(k) for k in args.tokens.split(",")]
-    except ValueError:
-        p.error(f"--tokens takes comma-separated integers, got {args.tokens!r}")
-    policies = args.policies.split(",")
-    if any(pol not in POLICIES for pol in policies):
-        p.error(f"--policies takes {', '.join(POLICIES)}, got {args.policies!r}")
-    try:
-        results = [probe(run, episodes=args.episodes, seed=args.seed, tokens=tokens, policies=policies,
+        results = [probe(run, episodes=args.episodes, seed=args.seed, tokens=args.tokens, policies=args.policies,
                          window=args.window, score=args.score)
                    for run in args.runs]
     except (UsageError, ValueError, OSError) as err:
