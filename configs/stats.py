@@ -1,5 +1,5 @@
-"""Statistics over seeds, as the thesis reports them: mean +- the 90% confidence interval (Student t), and Welch's
-t-test between two methods (both from ``scipy.stats``)."""
+"""Statistics over seeds, as the thesis reports them: mean +- the 90% confidence interval (Student t), Welch's
+t-test between two methods, and the paired t-test between two measures of the same runs (all from ``scipy.stats``)."""
 
 from __future__ import annotations
 
@@ -48,3 +48,24 @@ def welch_p(a: Sequence[float], b: Sequence[float]) -> float | None:
     with warnings.catch_warnings():  # scipy warns of precision loss on sides whose values agree to ~1e-16
         warnings.simplefilter("ignore", RuntimeWarning)
         return float(stats.ttest_ind(np.asarray(a, float), np.asarray(b, float), equal_var=False).pvalue)
+
+
+def paired_p(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """The paired two-sided t-test p-value of two measures of the same runs, ``a[i]`` and ``b[i]`` from run ``i``
+    (a run's first and second pass); ``None`` with fewer than two pairs, or when every difference is 0 (0.0 when
+    the differences do not vary and are not 0).
+
+    Examples:
+        >>> round(paired_p([0.2, 0.5, 0.8], [0.15, 0.44, 0.76]), 4)
+        0.0131
+    """
+    from scipy import stats
+
+    if len(a) != len(b):
+        raise ValueError(f"paired values need as many on each side, got {len(a)} and {len(b)}")
+    if len(a) < 2:
+        return None
+    d = np.asarray(a, float) - np.asarray(b, float)
+    if np.std(d) == 0:
+        return None if float(d[0]) == 0.0 else 0.0
+    return float(stats.ttest_rel(np.asarray(a, float), np.asarray(b, float)).pvalue)

@@ -11,7 +11,8 @@ other than this one, at the same preset) or, for ``near``, a number in percent::
 
 ``above`` holds when the first side's mean is higher and Welch's t-test gives p < 0.1 (the thesis' 90% intervals);
 a higher mean without that (or with one seed a side) is reported as holding in the means only; ``below`` is the
-same with a lower mean (forgetting, a cost). ``at_least``
+same with a lower mean (forgetting, a cost). Two sides in the same row (two metrics of the same runs, such as a
+run's first and second pass) are compared by the paired t-test over the seeds both have. ``at_least``
 holds unless the second side is higher with p < 0.1 (a lower mean within the noise is said so). ``near`` holds
 when the means differ by at most ``within`` percentage points. The second side may be a number (percent): then
 the first side's mean is compared with it directly. A side without a measured run leaves the claim
@@ -25,7 +26,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from configs.errors import UsageError
-from configs.stats import welch_p
+from configs.stats import paired_p, welch_p
 
 SIGNIFICANCE = 0.1  # p below this: the difference is outside the 90% intervals' noise
 KINDS = ("above", "below", "at_least", "near")
@@ -125,26 +126,40 @@ def other_tables(claims: Sequence[Claim], own: str) -> list[str]:
     return sorted({s.table for c in claims for s in c.sides if s.table not in (None, own)})
 
 
-def evaluate(claims: Sequence[Claim], own: str, cells: Callable[[Side], list[float] | None]) -> list[dict[str, Any]]:
-    """Each claim's verdict with the numbers: ``cells(side)`` gives a side's per-seed values (fractions), or None
-    where the side's row is not among the rows reported (left out by ``--only`` or ``--seeds``)."""
+def same_row(claim: Claim, own: str) -> bool:
+    """Whether both sides of a claim are one row's runs (two metrics of the same runs): paired by seed."""
+    a, b = claim.sides
+    return b.value is None and a.axes == b.axes and (a.table or own) == (b.table or own)
+
+
+def evaluate(claims: Sequence[Claim], own: str,
+             cells: Callable[[Side], Mapping[str, float] | None]) -> list[dict[str, Any]]:
+    """Each claim's verdict with the numbers: ``cells(side)`` gives a side's value (a fraction) for each seed, or
+    None where the side's row is not among the rows reported (left out by ``--only`` or ``--seeds``). ``test`` in
+    each verdict says how its p-value was taken: ``welch`` between two rows, ``paired`` within one."""
     out = []
     for c in claims:
-        values = []
-        for s in c.sides:
-            values.append([s.value / 100] if s.value is not None else cells(s))
-        a, b = values
+        by_seed = [{"": s.value / 100} if s.value is not None else cells(s) for s in c.sides]
+        a, b = (None if v is None else list(v.values()) for v in by_seed)
         fixed = c.sides[1].value is not None
+        paired = same_row(c, own)
         row: dict[str, Any] = {"claim": c.text, "kind": c.kind,
                                "sides": [s.describe(own) for s in c.sides], "metrics": [s.metric for s in c.sides],
-                               "means": [None, None], "seeds": [0 if v is None else len(v) for v in values],
-                               "p": None, "fixed": fixed, "verdict": "not measured yet"}
+                               "means": [None, None], "seeds": [0 if v is None else len(v) for v in by_seed],
+                               "p": None, "test": None if fixed else "paired" if paired else "welch",
+                               "fixed": fixed, "verdict": "not measured yet"}
         if a is None or b is None:
             row["verdict"] = "not in the runs selected (--only, --seeds)"
         elif a and b:
             ma, mb = sum(a) / len(a), sum(b) / len(b)
             row["means"] = [ma, mb]
-            p = None if fixed else welch_p(a, b)
+            if fixed:
+                p = None
+            elif paired:  # the seeds both sides have, in one order
+                seeds = [k for k in by_seed[0] if k in by_seed[1]]
+                p = paired_p([by_seed[0][k] for k in seeds], [by_seed[1][k] for k in seeds])
+            else:
+                p = welch_p(a, b)
             row["p"] = p
             significant = p is not None and p < SIGNIFICANCE
             if c.kind in ("above", "below"):
@@ -174,5 +189,7 @@ def sentence(row: Mapping[str, Any]) -> str:
     ma, mb = (100 * m for m in row["means"])
     p = row["p"]
     stats = f"{ma:.1f} against {mb:.1f}" + (f", p = {p:.3f}" if p is not None else "")
+    if p is not None and row.get("test") == "paired":
+        stats += " paired"
     seeds = str(row["seeds"][0]) if row.get("fixed") else "/".join(str(n) for n in row["seeds"])
     return f"{row['claim']}: **{row['verdict']}** ({stats}; seeds {seeds})."

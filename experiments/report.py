@@ -485,13 +485,13 @@ def check_claims(table: Table, rows: Sequence[Mapping[str, Any]], *,
         by_table[name] = (other, build_rows(other, states, references=references,
                                             extra_metrics=metrics_of_table(table.claims, name, table.name)))
 
-    def cells(side) -> list[float] | None:
+    def cells(side) -> dict[str, float] | None:
         t, rs = by_table[side.table or table.name]
         row = find_row(rs, side.axes, {n: spec.default for n, spec in t.axis_specs.items()})
         if row is None:
             return None
         stat = row["metrics"].get(side.metric)
-        return [] if stat is None else list(stat["values"].values())
+        return {} if stat is None else dict(stat["values"])
 
     return evaluate(table.claims, table.name, cells)
 
@@ -507,8 +507,9 @@ def write_report(table: Table, preset: str, states: Sequence[RunState], out: str
     text = markdown(table, preset, rows)
     if claims:
         whose = "This project's claims (beyond the thesis)" if table.beyond_thesis else "The thesis' claims"
-        text += f"\n{whose} at `{preset}` (means over seeds in percent; p: Welch's t-test):\n\n" + "".join(
-            f"- {sentence(c)}\n" for c in claims)
+        text += (f"\n{whose} at `{preset}` (means over seeds in percent; p: Welch's t-test between two rows, the "
+                 "paired t-test over seeds between two metrics of one row):\n\n" + "".join(f"- {sentence(c)}\n"
+                                                                                       for c in claims))
     data = {"table": table.name, "preset": preset, "chapter": table.chapter, "title": table.title,
             "reference": table.reference, "metrics": table.metrics, "claims": claims,
             "rows": [{k: v for k, v in r.items() if k not in ("label",)} | {"label": r["label"]} for r in rows]}

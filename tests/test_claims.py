@@ -9,6 +9,7 @@ import pytest
 
 from configs import UsageError
 from experiments.__main__ import main
+from experiments.claims import evaluate, parse_claims, sentence
 from experiments.report import learned_value
 from experiments.state import record_dir
 from experiments.table import load_table
@@ -96,6 +97,27 @@ def test_the_report_says_which_claims_hold_with_the_numbers(tmp_path, capsys):
     claims = {c["claim"]: c for c in json.loads((out / "report.json").read_text())["claims"]}
     assert claims["t-DGR above Finetune"]["verdict"] == "not in the runs selected (--only, --seeds)"
     assert claims["t-DGR above 50%"]["verdict"] == "holds"
+
+
+def test_two_metrics_of_one_row_are_compared_paired_by_seed_and_two_rows_by_welch():
+    axes = {"strategy": ["packnet", "tdgr"]}
+    claims = parse_claims([
+        {"claim": "pass 1 above pass 2", "above": [{"strategy": "packnet", "metric": "learned:1/2"},
+                                                   {"strategy": "packnet", "metric": "learned:2/2"}]},
+        {"claim": "t-DGR above PackNet", "above": [{"strategy": "tdgr"}, {"strategy": "packnet"}]},
+    ], where="t", metrics=["average_success"], axes=axes)
+    # seeds far apart, each seed's second pass a little lower: only pairing by seed sees it
+    values = {("packnet", "learned:1/2"): {"1": 0.2, "2": 0.5, "3": 0.8},
+              ("packnet", "learned:2/2"): {"3": 0.76, "1": 0.15, "2": 0.44},  # another order: paired by seed
+              ("tdgr", "average_success"): {"1": 0.25, "2": 0.55, "3": 0.85},
+              ("packnet", "average_success"): {"1": 0.2, "2": 0.5, "3": 0.8}}
+    pass_, rows = evaluate(claims, "t", lambda side: values[(side.axes["strategy"], side.metric)])
+    assert pass_["test"] == "paired" and pass_["p"] == pytest.approx(0.0131, abs=1e-4)
+    assert pass_["verdict"] == "holds" and "p = 0.013 paired" in sentence(pass_)
+    assert rows["test"] == "welch" and rows["verdict"] == "holds in the means only" and rows["p"] > 0.5
+    values[("packnet", "learned:2/2")] = {"1": 0.15}  # one seed in common: no test, the means only
+    pass_, _ = evaluate(claims, "t", lambda side: values[(side.axes["strategy"], side.metric)])
+    assert pass_["p"] is None and pass_["verdict"] == "holds in the means only"
 
 
 def test_learned_parts_follow_the_columns_each_bucket_trained():
