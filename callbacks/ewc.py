@@ -32,6 +32,7 @@ import torch
 from tensordict import TensorDict
 from torch.func import functional_call, grad, vmap
 
+from configs import OptionError, float_option, int_option
 from configs.keys import ACTION, OBS, TASK
 from lifelong.data import derive_seed
 from lifelong.learner import Learner
@@ -112,15 +113,14 @@ class EWCStrategy(Strategy):
 
     def __init__(self, *, lam: float = 100.0, gamma: float = 1.0, chunk_size: int = 16,
                  max_samples: int | None = None) -> None:
-        lam, gamma = float(lam), float(gamma)
+        lam, gamma = float_option(self.name, "lam", lam), float_option(self.name, "gamma", gamma)
         if not (math.isfinite(lam) and lam >= 0):
-            raise ValueError(f"ewc: lam must be a finite number >= 0, got {lam}")
+            raise OptionError("lam", f"ewc: lam must be a finite number >= 0, got {lam}")
         if not 0.0 <= gamma <= 1.0:
-            raise ValueError(f"ewc: gamma must be in [0, 1], got {gamma}")
-        if int(chunk_size) < 1:
-            raise ValueError(f"ewc: chunk_size must be >= 1, got {chunk_size}")
-        self.lam, self.gamma, self.chunk_size = lam, gamma, int(chunk_size)
-        self.max_samples = None if max_samples is None else int(max_samples)
+            raise OptionError("gamma", f"ewc: gamma must be in [0, 1], got {gamma}")
+        self.lam, self.gamma = lam, gamma
+        self.chunk_size = int_option(self.name, "chunk_size", chunk_size, low=1)
+        self.max_samples = None if max_samples is None else int_option(self.name, "max_samples", max_samples, low=1)
         self.fisher: dict[str, torch.Tensor] | None = None
         self.anchor: dict[str, torch.Tensor] | None = None
         self.buckets_folded = 0

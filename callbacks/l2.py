@@ -7,6 +7,7 @@ the README: a bucket event, a loss term, and state that survives resume.
 
 from __future__ import annotations
 
+from configs import OptionError, float_option
 from lifelong.strategy import Strategy
 
 
@@ -21,9 +22,9 @@ class L2Strategy(Strategy):
     conflicts_with = frozenset({"multitask", "packnet"})
 
     def __init__(self, *, lam: float = 1.0) -> None:
-        if not float(lam) >= 0:
-            raise ValueError(f"l2: lam must be >= 0, got {lam}")
-        self.lam, self.anchor = float(lam), None
+        self.lam, self.anchor = float_option(self.name, "lam", lam), None
+        if not self.lam >= 0:
+            raise OptionError("lam", f"l2: lam must be >= 0, got {lam}")
 
     def on_bucket_end(self, trainer, learner, bucket_index, bucket):
         self.anchor = [p.detach().clone() for p in learner.parameters()]

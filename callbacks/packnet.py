@@ -46,6 +46,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
+from configs import OptionError, float_option, int_option
 from lifelong.learner import Learner
 from lifelong.strategy import EvalColumn, Strategy, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
@@ -104,12 +105,10 @@ class PackNetStrategy(Strategy):
     task_specific_eval = True  # per instance: False on blurry streams (set from the stream)
 
     def __init__(self, *, prune: float = 0.75, retrain_epochs: int = 125) -> None:
-        if not 0.0 <= float(prune) < 1.0:
-            raise ValueError(f"packnet: prune must be in [0, 1), got {prune}")
-        if int(retrain_epochs) < 0:
-            raise ValueError(f"packnet: retrain_epochs must be >= 0, got {retrain_epochs}")
-        self.prune = float(prune)
-        self.retrain_epochs = int(retrain_epochs)
+        self.prune = float_option(self.name, "prune", prune)
+        if not 0.0 <= self.prune < 1.0:
+            raise OptionError("prune", f"packnet: prune must be in [0, 1), got {prune}")
+        self.retrain_epochs = int_option(self.name, "retrain_epochs", retrain_epochs, low=0)
         self.owner: dict[str, torch.Tensor] | None = None  # int16 per weight: 0 free, s owned by slot s
         self.pruned_buckets = 0  # buckets 0..pruned_buckets-1 have been pruned
         self.task_slot: dict[int, int] = {}  # hard boundaries: the slot that last trained each task

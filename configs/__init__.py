@@ -15,12 +15,15 @@ The two front doors (``python -m lifelong.fit`` and ``python -m memory.fit``) sh
 from configs.compose import CONFIG_ROOT, compose, deep_merge, from_dict, load_yaml, parse_overrides, to_dict
 from configs.errors import (
     ConfigError,
+    OptionError,
     UsageError,
     check_choice,
     check_owned_overrides,
     check_resume_overrides,
     check_seeds,
     comma_items,
+    float_option,
+    int_option,
 )
 from configs.integrity import DamagedFileError
 from configs.resume import resume_point
@@ -30,6 +33,7 @@ __all__ = [
     "CONFIG_ROOT",
     "ConfigError",
     "DamagedFileError",
+    "OptionError",
     "RunFolder",
     "UsageError",
     "check_choice",
@@ -39,7 +43,9 @@ __all__ = [
     "comma_items",
     "compose",
     "deep_merge",
+    "float_option",
     "from_dict",
+    "int_option",
     "load_yaml",
     "make_dir",
     "make_loggers",

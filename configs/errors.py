@@ -13,6 +13,49 @@ class ConfigError(UsageError):
     """A malformed config: an unknown key, a wrong type, an unreadable file. The message names the key."""
 
 
+class OptionError(ConfigError):
+    """A value an option of a component cannot take (a strategy's ``lam``, a cache's ``tokens``); ``option`` names
+    the option, so that whoever built the component from a config names the whole key
+    (``strategy_options.ewc.lam``, ``eval.cache_tokens``)."""
+
+    def __init__(self, option: str, message: str) -> None:
+        super().__init__(message)
+        self.option = option
+
+
+def int_option(owner: str, option: str, value: object, *, low: int) -> int:
+    """``value`` as an integer >= ``low``, else :class:`OptionError` naming ``owner``'s option, the value and the bound.
+
+    Examples:
+        >>> int_option("packnet", "retrain_epochs", 15, low=0)
+        15
+        >>> int_option("ewc", "chunk_size", "x", low=1)
+        Traceback (most recent call last):
+        ...
+        configs.errors.OptionError: ewc: chunk_size must be an integer >= 1, got 'x'
+    """
+    error = OptionError(option, f"{owner}: {option} must be an integer >= {low}, got {value!r}")
+    if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+        raise error
+    try:
+        number = int(value)  # type: ignore[call-overload]
+    except (TypeError, ValueError):
+        raise error from None
+    if number < low:
+        raise error
+    return number
+
+
+def float_option(owner: str, option: str, value: object) -> float:
+    """``value`` as a number, else :class:`OptionError` naming ``owner``'s option and the value."""
+    try:
+        if isinstance(value, bool):
+            raise TypeError
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise OptionError(option, f"{owner}: {option} must be a number, got {value!r}") from None
+
+
 class NonFiniteLossError(RuntimeError):
     """The training loss became NaN or infinite (raised by ``callbacks.guards.NaNGuard``). The front doors exit 1."""
 

@@ -31,6 +31,7 @@ from tensordict import TensorDict
 from configs import (
     ConfigError,
     DamagedFileError,
+    OptionError,
     RunFolder,
     UsageError,
     check_choice,
@@ -120,12 +121,13 @@ def build_strategies(names: Sequence[str], options: Mapping[str, Any]) -> list[S
                               f"accepted: {', '.join(accepted) or 'none'}")
         try:
             out.append(klass(**kwargs))
+        except OptionError as err:  # a strategy's own check of an option's value, naming the option
+            raise ConfigError(f"config key 'strategy_options.{name}.{err.option}': "
+                              f"{str(err).removeprefix(f'{name}: ')}") from None
         except UsageError:
             raise
-        except (TypeError, ValueError) as err:  # a strategy's own check of its options' values ("ewc: lam must ...")
-            first = str(err).removeprefix(f"{name}: ").split(" ", 1)[0]
-            key = f"strategy_options.{name}" + (f".{first}" if first in accepted else "")
-            raise ConfigError(f"config key {key!r}: {err}") from None
+        except (TypeError, ValueError) as err:  # a value of the wrong type for a strategy's option
+            raise ConfigError(f"config key 'strategy_options.{name}': {err}") from None
     try:
         check_composition(out)
     except ValueError as err:

@@ -36,18 +36,16 @@ from typing import Literal
 import torch
 from torch import Tensor
 
+from configs.errors import OptionError
+
 __all__ = ["BudgetError", "CacheBudget", "POLICIES", "SCORES", "recall_queries"]
 
 POLICIES = ("recency", "attention")
 SCORES = ("max", "sum", "relative", "key")
 
 
-class BudgetError(ValueError):
-    """A :class:`CacheBudget` setting no budget can have; ``field`` names it (``tokens``, ``policy``, ...)."""
-
-    def __init__(self, field: str, message: str) -> None:
-        super().__init__(message)
-        self.field = field
+class BudgetError(OptionError):
+    """A :class:`CacheBudget` setting no budget can have; ``option`` names it (``tokens``, ``policy``, ...)."""
 
 
 @dataclass(frozen=True)

@@ -199,8 +199,8 @@ class MemoryConfig:
 
         try:  # the policy keys are checked with or without a budget
             cache_budget(self, tokens=self.eval.cache_tokens if self.eval.cache_tokens is not None else 1 << 20)
-        except ValueError as err:  # a BudgetError names its setting: eval.cache_<field>
-            key = f"eval.cache_{err.field}" if isinstance(err, BudgetError) else "eval.cache_*"
+        except ValueError as err:  # a BudgetError names its setting: eval.cache_<option>
+            key = f"eval.cache_{err.option}" if isinstance(err, BudgetError) else "eval.cache_*"
             raise ConfigError(f"config key {key!r}: {err}") from None
         if self.train.select == "val-loss" and not self.data.val_fraction > 0:
             raise ConfigError("config key 'train.select' is 'val-loss', which needs held-out trajectories, but "

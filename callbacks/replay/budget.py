@@ -12,7 +12,7 @@ import math
 import torch
 from tensordict import TensorDict
 
-from configs import ConfigError
+from configs import OptionError
 from configs.keys import LENGTH, TASK, TRAJECTORY
 
 
@@ -31,15 +31,15 @@ def check_ratio(ratio: float) -> float:
     """The replay ratio, validated (``0 <= r < 1``, thesis section 2.4).
 
     Raises:
-        ConfigError: naming the bad value and the accepted range.
+        OptionError: naming the bad value and the accepted range.
     """
     try:
         r = float(ratio)
     except (TypeError, ValueError):
-        raise ConfigError(f"replay ratio must be a number in [0, 1), got {ratio!r}") from None
+        raise OptionError("replay_ratio", f"replay ratio must be a number in [0, 1), got {ratio!r}") from None
     if not 0.0 <= r < 1.0 or math.isnan(r):
-        raise ConfigError(f"replay ratio must be in [0, 1) (0 <= r < 1; the thesis uses 0.9, its ablation "
-                          f"0.5..0.9), got {ratio!r}")
+        raise OptionError("replay_ratio", f"replay ratio must be in [0, 1) (0 <= r < 1; the thesis uses 0.9, its "
+                                          f"ablation 0.5..0.9), got {ratio!r}")
     return r
 
 

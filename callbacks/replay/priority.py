@@ -31,7 +31,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from tensordict import TensorDict
 
-from configs import ConfigError
+from configs import OptionError
 from configs.keys import ACTION, OBS, TASK
 
 __all__ = ["PRIORITIES", "allocate", "check_priority", "drift", "priority_weights"]
@@ -42,15 +42,17 @@ PRIORITIES: tuple[str, ...] = ("uniform", "drift")
 def check_priority(priority: str, temperature: float, states: int) -> tuple[str, float, int]:
     """The priority options, validated (naming the bad value and what is accepted)."""
     if priority not in PRIORITIES:
-        raise ConfigError(f"priority must be one of {', '.join(PRIORITIES)}, got {priority!r}")
+        raise OptionError("priority", f"priority must be one of {', '.join(PRIORITIES)}, got {priority!r}")
+    bad_temperature = OptionError("priority_temperature",
+                                  f"priority_temperature must be a positive number, got {temperature!r}")
     try:
         t = float(temperature)
     except (TypeError, ValueError):
-        raise ConfigError(f"priority_temperature must be a positive number, got {temperature!r}") from None
+        raise bad_temperature from None
     if not t > 0 or math.isinf(t):
-        raise ConfigError(f"priority_temperature must be a positive number, got {temperature!r}")
+        raise bad_temperature
     if isinstance(states, bool) or not isinstance(states, int) or states < 1:
-        raise ConfigError(f"priority_states must be a positive integer, got {states!r}")
+        raise OptionError("priority_states", f"priority_states must be a positive integer, got {states!r}")
     return priority, t, states
 
 

@@ -69,7 +69,7 @@ from callbacks.replay.trainer import (
     run_precision,
     show_progress,
 )
-from configs import ConfigError, UsageError, check_choice, to_dict
+from configs import ConfigError, UsageError, check_choice, int_option, to_dict
 from configs.integrity import checked
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.data import BatchSource, derive_seed, load_tensordict
@@ -137,18 +137,12 @@ class ReplayStrategy(Strategy):
         self.replay_ratio = check_ratio(replay_ratio)
         self.backbone = check_choice(str(generator), BACKBONES, what="generator")
         self.replay_length = check_choice(str(replay_length), REPLAY_LENGTHS, what="replay_length")
-        if int(max_timestep) < 1:
-            raise ConfigError(f"max_timestep must be a positive number of steps, got {max_timestep!r}")
-        self.max_timestep = int(max_timestep)
-        self.quality_demos = int(quality_demos)
-        self.quality_seed = int(quality_seed)
-        if int(generation_chunk) < 1:
-            raise ConfigError(f"generation_chunk must be positive, got {generation_chunk!r}")
-        self.generation_chunk = int(generation_chunk)
+        self.max_timestep = int_option(self.name, "max_timestep", max_timestep, low=1)
+        self.quality_demos = int_option(self.name, "quality_demos", quality_demos, low=0)
+        self.quality_seed = int_option(self.name, "quality_seed", quality_seed, low=0)
+        self.generation_chunk = int_option(self.name, "generation_chunk", generation_chunk, low=1)
         self.generator_checkpoint = generator_checkpoint
-        if int(generator_ckpt_every) < 1:
-            raise ConfigError(f"generator_ckpt_every must be positive, got {generator_ckpt_every!r}")
-        self.ckpt_every = int(generator_ckpt_every)
+        self.ckpt_every = int_option(self.name, "generator_ckpt_every", generator_ckpt_every, low=1)
         self.generator_cfg = self._make_config(GeneratorConfig, generator_config, "generator_config")
         self.priority, self.priority_temperature, self.priority_states = by_drift.check_priority(
             priority, priority_temperature, priority_states)
