@@ -22,14 +22,21 @@ from configs.run import finite_json
 from configs.stats import mean_ci90, welch_p
 from experiments.claims import evaluate, metrics_of_table, other_tables, sentence
 from experiments.state import RunState, config_drift
-from experiments.table import GENERATIVE, RunSpec, Table, _text, after_trials, cache_metric_parts, learned_metric_parts
+from experiments.table import (
+    GENERATIVE,
+    METRICS,
+    RunSpec,
+    Table,
+    _text,
+    after_trials,
+    cache_metric_parts,
+    learned_metric_parts,
+)
 
 DISPLAY = {"finetune": "Finetune", "multitask": "Multitask", "ewc": "oEWC", "packnet": "PackNet", "dgr": "DGR",
            "tdgr": "t-DGR", "cril": "CRIL", "l2": "L2", "vanilla": "Vanilla Transformer",
            "attention-tuner": "AttentionTuner"}
-METRIC_NAMES = {"average_success": "success", "forgetting": "forgetting", "forward_transfer": "FT",
-                "success": "success", "success_final": "success (final weights)",
-                "success_selected": "success (selected weights)"}
+METRIC_NAMES = {name: heading for chapter in METRICS.values() for name, heading in chapter.items()}
 # States whose metrics a report reads: finished runs, and outdated records (a record with part of the table's metrics).
 MEASURED = ("done", "outdated")
 

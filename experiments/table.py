@@ -485,8 +485,10 @@ def load_table(name_or_path: str | Path, root: Path = TABLE_ROOT) -> Table:
 
 
 # The metric columns a table may name: the run's own metrics.json numbers, and the derived ones (experiments.report).
-METRICS = {"lifelong": ("average_success", "forward_transfer", "forgetting"),
-           "memory": ("success", "success_final", "success_selected")}
+# Each chapter's metrics a table can name -> their column headings in a report.
+METRICS = {"lifelong": {"average_success": "success", "forward_transfer": "FT", "forgetting": "forgetting"},
+           "memory": {"success": "success", "success_final": "success (final weights)",
+                      "success_selected": "success (selected weights)"}}
 DERIVED_METRICS = {"lifelong": "learned:K/P (the K-th of P passes)",
                    "memory": "cache:full, cache:K/POLICY[/wN][/SCORE][/all] (memory.evaluate's rows)"}
 
