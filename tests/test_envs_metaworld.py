@@ -284,6 +284,24 @@ def test_pool_shuts_down_workers_on_error():
         p.evaluate(_zero, tasks=FAST[:1], task_ids=[0], episodes=1, seed=0)
 
 
+def test_a_worker_whose_pool_is_gone_ends_quietly(capfd):
+    """A worker replying to a pool killed mid-evaluation (its pipe closed) exits at once, without a traceback."""
+    import multiprocessing as mp
+
+    from envs.metaworld.workers import eval_worker
+
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    worker = ctx.Process(target=eval_worker, args=(child,), daemon=True)
+    worker.start()
+    child.close()
+    parent.send(("start", [(0, FAST[0], [(0, 0)])], 5))
+    parent.close()  # gone before the worker builds its simulator and replies
+    worker.join(timeout=120)
+    assert worker.exitcode == 0
+    assert "Traceback" not in capfd.readouterr().err
+
+
 def test_dead_worker_is_reported():
     p = EvalPool(workers=1)
     p._processes[0].kill()

@@ -151,5 +151,10 @@ def eval_worker(conn: Connection) -> None:
                 reply(finished, ids.tolist())
             else:
                 raise ValueError(f"unknown request {msg[0]!r}")
+        except (BrokenPipeError, ConnectionResetError):
+            return  # the pool's process is gone (killed mid-evaluation): no one to reply to
         except Exception:
-            conn.send(("error", traceback.format_exc()))
+            try:
+                conn.send(("error", traceback.format_exc()))
+            except (BrokenPipeError, ConnectionResetError):
+                return
