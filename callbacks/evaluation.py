@@ -40,6 +40,39 @@ from lifelong.strategy import EvalColumn, StreamCallback, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
 
 
+def position_columns(strategies: Sequence[Any], stream: Stream) -> tuple[EvalColumn, ...] | None:
+    """The success matrix's columns where a strategy makes each stream position a column of its own
+    (``Strategy.eval_columns``: PackNet on CW20, N = 20); None where the columns are the stream's tasks.
+
+    Raises:
+        ValueError: two strategies define different columns, or the columns miss or repeat a stream position.
+    """
+    found = [tuple(c) for s in strategies if (c := s.eval_columns(stream)) is not None]
+    if len(set(found)) > 1:
+        raise ValueError("two strategies define different evaluation columns")
+    columns = found[0] if found else None
+    if columns is not None and sorted(c.position for c in columns) != list(range(stream.num_buckets)):
+        raise ValueError("evaluation columns must stand for every stream position exactly once")
+    return columns
+
+
+def metrics_by_columns(matrix: np.ndarray, stream: Stream, columns: Sequence[EvalColumn] | None,
+                       reference: Sequence[float] | None) -> dict[str, Any]:
+    """:func:`lifelong.metrics.cw_metrics` of a success matrix whose columns are the stream's tasks or, with
+    ``columns``, its positions (each position's reference that of its task), with ``task_names`` (the column labels)
+    and ``bucket_tasks`` (the column each bucket trains)."""
+    bucket_tasks, names = stream.bucket_tasks, list(stream.task_names)
+    if columns is not None:  # every position is a task of its own (e.g. PackNet on CW20: N = 20)
+        by_position = {c.position: j for j, c in enumerate(columns)}
+        bucket_tasks = [by_position[i] for i in range(stream.num_buckets)]
+        reference = [reference[c.task] for c in columns] if reference is not None else None
+        names = [c.name for c in columns]
+    out = cw_metrics(matrix, bucket_tasks, reference, task_names=names)
+    out["task_names"] = names
+    out["bucket_tasks"] = None if bucket_tasks is None else [int(t) for t in bucket_tasks]
+    return out
+
+
 class EvaluationCallback(StreamCallback):
     """Keeps the success matrix of a run and writes its tables, heatmap and metrics.
 
@@ -96,13 +129,7 @@ class EvaluationCallback(StreamCallback):
 
     def setup(self, trainer: pl.Trainer, pl_module: pl.LightningModule, stage: str) -> None:
         """Take the strategies' position columns, if one defines them (before a checkpoint's matrix is loaded)."""
-        found = [tuple(c) for s in StreamDispatcher.strategies(trainer)
-                 if (c := s.eval_columns(self.stream)) is not None]
-        if len(set(found)) > 1:
-            raise ValueError("two strategies define different evaluation columns")
-        columns = found[0] if found else None
-        if columns is not None and sorted(c.position for c in columns) != list(range(self.stream.num_buckets)):
-            raise ValueError("evaluation columns must stand for every stream position exactly once")
+        columns = position_columns(StreamDispatcher.strategies(trainer), self.stream)
         if columns != self.columns:
             self.columns = columns
             width = len(columns) if columns is not None else self.stream.num_tasks
@@ -215,17 +242,10 @@ class EvaluationCallback(StreamCallback):
         m = self.matrix.copy()
         if not self.before_first:
             m[0] = 0.0
-        bucket_tasks, reference = self.stream.bucket_tasks, self.reference
-        if self.columns is not None:  # every position is a task of its own (e.g. PackNet on CW20: N = 20)
-            by_position = {c.position: j for j, c in enumerate(self.columns)}
-            bucket_tasks = [by_position[i] for i in range(self.stream.num_buckets)]
-            reference = [reference[c.task] for c in self.columns] if reference is not None else None
-        out = cw_metrics(m, bucket_tasks, reference, task_names=self.column_names)
+        out = metrics_by_columns(m, self.stream, self.columns, self.reference)
         if self.reference is None and self.stream.hard_boundaries:
             out["forward_transfer_reference"] = f"missing: {self.reference_note}" if self.reference_note else "missing"
         out["success_matrix"] = [[float(v) for v in row] for row in self.matrix]
-        out["task_names"] = self.column_names
-        out["bucket_tasks"] = None if bucket_tasks is None else [int(t) for t in bucket_tasks]  # column per bucket
         out["episodes_per_task"] = self.episodes
         out.update(self.extra_metrics)
         return out

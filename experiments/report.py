@@ -328,7 +328,7 @@ def _cell(row: Mapping[str, Any], metric: str) -> str:
         return "running"
     if "trained" in states:
         return "not evaluated"
-    if states <= set(MEASURED):  # finished runs without this value: forward transfer without references,
+    if states & set(MEASURED):  # finished runs without this value: forward transfer without references,
         # forgetting and forward transfer where boundaries are blurry (Multitask), the final weights of older records
         return "n/a" if metric in ("forward_transfer", "forgetting") else "not measured"
     if "stopped" in states:

@@ -35,7 +35,7 @@ import numpy as np
 
 from configs import RunFolder, UsageError, from_dict, make_dir, to_dict, write_json_atomic
 from lifelong.config import LifelongConfig
-from lifelong.metrics import cw_metrics, mean_ci90
+from lifelong.metrics import mean_ci90
 
 # Settings that say where and how fast a run went, not what it computed: runs that differ only here (and in the
 # seed) are seeds of one method.
@@ -158,20 +158,24 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
     """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
+    from callbacks.evaluation import metrics_by_columns, position_columns
     from lifelong.run import build_strategies, build_stream, load_reference
 
     if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:
         return metrics  # already there, or a blurry stream (not defined)
-    stream = build_stream(cfg, build_strategies(cfg.strategies, cfg.strategy_options))  # the run's own stream
-    if list(metrics.get("task_names", [])) != list(stream.task_names) or stream.bucket_tasks is None:
-        return metrics  # columns are stream positions (PackNet on CW20): left as the run wrote them
+    strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = build_stream(cfg, strategies)  # the run's own stream, and its columns (PackNet on CW20: its positions)
+    columns = position_columns(strategies, stream)
+    names = [c.name for c in columns] if columns is not None else list(stream.task_names)
+    if list(metrics.get("task_names", [])) != names or stream.bucket_tasks is None:
+        return metrics  # not the columns this config makes: left as the run wrote them
     reference, note = load_reference(cfg, stream.task_names)
     if reference is None:
         return {**metrics, "forward_transfer_reference": f"missing: {note}"}
     m = np.asarray(metrics["success_matrix"], dtype=float)
     if not cfg.eval.before_first:
         m[0] = 0.0
-    redone = cw_metrics(m, stream.bucket_tasks, reference, task_names=stream.task_names)
+    redone = metrics_by_columns(m, stream, columns, reference)
     return {**metrics, **{k: v for k, v in redone.items() if k.startswith("forward_transfer")},
             "forward_transfer_computed_by": "lifelong.report"}
 

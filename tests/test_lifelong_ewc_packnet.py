@@ -392,3 +392,34 @@ def test_ewc_smoke_run_logs_its_penalty(tmp_path):
             assert float(r["loss/total"]) == pytest.approx(float(r["loss/bc"]) + float(r["loss/ewc"]), rel=1e-5)
     m = json.loads((run / "metrics.json").read_text())
     assert m["strategies"] == ["ewc"] and m["num_buckets"] == 2
+
+
+def test_a_cw20_packnet_record_gets_forward_transfer_per_position_from_its_tasks_references(tmp_path):
+    """References cached after a PackNet CW20 run: the report fills in forward transfer over its 20 position
+    columns, each position taking its task's reference (one-hot of the 10 tasks, as the run's learner has)."""
+    import numpy as np
+
+    from callbacks.evaluation import metrics_by_columns, position_columns
+    from configs import to_dict, write_json_atomic
+    from lifelong.report import load_run
+    from lifelong.run import config_from_options, reference_path
+
+    cfg = config_from_options(strategy="packnet", benchmark="cw20", preset="smoke", seed=1)
+    strategies = build_strategies(cfg.strategies, cfg.strategy_options)
+    stream = Stream.from_benchmark(get_benchmark("cw20"), epochs_per_bucket=1)
+    columns = position_columns(strategies, stream)
+    assert columns is not None and len(columns) == 20 and stream.num_tasks == 10
+    matrix = np.random.default_rng(0).uniform(size=(21, 20))
+    run = RunFolder.create(tmp_path / "run", prefix="packnet")
+    run.save_config(to_dict(cfg))
+    written = metrics_by_columns(matrix, stream, columns, None)  # as the run wrote it: no reference then
+    write_json_atomic(run.metrics_path, {**written, "success_matrix": matrix.tolist()})
+    assert "forward_transfer" not in written
+    references = tmp_path / "references"
+    cfg.eval.reference_dir = str(references)
+    for task in stream.task_names:
+        path = reference_path(cfg, task, stream.num_tasks)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"success": 0.5}))
+    record = load_run(run.path, reference_dir=references)
+    assert record.metrics["forward_transfer"] == pytest.approx(written["forward_transfer_fixed_ref_0.5"])
