@@ -6,7 +6,7 @@ axes:
   strategy: [finetune, multitask, ewc, packnet, dgr, cril, tdgr]
   generator: [diffusion, gan]
   benchmark: [cw20]
-metrics: [average_success, forward_transfer, forgetting]
+metrics: [average_success, forward_transfer, forgetting, "learned:1/2", "learned:2/2"]
 reference: {strategy: tdgr, generator: diffusion}
 seeds: {smoke: [1], small: [1, 2, 3], paper: [1, 2, 3, 4, 5]}
 thesis:
