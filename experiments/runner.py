@@ -43,7 +43,7 @@ from experiments.state import (
     state_of,
     write_harness,
 )
-from experiments.table import RunSpec
+from experiments.table import GENERATIVE, RunSpec
 
 ATTEMPTS = 2  # the first try and one retry
 USAGE_EXIT = 2  # the front doors' exit code for a usage error or a damaged run folder: a retry cannot succeed
@@ -290,8 +290,9 @@ def seconds_left_by_buckets(folder: Path) -> float | None:
 
 def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
     """Time left: the mean duration of the finished runs of each run's row (its axes but the seed), else a begun
-    run's own pace (:func:`seconds_left_by_buckets`), else the mean of its method's finished runs, else of all, times
-    the runs left, spread over ``slots`` parallel runs."""
+    run's own pace (:func:`seconds_left_by_buckets`), else the mean of its method's finished runs, else of its
+    kind's (a lifelong generative-replay method: t-DGR, DGR, CRIL; or not), else of all, times the runs left,
+    spread over ``slots`` parallel runs."""
     done = [s for s in states if s.state == "done" and s.seconds]
     rows_done = {d.spec.group() for d in done}
     own: dict[str, float] = {}
@@ -302,9 +303,12 @@ def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
                 own[s.spec.run_id] = left
     if not done and any(s.state != "done" and s.spec.run_id not in own for s in states):
         return None
+    def kind(spec: RunSpec) -> tuple[str, bool]:  # generative replay trains a generator besides the learner: slower
+        return spec.chapter, spec.chapter == "lifelong" and spec.method in GENERATIVE
+
     by: dict[Any, list[float]] = {}
     for s in done:
-        for key in (s.spec.group(), s.spec.method):
+        for key in (s.spec.group(), s.spec.method, kind(s.spec)):
             by.setdefault(key, []).append(float(s.seconds))
     overall = [float(s.seconds) for s in done]
     total = 0.0
@@ -314,7 +318,7 @@ def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
         if s.spec.run_id in own:
             total += own[s.spec.run_id]
             continue
-        seconds = by.get(s.spec.group()) or by.get(s.spec.method) or overall
+        seconds = by.get(s.spec.group()) or by.get(s.spec.method) or by.get(kind(s.spec)) or overall
         mean = sum(seconds) / len(seconds)
         if s.state == "running" and s.seconds:
             total += max(0.0, mean - float(s.seconds))

@@ -163,7 +163,7 @@ def test_runs_begun_before_go_on_first_then_the_rest_in_table_order(tmp_path):
     assert [s.run_id for s in run_order(specs, states)] == [specs[i].run_id for i in (3, 5, 1, 2)]
 
 
-def test_time_left_is_estimated_from_finished_runs_of_the_same_row_else_the_same_method(tmp_path):
+def test_time_left_is_estimated_from_finished_runs_of_the_same_row_else_the_same_method_else_kind(tmp_path):
     from experiments.runner import estimate_remaining
 
     specs = {(s.axes["task"], s.method, s.seed): s for s in load_table("ltmb").runs("small")}
@@ -176,6 +176,13 @@ def test_time_left_is_estimated_from_finished_runs_of_the_same_row_else_the_same
         == pytest.approx(100 + 1000 + 550)  # its own row, its own row, the method's mean
     assert estimate_remaining([*left, st[("hallway", "vanilla", 1)], st[("counting", "vanilla", 1)]], 2) \
         == pytest.approx(1650 / 2)
+    cw10 = {(s.method, s.axes["generator"], s.seed): state_of(s, tmp_path, None)
+            for s in load_table("cw10").runs("small")}
+    done = [dataclasses.replace(cw10[("tdgr", "diffusion", 1)], state="done", seconds=6000.0),
+            dataclasses.replace(cw10[("finetune", "diffusion", 1)], state="done", seconds=1000.0)]
+    # CRIL has no finished run: a generative method's mean, not the table's (3,500 s)
+    assert estimate_remaining([*done, cw10[("cril", "diffusion", 1)]], 1) == pytest.approx(6000)
+    assert estimate_remaining([*done, cw10[("ewc", "diffusion", 1)]], 1) == pytest.approx(1000)
 
 
 
