@@ -35,42 +35,9 @@ import torch
 from callbacks.plots import plot_success_heatmap, write_success_csv
 from lifelong.data import derive_seed
 from lifelong.learner import Learner
-from lifelong.metrics import cw_metrics
+from lifelong.metrics import metrics_by_columns, position_columns
 from lifelong.strategy import EvalColumn, StreamCallback, StreamDispatcher
 from lifelong.stream import Stream, StreamBucket
-
-
-def position_columns(strategies: Sequence[Any], stream: Stream) -> tuple[EvalColumn, ...] | None:
-    """The success matrix's columns where a strategy makes each stream position a column of its own
-    (``Strategy.eval_columns``: PackNet on CW20, N = 20); None where the columns are the stream's tasks.
-
-    Raises:
-        ValueError: two strategies define different columns, or the columns miss or repeat a stream position.
-    """
-    found = [tuple(c) for s in strategies if (c := s.eval_columns(stream)) is not None]
-    if len(set(found)) > 1:
-        raise ValueError("two strategies define different evaluation columns")
-    columns = found[0] if found else None
-    if columns is not None and sorted(c.position for c in columns) != list(range(stream.num_buckets)):
-        raise ValueError("evaluation columns must stand for every stream position exactly once")
-    return columns
-
-
-def metrics_by_columns(matrix: np.ndarray, stream: Stream, columns: Sequence[EvalColumn] | None,
-                       reference: Sequence[float] | None) -> dict[str, Any]:
-    """:func:`lifelong.metrics.cw_metrics` of a success matrix whose columns are the stream's tasks or, with
-    ``columns``, its positions (each position's reference that of its task), with ``task_names`` (the column labels)
-    and ``bucket_tasks`` (the column each bucket trains)."""
-    bucket_tasks, names = stream.bucket_tasks, list(stream.task_names)
-    if columns is not None:  # every position is a task of its own (e.g. PackNet on CW20: N = 20)
-        by_position = {c.position: j for j, c in enumerate(columns)}
-        bucket_tasks = [by_position[i] for i in range(stream.num_buckets)]
-        reference = [reference[c.task] for c in columns] if reference is not None else None
-        names = [c.name for c in columns]
-    out = cw_metrics(matrix, bucket_tasks, reference, task_names=names)
-    out["task_names"] = names
-    out["bucket_tasks"] = None if bucket_tasks is None else [int(t) for t in bucket_tasks]
-    return out
 
 
 class EvaluationCallback(StreamCallback):

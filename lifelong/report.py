@@ -35,7 +35,7 @@ import numpy as np
 
 from configs import RunFolder, UsageError, from_dict, make_dir, to_dict, write_json_atomic
 from lifelong.config import LifelongConfig
-from lifelong.metrics import mean_ci90
+from lifelong.metrics import mean_ci90, metrics_by_columns, position_columns
 
 # Settings that say where and how fast a run went, not what it computed: runs that differ only here (and in the
 # seed) are seeds of one method.
@@ -158,7 +158,6 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
 
 def _with_forward_transfer(cfg: LifelongConfig, metrics: dict[str, Any]) -> dict[str, Any]:
     """``metrics`` with forward transfer computed from the references now cached, if it was missing and can be."""
-    from callbacks.evaluation import metrics_by_columns, position_columns
     from lifelong.run import build_strategies, build_stream, load_reference
 
     if isinstance(metrics.get("forward_transfer"), (int, float)) or "forgetting" not in metrics:

@@ -399,8 +399,8 @@ def test_a_cw20_packnet_record_gets_forward_transfer_per_position_from_its_tasks
     columns, each position taking its task's reference (one-hot of the 10 tasks, as the run's learner has)."""
     import numpy as np
 
-    from callbacks.evaluation import metrics_by_columns, position_columns
     from configs import to_dict, write_json_atomic
+    from lifelong.metrics import metrics_by_columns, position_columns
     from lifelong.report import load_run
     from lifelong.run import config_from_options, reference_path
 
