@@ -210,7 +210,10 @@ def config_drift(spec: RunSpec, folder: str | Path) -> list[str]:
     ``key: its value (the table's: value)`` per key both hold with different values, machine keys aside
     (:data:`MACHINE_KEYS`); a key only one side has (added or dropped since) is not a difference. Empty where the
     folder has no config or it cannot be read (the run's own command says why when it resumes); one line saying so
-    where the table's command is refused now."""
+    where the table's command is refused now. Nothing for a run no table's command made (``lifelong.report``'s
+    ad-hoc rows have no arguments)."""
+    if not spec.arguments:
+        return []
     try:
         have = _flat(yaml.safe_load((Path(folder) / "config.yaml").read_text()) or {})
     except (OSError, yaml.YAMLError):

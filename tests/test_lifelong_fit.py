@@ -182,6 +182,7 @@ def test_report_groups_seeds_and_fills_forward_transfer_from_references_cached_l
     assert s["average_success"] == mean_ci90([m["average_success"] for m in runs])
     assert s["forward_transfer"] is None and "python -m lifelong.reference" in text
     assert "no reference row to test the rows against" in text and "(ref)" not in text  # runs no table names
+    assert "differs from what the table's command builds" not in text  # no table's command to differ from
     for name in ("report.md", "report.json", "report.png"):
         assert (tmp_path / "rep" / name).is_file(), name
 
