@@ -41,7 +41,7 @@ from configs.keys import ACTION, LENGTH, OBS, PAIRS
 from memory.attention import AttentionCapture
 from memory.cache import POLICIES, SCORES, CacheBudget
 from memory.config import resume_config
-from memory.evaluate import _names, _tokens, budget_of, load_policy
+from memory.evaluate import budget_of, load_policy, name_list, token_budgets
 from memory.run import with_recall_queries
 
 
@@ -163,8 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", type=Path, help="finished memory.fit run folders (with their checkpoints)")
     p.add_argument("--episodes", type=int, default=100, help="fresh expert episodes per run")
     p.add_argument("--seed", type=int, default=7, help="dataset seed of the fresh episodes (the runs train on 0)")
-    p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (tokens; default 8,16,32)")
-    p.add_argument("--policies", type=_names("--policies", POLICIES, "a policy"), default=["attention", "recency"],
+    p.add_argument("--tokens", type=token_budgets, default=[8, 16, 32],
+                   help="cache budgets K (tokens; default 8,16,32)")
+    p.add_argument("--policies", type=name_list("--policies", POLICIES, "a policy"), default=["attention", "recency"],
                    help="eviction policies (default attention,recency)")
     p.add_argument("--window", type=int, default=None, help="recent tokens always kept (default K // 2)")
     p.add_argument("--score", choices=SCORES, default="max", help="the attention policy's token score")

@@ -288,6 +288,11 @@ def seconds_left_by_buckets(folder: Path) -> float | None:
     return (at[-1] - at[0]) / finished * (rows - 1 - finished)
 
 
+def _kind(spec: RunSpec) -> tuple[str, bool]:
+    """A run's kind for the time-left estimate: generative replay trains a generator besides the learner (slower)."""
+    return spec.chapter, spec.chapter == "lifelong" and spec.method in GENERATIVE
+
+
 def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
     """Time left: the mean duration of the finished runs of each run's row (its axes but the seed), else a begun
     run's own pace (:func:`seconds_left_by_buckets`), else the mean of its method's finished runs, else of its
@@ -303,12 +308,9 @@ def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
                 own[s.spec.run_id] = left
     if not done and any(s.state != "done" and s.spec.run_id not in own for s in states):
         return None
-    def kind(spec: RunSpec) -> tuple[str, bool]:  # generative replay trains a generator besides the learner: slower
-        return spec.chapter, spec.chapter == "lifelong" and spec.method in GENERATIVE
-
     by: dict[Any, list[float]] = {}
     for s in done:
-        for key in (s.spec.group(), s.spec.method, kind(s.spec)):
+        for key in (s.spec.group(), s.spec.method, _kind(s.spec)):
             by.setdefault(key, []).append(float(s.seconds))
     overall = [float(s.seconds) for s in done]
     total = 0.0
@@ -318,7 +320,7 @@ def estimate_remaining(states: Sequence[RunState], slots: int) -> float | None:
         if s.spec.run_id in own:
             total += own[s.spec.run_id]
             continue
-        seconds = by.get(s.spec.group()) or by.get(s.spec.method) or by.get(kind(s.spec)) or overall
+        seconds = by.get(s.spec.group()) or by.get(s.spec.method) or by.get(_kind(s.spec)) or overall
         mean = sum(seconds) / len(seconds)
         if s.state == "running" and s.seconds:
             total += max(0.0, mean - float(s.seconds))

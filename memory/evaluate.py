@@ -31,7 +31,8 @@ from configs.run import RunFolder, hold_folder, release_folders, write_json_atom
 RESULTS = "cache_budget.json"
 
 
-def _tokens(text: str) -> list[int]:
+def token_budgets(text: str) -> list[int]:
+    """An argparse type: comma-separated cache budgets K (integers >= 2), each once."""
     out = []
     for part in text.split(","):
         try:
@@ -46,7 +47,7 @@ def _tokens(text: str) -> list[int]:
     return out
 
 
-def _names(flag: str, accepted: Sequence[str], noun: str, note: str = ""):
+def name_list(flag: str, accepted: Sequence[str], noun: str, note: str = ""):
     """An argparse type: comma-separated names out of ``accepted``, each once."""
 
     def parse(text: str) -> list[str]:
@@ -70,13 +71,13 @@ def parser() -> argparse.ArgumentParser:
                                 epilog=__doc__.split("\n\n", 1)[1],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", help="a finished memory.fit run folder (with metrics.json)")
-    p.add_argument("--tokens", type=_tokens, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
-    p.add_argument("--policies", type=_names("--policies", POLICY_CHOICES, "a policy"),
+    p.add_argument("--tokens", type=token_budgets, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
+    p.add_argument("--policies", type=name_list("--policies", POLICY_CHOICES, "a policy"),
                    default=["attention", "recency"], help="eviction policies (default attention,recency)")
     p.add_argument("--heads", choices=("tuned", "all"), default=None,
                    help="scoring heads of the attention policy (default the run's eval.cache_heads: tuned)")
     p.add_argument("--window", type=int_at_least(0), default=None, help="recent tokens always kept (default K // 2)")
-    p.add_argument("--score", type=_names("--score", SCORE_CHOICES, "a score", " (comma-separated)"), default=None,
+    p.add_argument("--score", type=name_list("--score", SCORE_CHOICES, "a score", " (comma-separated)"), default=None,
                    help="the attention policy's token scores, comma-separated: max, sum, relative, key (default the "
                         "run's eval.cache_score: max); the recency policy has none")
     p.add_argument("--trials", type=int_at_least(1), default=None,
