@@ -393,11 +393,48 @@ class RunFolder:
         write_json_atomic(self.metrics_path, metrics)
 
 
+def compact_csv(path: str | Path) -> int:
+    """Drop the rows of ``metrics.csv`` that a resumed run wrote again; returns how many were dropped.
+
+    A row is written again when a later row logs the same columns at the same step: the learner's epoch that a kill
+    cut off and the resume redid, or a generator's steps past its last checkpoint. The later row is kept where it
+    stands, so the file reads as the uninterrupted run's. Every writer here logs a step once per set of columns
+    (the learner and the evaluations at the trainer's global step, the side models at their own step counts).
+    """
+    import csv
+
+    path = Path(path)
+    if not path.is_file():
+        return 0
+    with path.open(newline="") as f:
+        reader = csv.reader(f)
+        header = next(reader, None)
+        rows = list(reader)
+    if header is None or "step" not in header:
+        return 0
+    step = header.index("step")
+
+    def identity(row: list[str]) -> tuple[str, tuple[int, ...]]:
+        return row[step] if step < len(row) else "", tuple(i for i, v in enumerate(row) if v != "" and i != step)
+
+    last = {identity(row): i for i, row in enumerate(rows)}
+    kept = [row for i, row in enumerate(rows) if last[identity(row)] == i]
+    if len(kept) == len(rows):
+        return 0
+    tmp = path.with_suffix(".csv.tmp")
+    with tmp.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(header)
+        writer.writerows(kept)
+    os.replace(tmp, path)
+    return len(rows) - len(kept)
+
+
 def _appending_csv_logger(save_dir: str, name: str, version: str):
     """A Lightning CSV logger that keeps the rows already on disk (Lightning's deletes ``metrics.csv`` on start).
 
-    A resumed run appends to the rows of the run it continues; an epoch that was cut off by the kill and is redone
-    after the resume appears twice (with the same values on the CPU, where a resumed run repeats the same numbers).
+    A resumed run appends to the rows of the run it continues; the rows it writes again (an epoch that the kill cut
+    off and the resume redid) are dropped when the run's training ends (``compact_csv``).
     """
     import csv
 
@@ -418,6 +455,11 @@ def _appending_csv_logger(save_dir: str, name: str, version: str):
                 self._fs.makedirs(self.root_dir, exist_ok=True)
                 self._experiment = AppendingWriter(log_dir=self.log_dir)
             return self._experiment
+
+        def finalize(self, status: str) -> None:
+            super().finalize(status)
+            if status == "success" and self._experiment is not None:
+                compact_csv(self._experiment.metrics_file_path)
 
     return AppendingCSVLogger(save_dir=save_dir, name=name, version=version)
 

@@ -168,6 +168,32 @@ def test_csv_logs_survive_a_resume(tmp_path):
     assert rows[0]["success"] == "" and rows[1]["success"] == "0.2"
 
 
+def test_rows_a_resumed_run_logs_again_are_dropped_when_it_ends(tmp_path):
+    """The epoch a kill cut off is redone after the resume: its rows are kept once, the later ones, in place;
+    rows of another writer at the same step (an evaluation) and a side model's own steps stay."""
+    import csv
+
+    from configs import make_loggers
+    from configs.run import compact_csv
+
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 1})
+    first = make_loggers(run)[0]
+    first.log_metrics({"loss": 1.0}, step=0)
+    first.log_metrics({"loss": 0.9}, step=1)  # the epoch the kill cuts off
+    first.log_metrics({"gen/loss": 3.0}, step=1)  # a side model at its own step 1
+    first.save()
+    again = make_loggers(RunFolder.open(run.path))[0]
+    again.log_metrics({"loss": 0.8}, step=1)  # redone after the resume
+    again.log_metrics({"success": 0.5}, step=1)
+    again.log_metrics({"loss": 0.7}, step=2)
+    again.finalize("success")
+    rows = list(csv.DictReader(open(run.logs / "csv" / "metrics.csv")))
+    assert [(r["step"], r["loss"], r["gen/loss"], r["success"]) for r in rows] == [
+        ("0", "1.0", "", ""), ("1", "", "3.0", ""), ("1", "0.8", "", ""), ("1", "", "", "0.5"), ("2", "0.7", "", "")]
+    assert compact_csv(run.logs / "csv" / "metrics.csv") == 0  # nothing left to drop
+
+
 def test_library_notices_are_dropped_and_other_lines_kept(caplog):
     import logging
 

@@ -79,6 +79,8 @@ def test_kill_and_resume_ends_with_the_same_metrics(demo_cache, tmp_path):
     assert main(["--resume", str(cut), "--set", "eval.workers=1"]) == 0  # where it runs may change on resume
     a, b = json.loads((ref / "metrics.json").read_text()), json.loads((cut / "metrics.json").read_text())
     assert a == b
+    log = Path("logs") / "csv" / "metrics.csv"  # the rows the resume redid are kept once
+    assert (cut / log).read_text() == (ref / log).read_text()
     timing = json.loads((cut / "timing.json").read_text())  # the clock goes on across the kill
     assert timing["processes"] == 2 and all(t > 0 for t in timing["seconds_per_row"])
     wa, wb = weights(ref), weights(cut)

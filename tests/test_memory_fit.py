@@ -197,6 +197,8 @@ def test_kill_and_resume_gives_the_same_results(env, uninterrupted, tmp_path):
     assert resumed["timing"]["processes"] == 2 and reference["timing"]["processes"] == 1
     assert resumed["timing"]["total_seconds"] > killed_seconds + resumed["timing"]["eval_seconds"] > 0
     assert _comparable(resumed) == _comparable(reference)
+    log = Path("logs") / "csv" / "metrics.csv"  # the rows the resume redid are kept once
+    assert (run / log).read_text() == (uninterrupted / log).read_text()
     a = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
     b = torch.load(uninterrupted / "checkpoints" / "last.ckpt", map_location="cpu", weights_only=False)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in b)
