@@ -78,6 +78,16 @@ class RunClock(pl.Callback):
         self.processes = int(state_dict["processes"]) + 1
 
 
+class FlushLogs(pl.Callback):
+    """Writes the loggers' buffered rows before every checkpoint: a run resumed from it then has every row logged up
+    to its resume point (the CSV logger keeps up to ``flush_logs_every_n_steps`` rows in memory)."""
+
+    def on_save_checkpoint(self, trainer: pl.Trainer, pl_module: pl.LightningModule,
+                           checkpoint: dict[str, Any]) -> None:
+        for logger in trainer.loggers:
+            logger.save()
+
+
 class SavedConfig(pl.Callback):
     """Carries the run's saved config in every checkpoint (``checkpoint["run_config"]``), so that a damaged
     ``config.yaml`` can be restored from the checkpoint a run resumes from.

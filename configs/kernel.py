@@ -255,7 +255,7 @@ def make_trainer(
     """
     import lightning.pytorch as pl
 
-    from callbacks.checkpoint import AtomicCheckpointIO, SavedConfig, last_checkpoint_callback
+    from callbacks.checkpoint import AtomicCheckpointIO, FlushLogs, SavedConfig, last_checkpoint_callback
     from callbacks.guards import EpochSeed, NaNGuard, ReleaseFreedMemory
 
     trainer_kwargs.setdefault("num_sanity_val_steps", 0)
@@ -263,7 +263,8 @@ def make_trainer(
     return pl.Trainer(
         logger=make_loggers(run, loggers),
         callbacks=[EpochSeed(seed), NaNGuard(describe=describe), ReleaseFreedMemory(), *callbacks,
-                   SavedConfig(_saved_config(run, config)), *checkpoints, last_checkpoint_callback(run.checkpoints)],
+                   SavedConfig(_saved_config(run, config)), FlushLogs(), *checkpoints,
+                   last_checkpoint_callback(run.checkpoints)],
         plugins=[AtomicCheckpointIO()],
         enable_progress_bar=progress,
         default_root_dir=str(run.path),

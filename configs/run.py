@@ -430,6 +430,14 @@ def compact_csv(path: str | Path) -> int:
     return len(rows) - len(kept)
 
 
+def _drop_torn_row(path: Path) -> None:
+    """Cut a last row that a kill left half-written (the file does not end with a newline)."""
+    data = path.read_bytes()
+    if data and not data.endswith(b"\n"):
+        with path.open("r+b") as f:
+            f.truncate(data.rfind(b"\n") + 1)
+
+
 def _appending_csv_logger(save_dir: str, name: str, version: str):
     """A Lightning CSV logger that keeps the rows already on disk (Lightning's deletes ``metrics.csv`` on start).
 
@@ -444,6 +452,7 @@ def _appending_csv_logger(save_dir: str, name: str, version: str):
     class AppendingWriter(ExperimentWriter):
         def _check_log_dir_exists(self) -> None:
             if self._fs.isfile(self.metrics_file_path):
+                _drop_torn_row(Path(self.metrics_file_path))
                 with self._fs.open(self.metrics_file_path, "r", newline="") as f:
                     header = next(csv.reader(f), [])
                 self.metrics_keys = sorted(header)

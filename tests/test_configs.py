@@ -183,6 +183,8 @@ def test_rows_a_resumed_run_logs_again_are_dropped_when_it_ends(tmp_path):
     first.log_metrics({"loss": 0.9}, step=1)  # the epoch the kill cuts off
     first.log_metrics({"gen/loss": 3.0}, step=1)  # a side model at its own step 1
     first.save()
+    with open(run.logs / "csv" / "metrics.csv", "a") as f:
+        f.write("2,0.")  # a row the kill cut in half
     again = make_loggers(RunFolder.open(run.path))[0]
     again.log_metrics({"loss": 0.8}, step=1)  # redone after the resume
     again.log_metrics({"success": 0.5}, step=1)
@@ -192,6 +194,21 @@ def test_rows_a_resumed_run_logs_again_are_dropped_when_it_ends(tmp_path):
     assert [(r["step"], r["loss"], r["gen/loss"], r["success"]) for r in rows] == [
         ("0", "1.0", "", ""), ("1", "", "3.0", ""), ("1", "0.8", "", ""), ("1", "", "", "0.5"), ("2", "0.7", "", "")]
     assert compact_csv(run.logs / "csv" / "metrics.csv") == 0  # nothing left to drop
+
+
+def test_logged_rows_are_on_disk_before_every_checkpoint(tmp_path):
+    """The CSV logger buffers rows; a checkpoint written before they reach the file would resume without them."""
+    from types import SimpleNamespace
+
+    from callbacks.checkpoint import FlushLogs
+    from configs import make_loggers
+
+    run = RunFolder.create(tmp_path / "run", prefix="x")
+    run.save_config({"seed": 1})
+    logger = make_loggers(run)[0]
+    logger.log_metrics({"loss": 1.0}, step=0)
+    FlushLogs().on_save_checkpoint(SimpleNamespace(loggers=[logger]), None, {})
+    assert (run.logs / "csv" / "metrics.csv").read_text().splitlines()[1:] == ["1.0,0"]
 
 
 def test_library_notices_are_dropped_and_other_lines_kept(caplog):

@@ -31,6 +31,11 @@ class RunLoggers:
         for logger in self.loggers:
             logger.log_metrics(dict(metrics), step=step)
 
+    def save(self) -> None:
+        """Write what the loggers hold in memory (before a side model's checkpoint)."""
+        for logger in self.loggers:
+            logger.save()
+
     @classmethod
     def of(cls, trainer: pl.Trainer) -> RunLoggers | None:
         """The trainer's loggers, or None when it has none (the training loops then log nothing)."""

@@ -127,6 +127,9 @@ class _SideCheckpoint(pl.Callback):
 
     def write(self, trainer: pl.Trainer) -> None:
         if self.path is not None:
+            logger = getattr(trainer.lightning_module, "train_logger", None)
+            if logger is not None and hasattr(logger, "save"):  # the rows up to this resume point, on disk
+                logger.save()
             trainer.save_checkpoint(self.path, weights_only=False)  # atomic: the Trainer's AtomicCheckpointIO
 
 
