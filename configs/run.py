@@ -421,12 +421,10 @@ def compact_csv(path: str | Path) -> int:
     kept = [row for i, row in enumerate(rows) if last[identity(row)] == i]
     if len(kept) == len(rows):
         return 0
-    tmp = path.with_suffix(".csv.tmp")
-    with tmp.open("w", newline="") as f:
+    with atomic_file(path, "w") as f:
         writer = csv.writer(f)
         writer.writerow(header)
         writer.writerows(kept)
-    os.replace(tmp, path)
     return len(rows) - len(kept)
 
 

@@ -99,11 +99,13 @@ class StepBatches(SeededSteps):
 
 
 class _SideCheckpoint(pl.Callback):
-    """Writes ``last.ckpt`` atomically every ``every`` steps and at the end; restores optimiser states."""
+    """Writes ``last.ckpt`` atomically every ``every`` steps and at the end, after the rows ``logger`` holds in
+    memory (so a resume from it has them on disk); restores optimiser states."""
 
     def __init__(self, path: Path | None, *, key: str, steps: int, seed: int, start: int, every: int,
-                 num_samples: int, optimizer_states: list[dict] | None) -> None:
+                 num_samples: int, optimizer_states: list[dict] | None, logger: Any = None) -> None:
         self.path, self.key, self.steps, self.seed, self.every = path, key, steps, seed, max(1, int(every))
+        self.logger = logger
         self.done, self.num_samples = start, num_samples
         self.optimizer_states = optimizer_states
 
@@ -127,9 +129,8 @@ class _SideCheckpoint(pl.Callback):
 
     def write(self, trainer: pl.Trainer) -> None:
         if self.path is not None:
-            logger = getattr(trainer.lightning_module, "train_logger", None)
-            if logger is not None and hasattr(logger, "save"):  # the rows up to this resume point, on disk
-                logger.save()
+            if self.logger is not None:
+                self.logger.save()
             trainer.save_checkpoint(self.path, weights_only=False)  # atomic: the Trainer's AtomicCheckpointIO
 
 
@@ -277,7 +278,7 @@ def fit_steps(
     if steps == 0:
         return module.to(device).eval()
     saver = _SideCheckpoint(path, key=key, steps=steps, seed=seed, start=start, every=ckpt_every,
-                            num_samples=num_samples, optimizer_states=opt_states)
+                            num_samples=num_samples, optimizer_states=opt_states, logger=logger)
     rank = getattr(rank_zero_only, "rank", 0)
     module.train_logger, module.log_prefix = logger, log_prefix
     try:
