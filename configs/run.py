@@ -397,9 +397,11 @@ def compact_csv(path: str | Path) -> int:
     """Drop the rows of ``metrics.csv`` that a resumed run wrote again; returns how many were dropped.
 
     A row is written again when a later row logs the same columns at the same step: the learner's epoch that a kill
-    cut off and the resume redid, or a generator's steps past its last checkpoint. The later row is kept where it
-    stands, so the file reads as the uninterrupted run's. Every writer here logs a step once per set of columns
-    (the learner and the evaluations at the trainer's global step, the side models at their own step counts).
+    cut off and the resume redid, or a generator's steps past its last checkpoint. The later row's values take the
+    place of the first, so the file reads as the uninterrupted run's, also where a resume went back past rows it
+    did not redo (``--from-previous`` behind a side model's newer checkpoint). Every writer here logs a step once
+    per set of columns (the learner and the evaluations at the trainer's global step, the side models at their own
+    step counts).
     """
     import csv
 
@@ -417,8 +419,8 @@ def compact_csv(path: str | Path) -> int:
     def identity(row: list[str]) -> tuple[str, tuple[int, ...]]:
         return row[step] if step < len(row) else "", tuple(i for i, v in enumerate(row) if v != "" and i != step)
 
-    last = {identity(row): i for i, row in enumerate(rows)}
-    kept = [row for i, row in enumerate(rows) if last[identity(row)] == i]
+    last = {identity(row): row for row in rows}
+    kept = [last.pop(key) for key in map(identity, rows) if key in last]
     if len(kept) == len(rows):
         return 0
     with atomic_file(path, "w") as f:

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError, comma_items
-from configs.errors import SEED_MAX
+from configs.errors import SEED_MAX, CommandParser
 from configs.kernel import run_command
 from experiments.state import STATES, config_drift, progress_of, run_dir, state_of
 from experiments.table import PRESETS, Table, check_commands, load_table, parse_only, table_names
@@ -94,7 +94,7 @@ def _seeds(text: str | None) -> list[int] | None:
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m experiments", formatter_class=argparse.RawDescriptionHelpFormatter,
+    p = CommandParser(prog="python -m experiments", formatter_class=argparse.RawDescriptionHelpFormatter,
                                 description="The thesis' tables as data: run every run of a table on Ray (embedded "
                                             "or a cluster), see where they stand, and report them as the thesis "
                                             "does.", epilog=EPILOG.replace("{tables}", ", ".join(table_names())))

@@ -14,7 +14,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import DamagedFileError, RunFolder, UsageError, comma_items, from_dict, to_dict
-from configs.kernel import ACCELERATORS, run_command
+from configs.errors import CommandParser
+from configs.kernel import ACCELERATORS, RESUME_KEYS, run_command
 from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.registry import strategy_registry
 from lifelong.run import (
@@ -43,8 +44,8 @@ EPILOG = """examples:
   python -m lifelong.fit --preset small --set train.lr=3e-4 --set eval.episodes=50
 
 presets change sizes only: smoke (a minute or two; the first run also collects and caches the demonstrations),
-small (for CPU cores; about an hour a run on one core, up to 2 h for a generative method on CW20), paper (the
-thesis, for a GPU).
+small (for CPU cores; about an hour a run on one core, up to 2 h for a generative method on CW10 and 2.5 h
+on CW20), paper (the thesis, for a GPU).
 forward transfer needs the single-task reference: python -m lifelong.reference --benchmark cw10 --preset small
 
 exit codes: 0 done, 1 the run stopped on a non-finite loss, 2 bad usage (unknown name, malformed config: the
@@ -53,7 +54,7 @@ message names the key; a damaged run-folder file: the message names it and what 
 
 
 def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m lifelong.fit", description="Continual imitation learning on a Meta-World stream of buckets.",
         epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -69,8 +70,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument("--run-dir", default=None, help="run folder (default runs/<strategy>-<benchmark>-<time>)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from last.ckpt with its saved config (--accelerator, --devices, "
-                        "--num-nodes and --set of trainer.accelerator, trainer.threads, trainer.progress_bar, "
-                        "eval.workers, data.workers may change)")
+                        f"--num-nodes and --set of {', '.join(sorted(RESUME_KEYS))} may change)")
     p.add_argument("--from-previous", action="store_true",
                    help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a "
                         "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier point that "

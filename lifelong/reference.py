@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import RunFolder, to_dict
+from configs.errors import CommandParser
 from configs.kernel import run_command
 from lifelong.config import PRESET_NAMES
 from lifelong.run import (
@@ -36,7 +37,7 @@ __all__ = ["load_reference", "main", "reference_key", "reference_path", "referen
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m lifelong.reference", formatter_class=argparse.RawDescriptionHelpFormatter,
         description="Single-task reference runs for forward transfer (cached): each task of the stream trained "
                     "alone with the same preset and seed. Tasks already cached are skipped.",

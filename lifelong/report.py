@@ -19,7 +19,6 @@ stream, per method, and the final average success of every seed) into ``--out``,
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import json
 import os
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from configs import RunFolder, UsageError, from_dict, make_dir, to_dict, write_json_atomic
+from configs.errors import CommandParser
 from lifelong.config import LifelongConfig
 from lifelong.metrics import mean_ci90, metrics_by_columns, position_columns
 
@@ -278,7 +278,7 @@ def report(paths: Sequence[str | Path], out: str | Path | None = None, *,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m lifelong.report",
         description="Tables (mean ± 90% CI over seeds) and a plot of finished lifelong.fit runs.",
         epilog="example: python -m lifelong.report runs/tdgr-* runs/finetune-* --out runs/report",

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
-from configs.errors import SEED_MAX, int_at_least
+from configs.errors import SEED_MAX, CommandParser, help_text, int_at_least
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.generative import (
     DynamicsModel,
@@ -196,8 +196,9 @@ def _plot(file: Path, path: torch.Tensor, demos: TensorDict, trajs: dict, result
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m lifelong.toy", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = CommandParser(
+        prog="python -m lifelong.toy", description=help_text(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--out", default="runs/toy",
                         help="output folder (toy.png, toy.json, and ckpt/PRESET-seedN/: a rerun with the same preset "
                              "and seed resumes or reuses its generator training)")

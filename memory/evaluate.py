@@ -24,7 +24,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from configs.errors import UsageError, int_at_least
+from configs.errors import CommandParser, UsageError, help_text, int_at_least
 from configs.integrity import DamagedFileError, read_torch
 from configs.run import RunFolder, hold_folder, release_folders, write_json_atomic
 
@@ -67,9 +67,9 @@ SCORE_CHOICES = ("max", "sum", "relative", "key")  # memory.cache.SCORES, likewi
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m memory.evaluate", description=__doc__.split("\n\n")[0],
-                                epilog=__doc__.split("\n\n", 1)[1],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    doc = help_text(__doc__)
+    p = CommandParser(prog="python -m memory.evaluate", description=doc.split("\n\n")[0],
+                      epilog=doc.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_dir", help="a finished memory.fit run folder (with metrics.json)")
     p.add_argument("--tokens", type=token_budgets, default=[8, 16, 32], help="cache budgets K (default 8,16,32)")
     p.add_argument("--policies", type=name_list("--policies", POLICY_CHOICES, "a policy"),

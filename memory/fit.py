@@ -22,7 +22,8 @@ import sys
 from typing import Any
 
 from configs import RunFolder, UsageError, check_owned_overrides, resume_point, to_dict
-from configs.kernel import ACCELERATORS, run_command
+from configs.errors import CommandParser
+from configs.kernel import ACCELERATORS, RESUME_KEYS, run_command
 from memory.config import DEFAULT_PRESET, PRESETS, MemoryConfig, accepted_tasks, build_config, resume_config
 from memory.run import resume_hooks, run
 
@@ -50,7 +51,7 @@ message names the key; a damaged run-folder file: the message names it and what 
 
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m memory.fit",
         description="Train a causal Transformer by imitation on a memory task (LTMB: hallway, ordering, counting; "
         "Memory Gym: mortar-mayhem, mystery-path, searing-spotlights), with the AttentionTuner memory loss "
@@ -69,7 +70,7 @@ def parser() -> argparse.ArgumentParser:
                    help="the run folder to create (default runs/<task>-<method>-<preset>-<seed>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None,
                    help="continue a killed run from its last checkpoint, with its saved config (only --accelerator "
-                        "and hardware --set keys may change: trainer.threads, eval.workers, ...)")
+                        f"and --set of {', '.join(sorted(RESUME_KEYS))} may change)")
     p.add_argument("--from-previous", action="store_true",
                    help="with --resume: when a file of the run folder is damaged (cut short by a full disk or a "
                         "stopped copy), move it to RUN_DIR/set-aside/ and continue from the newest earlier checkpoint "

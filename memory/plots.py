@@ -14,7 +14,6 @@ From the shell: ``python -m memory.plots RUN_DIR [RUN_DIR ...] --out curves.png`
 
 from __future__ import annotations
 
-import argparse
 import csv
 import math
 import sys
@@ -25,6 +24,7 @@ import torch
 from torch import Tensor
 
 from callbacks.plots import save_figure_atomic
+from configs.errors import CommandParser
 
 
 def plot_attention(
@@ -180,7 +180,7 @@ def plot_curves(runs: Mapping[str, str | Path], path: str | Path, *, title: str 
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m memory.plots RUN_DIR [RUN_DIR ...] --out curves.png``: the learning curves of runs side by side."""
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m memory.plots",
         description="Learning curves (success during training, losses, held-out accuracy) of memory.fit runs.",
         epilog="example: python -m memory.plots runs/hallway-at runs/hallway-vanilla --out hallway.png",

@@ -191,9 +191,20 @@ def test_rows_a_resumed_run_logs_again_are_dropped_when_it_ends(tmp_path):
     again.log_metrics({"loss": 0.7}, step=2)
     again.finalize("success")
     rows = list(csv.DictReader(open(run.logs / "csv" / "metrics.csv")))
-    assert [(r["step"], r["loss"], r["gen/loss"], r["success"]) for r in rows] == [
-        ("0", "1.0", "", ""), ("1", "", "3.0", ""), ("1", "0.8", "", ""), ("1", "", "", "0.5"), ("2", "0.7", "", "")]
+    assert [(r["step"], r["loss"], r["gen/loss"], r["success"]) for r in rows] == [  # in the logging order
+        ("0", "1.0", "", ""), ("1", "0.8", "", ""), ("1", "", "3.0", ""), ("1", "", "", "0.5"), ("2", "0.7", "", "")]
     assert compact_csv(run.logs / "csv" / "metrics.csv") == 0  # nothing left to drop
+
+
+def test_rows_a_resume_did_not_redo_keep_their_place(tmp_path):
+    """--from-previous goes back past a side model's newer checkpoint: the learner's rows are logged again, the side
+    model's are not; the file still reads in the uninterrupted run's order."""
+    from configs.run import compact_csv
+
+    path = tmp_path / "metrics.csv"
+    path.write_text("step,loss,gen/loss\n4,0.5,\n70,,0.9\n5,0.4,\n4,0.5,\n5,0.4,\n")
+    assert compact_csv(path) == 2
+    assert path.read_text().splitlines()[1:] == ["4,0.5,", "70,,0.9", "5,0.4,"]
 
 
 def test_logged_rows_are_on_disk_before_every_checkpoint(tmp_path):

@@ -281,3 +281,26 @@ def test_an_unknown_malloc_setting_is_refused_naming_it_before_the_command_runs(
     assert run_command("memory.fit", lambda: ran.append(1)) == EXIT_USAGE
     assert ran == []  # refused before the body (which would make the run folder)
     assert "memory.fit: error: environment variable LONGHORIZON_MALLOC is 'jemalloc'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["lifelong.fit", "--no-such-flag"], ["lifelong.reference", "--no-such-flag"], ["lifelong.report"],
+    ["lifelong.toy", "--preset", "tiny"], ["memory.fit", "--task", "hallway", "--seed", "1,2"],
+    ["memory.evaluate", "run", "--policies", "lru"], ["memory.plots"], ["memory.annotate"],
+    ["experiments", "run", "cw10", "--parallel", "x"],
+])
+def test_every_command_refuses_a_bad_flag_in_one_line_with_exit_2(argv):
+    proc = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, cwd=ROOT)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr
+    assert ": error: " in lines[0] and lines[0].endswith("(see --help)"), lines[0]
+
+
+def test_help_prints_docstrings_without_their_markup():
+    from configs.errors import help_text
+
+    assert help_text("``a.json`` (:mod:`memory.cache`, :func:`~x.y`), **t-DGR**") == "a.json (memory.cache, x.y), t-DGR"
+    for module in ("memory.evaluate", "lifelong.toy"):  # the two whose --help is their module docstring
+        out = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True, text=True, cwd=ROOT)
+        assert out.returncode == 0 and ("--tokens" in out.stdout or "--preset" in out.stdout), out.stderr
+        assert "``" not in out.stdout and ":mod:" not in out.stdout and "**" not in out.stdout, out.stdout

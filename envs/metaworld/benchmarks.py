@@ -35,8 +35,8 @@ TASK_NAMES: tuple[str, ...] = tuple(sorted(ALL_V3_ENVIRONMENTS))
 class UnknownNameError(ValueError):
     """A benchmark or task name that is not known; the message lists the accepted names."""
 
-    def __init__(self, kind: str, value: object, accepted: Sequence[str]) -> None:
-        super().__init__(f"unknown {kind} {value!r}; accepted: {', '.join(accepted)}")
+    def __init__(self, kind: str, value: object, accepted: Sequence[str], note: str = "") -> None:
+        super().__init__(f"unknown {kind} {value!r}; accepted: {', '.join(accepted)}{note}")
         self.value = value
         self.accepted = tuple(accepted)
 
@@ -57,7 +57,7 @@ def canonical_task(name: str) -> str:
     for candidate in (name, f"{name}-v3"):
         if candidate in ALL_V3_ENVIRONMENTS:
             return candidate
-    raise UnknownNameError("Meta-World task", name, TASK_NAMES)
+    raise UnknownNameError("Meta-World task", name, TASK_NAMES, note=" (the -v3 may be left off: hammer, push-wall)")
 
 
 @dataclass(frozen=True)

@@ -9,6 +9,8 @@ import socket
 import sys
 from collections.abc import Sequence
 
+from configs.errors import CommandParser
+
 EXAMPLES = """examples:
   python -m memory.annotate ~/.cache/longhorizon/memory/hallway-n100-s0-...     # http://127.0.0.1:8765/
   python -m memory.annotate DATASET --port 0                                    # any free port (printed)
@@ -22,7 +24,7 @@ keys on the page: click frame p then frame q to add (p, q); arrows move the curs
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = CommandParser(
         prog="python -m memory.annotate",
         description="Mark memory dependency pairs (p, q) on the demonstrations of a memory dataset, in a web page.",
         epilog=EXAMPLES,
@@ -60,7 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point; returns the exit code (2 for a bad dataset or option)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "summary":
-        sp = argparse.ArgumentParser(prog="python -m memory.annotate summary",
+        sp = CommandParser(prog="python -m memory.annotate summary",
                                      description="Print time per demonstration (thesis annotation-time table).")
         sp.add_argument("dataset")
         sp.add_argument("--json", action="store_true")
