@@ -1,0 +1,15 @@
+action_dim: 4
+betas: !!python/tuple
+- 0.9
+- 0.999
+clip_actions: true
+eps: 1.0e-08
+hidden: 512
+layers: 4
+log_every_n_steps: 50
+lr: 0.001
+num_tasks: 10
+obs_dim: 39
+observation_norm: none
+steps_per_batch: 32
+weight_decay: 0.0
