@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from configs import UsageError, comma_items
-from configs.errors import SEED_MAX, CommandParser
+from configs.cli import CommandParser
+from configs.errors import SEED_MAX
 from configs.kernel import run_command
 from experiments.state import STATES, config_drift, progress_of, run_dir, state_of
 from experiments.table import PRESETS, Table, check_commands, load_table, parse_only, table_names

@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import DamagedFileError, RunFolder, UsageError, comma_items, from_dict, to_dict
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 from configs.kernel import ACCELERATORS, RESUME_KEYS, run_command
 from lifelong.config import PRESET_NAMES, LifelongConfig
 from lifelong.registry import strategy_registry

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from configs import RunFolder, to_dict
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 from configs.kernel import run_command
 from lifelong.config import PRESET_NAMES
 from lifelong.run import (

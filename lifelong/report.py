@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from configs import RunFolder, UsageError, from_dict, make_dir, to_dict, write_json_atomic
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 from lifelong.config import LifelongConfig
 from lifelong.metrics import mean_ci90, metrics_by_columns, position_columns
 

@@ -33,7 +33,8 @@ import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
 
-from configs.errors import SEED_MAX, CommandParser, help_text, int_at_least
+from configs.cli import CommandParser, help_text
+from configs.errors import SEED_MAX, int_at_least
 from configs.keys import ACTION, OBS, TASK, TIMESTEP, TRAJECTORY
 from lifelong.generative import (
     DynamicsModel,

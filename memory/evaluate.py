@@ -24,7 +24,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from configs.errors import CommandParser, UsageError, help_text, int_at_least
+from configs.cli import CommandParser, help_text
+from configs.errors import UsageError, int_at_least
 from configs.integrity import DamagedFileError, read_torch
 from configs.run import RunFolder, hold_folder, release_folders, write_json_atomic
 

@@ -22,7 +22,7 @@ import sys
 from typing import Any
 
 from configs import RunFolder, UsageError, check_owned_overrides, resume_point, to_dict
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 from configs.kernel import ACCELERATORS, RESUME_KEYS, run_command
 from memory.config import DEFAULT_PRESET, PRESETS, MemoryConfig, accepted_tasks, build_config, resume_config
 from memory.run import resume_hooks, run

@@ -24,7 +24,7 @@ import torch
 from torch import Tensor
 
 from callbacks.plots import save_figure_atomic
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 
 
 def plot_attention(

@@ -297,7 +297,7 @@ def test_every_command_refuses_a_bad_flag_in_one_line_with_exit_2(argv):
 
 
 def test_help_prints_docstrings_without_their_markup():
-    from configs.errors import help_text
+    from configs.cli import help_text
 
     assert help_text("``a.json`` (:mod:`memory.cache`, :func:`~x.y`), **t-DGR**") == "a.json (memory.cache, x.y), t-DGR"
     for module in ("memory.evaluate", "lifelong.toy"):  # the two whose --help is their module docstring

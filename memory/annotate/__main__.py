@@ -9,7 +9,7 @@ import socket
 import sys
 from collections.abc import Sequence
 
-from configs.errors import CommandParser
+from configs.cli import CommandParser
 
 EXAMPLES = """examples:
   python -m memory.annotate ~/.cache/longhorizon/memory/hallway-n100-s0-...     # http://127.0.0.1:8765/
