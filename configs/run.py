@@ -419,8 +419,13 @@ def compact_csv(path: str | Path) -> int:
     def identity(row: list[str]) -> tuple[str, tuple[int, ...]]:
         return row[step] if step < len(row) else "", tuple(i for i, v in enumerate(row) if v != "" and i != step)
 
-    last = {identity(row): row for row in rows}
-    kept = [last.pop(key) for key in map(identity, rows) if key in last]
+    last = {identity(row): row for row in rows}  # the values a row's identity ends with
+    kept, placed = [], set()
+    for row in rows:  # ... at the place where that identity first appears
+        key = identity(row)
+        if key not in placed:
+            placed.add(key)
+            kept.append(last[key])
     if len(kept) == len(rows):
         return 0
     with atomic_file(path, "w") as f:
